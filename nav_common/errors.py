@@ -1,0 +1,6 @@
+class SceneError(ValueError):
+    """A scene could not be built or loaded; the message says what was wrong and how to fix it."""
+
+
+class EpisodeError(ValueError):
+    """An episode is invalid for its scene (start off the navigable area, goal on another island, ...)."""

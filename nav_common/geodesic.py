@@ -1,0 +1,148 @@
+"""Geodesic distance fields (second-order fast marching) and shortest paths on a NavGrid.
+
+Unreachable is +inf, never a large number. The goal is seeded with exact Euclidean distances in a
+small disc around it so the field is accurate from the first cell; queries at continuous positions
+interpolate bilinearly over the navigable corners only.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import skfmm
+
+from nav_common.errors import EpisodeError
+from nav_common.navgrid import NavGrid
+
+_SEED_RADIUS_CELLS = 1.5
+
+
+class DistanceField:
+    """Geodesic distance from every navigable cell centre to one goal point."""
+
+    def __init__(self, grid: NavGrid, goal: np.ndarray):
+        self.grid = grid
+        spec = grid.spec
+        goal = np.asarray(goal, np.float64)
+        gi, gj = spec.to_cell(goal[0], goal[2])
+        if not (spec.inside(gi, gj) and grid.navigable[gi, gj]):
+            goal = grid.snap(goal)  # habitat snaps goals to the navmesh too
+            gi, gj = spec.to_cell(goal[0], goal[2])
+        self.goal = goal
+        self.island = int(grid.islands[gi, gj])
+        X, Z = spec.centers()
+        r0 = _SEED_RADIUS_CELLS * spec.cell
+        euclid = np.hypot(X - goal[0], Z - goal[2])
+        island = grid.islands == self.island
+        phi = np.ma.MaskedArray(euclid - r0, mask=~island)
+        d = skfmm.distance(phi, dx=spec.cell, order=2)
+        field = np.where(d.mask, np.inf, d.data + r0) if np.ma.is_masked(d) else d.data + r0
+        near = euclid <= r0
+        field[near & island] = euclid[near & island]  # exact inside the seed disc
+        field[~island] = np.inf
+        self.field = field.astype(np.float64)
+
+    def at(self, x, z) -> np.ndarray:
+        """Distance at continuous positions (arrays of equal shape); inf off the goal's island."""
+        x, z = np.atleast_1d(np.asarray(x, np.float64)), np.atleast_1d(np.asarray(z, np.float64))
+        spec = self.grid.spec
+        fi, fj = spec.to_frac(x, z)
+        i0, j0 = np.floor(fi).astype(np.int64), np.floor(fj).astype(np.int64)
+        wi, wj = fi - i0, fj - j0
+        rows, cols = spec.shape
+        total = np.zeros_like(x)
+        weight = np.zeros_like(x)
+        for di, dj, w in ((0, 0, (1 - wi) * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 0, wi * (1 - wj)), (1, 1, wi * wj)):
+            ii, jj = np.clip(i0 + di, 0, rows - 1), np.clip(j0 + dj, 0, cols - 1)
+            v = self.field[ii, jj]
+            ok = np.isfinite(v)
+            total += np.where(ok, w * np.where(ok, v, 0.0), 0.0)
+            weight += np.where(ok, w, 0.0)
+        out = np.where(weight > 1e-9, total / np.maximum(weight, 1e-12), np.inf)
+        # A point whose own cell is off the goal's island is unreachable whatever its neighbours say.
+        ci, cj = spec.to_cell(x, z)
+        inside = spec.inside(ci, cj)
+        own = np.zeros_like(inside)
+        own[inside] = self.grid.islands[ci[inside], cj[inside]] == self.island
+        out[~own] = np.inf
+        return out
+
+    def distance(self, p: np.ndarray) -> float:
+        return float(self.at(p[0], p[2])[0])
+
+    def path(self, start: np.ndarray) -> np.ndarray:
+        """Shortest path start -> goal as (k, 3) waypoints: steepest descent over the 8-neighbour
+        cell graph, then string-pulled with line-of-sight checks so it hugs corners like a navmesh path."""
+        grid, spec = self.grid, self.grid.spec
+        start = np.asarray(start, np.float64)
+        if not np.isfinite(self.distance(start)):
+            raise EpisodeError("no path: start and goal are on different islands of the navigable area")
+        i, j = (int(v) for v in spec.to_cell(start[0], start[2]))
+        gi, gj = (int(v) for v in spec.to_cell(self.goal[0], self.goal[2]))
+        cells = [(i, j)]
+        rows, cols = spec.shape
+        offsets = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+        for _ in range(rows * cols):
+            if (i, j) == (gi, gj) or self.field[i, j] <= _SEED_RADIUS_CELLS * spec.cell:
+                break
+            best, best_v = None, self.field[i, j]
+            for di, dj in offsets:
+                ni, nj = i + di, j + dj
+                if 0 <= ni < rows and 0 <= nj < cols:
+                    v = self.field[ni, nj]
+                    # No corner cutting: a diagonal move needs both side cells free.
+                    if di and dj and not (np.isfinite(self.field[ni, j]) and np.isfinite(self.field[i, nj])):
+                        continue
+                    if v < best_v:
+                        best, best_v = (ni, nj), v
+            if best is None:
+                break
+            i, j = best
+            cells.append(best)
+        X = spec.x0 + (np.array([c[1] for c in cells]) + 0.5) * spec.cell
+        Z = spec.z0 + (np.array([c[0] for c in cells]) + 0.5) * spec.cell
+        raw = np.concatenate([[start[[0, 2]]], np.stack([X, Z], 1)[1:], [self.goal[[0, 2]]]])
+        pulled = [raw[0]]
+        k = 0
+        while k < len(raw) - 1:
+            # Farthest raw point visible from the current anchor (binary search would miss re-occlusion).
+            nxt = k + 1
+            for m in range(len(raw) - 1, k, -1):
+                d = raw[m] - raw[k]
+                if grid.free_fraction(raw[k], d) >= 1.0:
+                    nxt = m
+                    break
+            pulled.append(raw[nxt])
+            k = nxt
+        pts = np.array(pulled)
+        ys = grid.floor_at(pts[:, 0], pts[:, 1])
+        ys = np.where(np.isnan(ys), self.goal[1], ys)
+        return np.stack([pts[:, 0], ys, pts[:, 1]], 1)
+
+
+class FieldCache:
+    """LRU of distance fields keyed by (scene, goal): episodes repeat goals, FMM costs ~10 ms."""
+
+    def __init__(self, max_bytes: int = 256 << 20):
+        self.max_bytes = max_bytes
+        self._items: OrderedDict[tuple, DistanceField] = OrderedDict()
+        self._bytes = 0
+
+    def get(self, key: str, grid: NavGrid, goal: np.ndarray) -> DistanceField:
+        k = (key, *np.round(np.asarray(goal, np.float64), 4).tolist())
+        hit = self._items.get(k)
+        if hit is not None:
+            self._items.move_to_end(k)
+            return hit
+        f = DistanceField(grid, goal)
+        self._items[k] = f
+        self._bytes += f.field.nbytes
+        while self._bytes > self.max_bytes and len(self._items) > 1:
+            _, old = self._items.popitem(last=False)
+            self._bytes -= old.field.nbytes
+        return f
+
+
+def geodesic_distance(grid: NavGrid, a: np.ndarray, b: np.ndarray) -> float:
+    """Geodesic distance between two points (inf when on different islands)."""
+    return DistanceField(grid, b).distance(np.asarray(a, np.float64))
