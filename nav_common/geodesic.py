@@ -6,6 +6,7 @@ interpolate bilinearly over the navigable corners only.
 """
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 
 import numpy as np
@@ -67,8 +68,28 @@ class DistanceField:
         out[~own] = np.inf
         return out
 
+    def distance_xz(self, x: float, z: float) -> float:
+        """Scalar `at` for the env's hot path (one agent, plain floats: ~20x faster than numpy)."""
+        spec = self.grid.spec
+        rows, cols = spec.shape
+        ci, cj = math.floor((z - spec.z0) / spec.cell), math.floor((x - spec.x0) / spec.cell)
+        if not (0 <= ci < rows and 0 <= cj < cols) or self.grid.islands.item(ci, cj) != self.island:
+            return math.inf
+        fi, fj = (z - spec.z0) / spec.cell - 0.5, (x - spec.x0) / spec.cell - 0.5
+        i0, j0 = math.floor(fi), math.floor(fj)
+        wi, wj = fi - i0, fj - j0
+        total = weight = 0.0
+        f = self.field
+        for di, dj, w in ((0, 0, (1 - wi) * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 0, wi * (1 - wj)), (1, 1, wi * wj)):
+            ii, jj = min(max(i0 + di, 0), rows - 1), min(max(j0 + dj, 0), cols - 1)
+            v = f.item(ii, jj)
+            if v != math.inf:
+                total += w * v
+                weight += w
+        return total / weight if weight > 1e-9 else math.inf
+
     def distance(self, p: np.ndarray) -> float:
-        return float(self.at(p[0], p[2])[0])
+        return self.distance_xz(float(p[0]), float(p[2]))
 
     def path(self, start: np.ndarray) -> np.ndarray:
         """Shortest path start -> goal as (k, 3) waypoints: steepest descent over the 8-neighbour

@@ -1,0 +1,69 @@
+"""Simulator throughput against raw Embree for the same rays, measured in one process and one run.
+
+    python bench/sim.py [--scene proc://train/0?seed=0] [--envs 16] [--steps 400] [--res 64]
+
+Last line: JSON with sim_steps_per_s (batched env, depth only), embree_frames_per_s (the same
+number of rays per frame cast straight through Embree against the same scene) and their ratio.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from nav_common.env import EnvConfig, PointNavBatchEnv
+from nav_common.episode import sample_episode
+from nav_common.render import CameraSpec
+from nav_common.scenes import SceneLibrary
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="proc://train/0?seed=0")
+    ap.add_argument("--envs", type=int, default=16)
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--res", type=int, default=64)
+    ap.add_argument("--episodes", type=int, default=64, help="episode pool size (distance fields are cached)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    lib = SceneLibrary()
+    grid = lib.get(args.scene).grid
+    rng = np.random.default_rng(args.seed)
+    pool = [sample_episode(grid, args.scene, rng, str(i), island=grid.largest_island()) for i in range(args.episodes)]
+    counter = iter(range(10**9))
+    env = PointNavBatchEnv(EnvConfig(camera=CameraSpec(args.res, args.res)), args.envs,
+                           lambda b: pool[next(counter) % len(pool)], lib)
+    env.reset()
+    # A forward-biased random walk: the mix of moves, turns, collisions and resets a learner sees.
+    p = np.array([0.02, 0.68, 0.15, 0.15])
+    acts = rng.choice(4, size=(args.steps + 50, args.envs), p=p)
+    for a in acts[:50]:
+        env.step(a)
+    t0 = time.perf_counter()
+    episodes = 0
+    for a in acts[50:]:
+        _, _, te, tr, _ = env.step(a)
+        episodes += int(te.sum() + tr.sum())
+    sim_dt = time.perf_counter() - t0
+    sim_sps = args.steps * args.envs / sim_dt
+
+    n = args.envs * args.res * args.res
+    origins = np.ascontiguousarray(env.renderer._origins[:n])
+    dirs = np.ascontiguousarray(env.renderer._dirs[:n])
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+        env.renderer.cast(origins, dirs)
+    ray_dt = time.perf_counter() - t0
+    embree_fps = args.steps * args.envs / ray_dt
+    print(json.dumps({"scene": args.scene, "envs": args.envs, "resolution": args.res, "steps": args.steps,
+                      "episodes_finished": episodes, "cpu_count": os.cpu_count(),
+                      "sim_steps_per_s": round(sim_sps, 1), "embree_frames_per_s": round(embree_fps, 1),
+                      "ratio": round(sim_sps / embree_fps, 3)}))
+
+
+if __name__ == "__main__":
+    main()

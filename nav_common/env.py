@@ -1,0 +1,223 @@
+"""Batched PointNav environment: B agents in one process, one Embree call per step.
+
+Semantics are the paper's, habitat-lab's where the paper is silent: STOP / MOVE_FORWARD 0.25 m /
+TURN_LEFT 10 deg / TURN_RIGHT 10 deg; sliding along walls; a step collided when the realised move is
+shorter than the intended one; the episode ends at STOP, after 500 steps or at 200 collision steps;
+success = STOP with geodesic distance < 0.2 m; reward = (d_prev - d) + slack (+ success_reward).
+Envs auto-reset: the observation returned for a finished env is the first of its next episode.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from nav_common.episode import Episode
+from nav_common.errors import EpisodeError
+from nav_common.geodesic import FieldCache
+from nav_common.metrics import soft_spl, spl
+from nav_common.render import CameraSpec, Renderer, heading_vectors
+from nav_common.scenes import SceneLibrary
+
+STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
+ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
+_EPS = 1e-5  # habitat's tolerance for "moved less than intended"
+
+
+@dataclass
+class EnvConfig:
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    forward_step: float = 0.25
+    turn_angle: float = 10.0  # degrees
+    sliding: bool = True
+    success_distance: float = 0.2
+    max_steps: int = 500
+    max_collisions: int = 200
+    success_reward: float = 2.5
+    slack_reward: float = -1e-4
+    start_snap: float = 0.15  # a start this close to the navigable area is snapped onto it
+    field_cache_mb: int = 256
+
+
+EpisodeSource = Callable[[int], "Episode | None"]  # env index -> next episode (None: this env is finished)
+
+
+class PointNavBatchEnv:
+    def __init__(self, cfg: EnvConfig, num_envs: int, source: EpisodeSource, scenes: SceneLibrary | None = None,
+                 auto_reset: bool = True):
+        self.cfg, self.num_envs, self.source, self.auto_reset = cfg, num_envs, source, auto_reset
+        self.scenes = scenes or SceneLibrary()
+        self.fields = FieldCache(cfg.field_cache_mb << 20)
+        self._slots: dict[str, int] = {}
+        self.renderer: Renderer | None = None
+        b = num_envs
+        self.pos = np.zeros((b, 3))
+        self.yaw = np.zeros(b)
+        self.steps = np.zeros(b, np.int64)
+        self.collisions = np.zeros(b, np.int64)
+        self.path_length = np.zeros(b)
+        self.start_distance = np.zeros(b)
+        self.distance = np.zeros(b)
+        self.active = np.zeros(b, bool)
+        self.slot = np.zeros(b, np.int64)
+        self.episodes: list[Episode | None] = [None] * b
+        self._field = [None] * b
+        self._grid = [None] * b
+        cam = cfg.camera
+        # +b rows so final observations of truncated episodes ride in the same Embree call.
+        self._depth = np.zeros((2 * b, cam.height, cam.width, 1), np.float32)
+        self._rgb = np.zeros((2 * b, cam.height, cam.width, 3), np.uint8) if cam.rgb else None
+
+    # -- episodes --------------------------------------------------------------------------------
+    def _slot_of(self, scene_id: str) -> int:
+        if scene_id not in self._slots:
+            self.scenes.get(scene_id)
+            self._slots[scene_id] = len(self._slots)
+            meshes = [self.scenes.get(s).mesh for s in self._slots]
+            self.renderer = Renderer(self.cfg.camera, meshes, max_batch=2 * self.num_envs)
+        return self._slots[scene_id]
+
+    def _begin(self, b: int, ep: Episode | None) -> None:
+        self.episodes[b] = ep
+        if ep is None:
+            self.active[b] = False
+            return
+        slot = self._slot_of(ep.scene_id)
+        grid = self.scenes.get(ep.scene_id).grid
+        start = np.asarray(ep.start_position, np.float64)
+        if not grid.is_navigable(start[0], start[2])[()]:
+            try:
+                start = grid.snap(start, self.cfg.start_snap)
+            except EpisodeError:
+                raise EpisodeError(f"episode {ep.episode_id}: start {np.round(ep.start_position, 2).tolist()} is off "
+                                   f"the navigable area of {ep.scene_id}") from None
+        try:
+            fld = self.fields.get(ep.scene_id, grid, np.asarray(ep.goal_position, np.float64))
+        except EpisodeError as e:
+            raise EpisodeError(f"episode {ep.episode_id}: goal: {e}") from None
+        d = fld.distance(start)
+        if not np.isfinite(d):
+            raise EpisodeError(f"episode {ep.episode_id}: goal is on another island than the start in {ep.scene_id}")
+        start[1] = grid.floor_at(start[0], start[2])
+        self.pos[b], self.yaw[b], self.slot[b] = start, ep.start_yaw, slot
+        self.steps[b] = self.collisions[b] = 0
+        self.path_length[b] = 0.0
+        self.start_distance[b] = self.distance[b] = d
+        self._field[b], self._grid[b] = fld, grid
+        self.active[b] = True
+
+    def set_episode(self, b: int, ep: Episode) -> None:
+        """Put env b at the start of `ep` now (the evaluator drives episodes this way)."""
+        self._begin(b, ep)
+
+    # -- observations ----------------------------------------------------------------------------
+    def _pointgoal(self, pos: np.ndarray, yaw: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward."""
+        fwd, right = heading_vectors(yaw)
+        v = goals - pos
+        f = (v * fwd).sum(-1)
+        r = (v * right).sum(-1)
+        return np.stack([np.hypot(f, r), -np.arctan2(r, f)], -1).astype(np.float32)
+
+    def _observe(self, rows: np.ndarray, final: list[tuple]):
+        """Render the current state of `rows` plus (env, pos, yaw, slot, goal) final states in one call."""
+        n, k = len(rows), len(final)
+        pos = np.concatenate([self.pos[rows]] + [f[1][None] for f in final]) if k else self.pos[rows]
+        yaw = np.concatenate([self.yaw[rows], [f[2] for f in final]]) if k else self.yaw[rows]
+        slots = np.concatenate([self.slot[rows], [f[3] for f in final]]).astype(np.int64) if k else self.slot[rows]
+        if self.renderer is not None and n + k:
+            self.renderer.render(slots, pos, yaw, self._depth[: n + k], None if self._rgb is None else self._rgb[: n + k])
+        goals = np.array([self.episodes[b].goal_position if self.episodes[b] is not None else self.pos[b] for b in rows]
+                         + [f[4] for f in final]).reshape(-1, 3)
+        pg = self._pointgoal(pos, yaw, goals) if n + k else np.zeros((0, 2), np.float32)
+        inactive = np.array([self.episodes[b] is None for b in rows], bool)
+        obs = {"depth": self._depth[:n].copy(), "pointgoal_with_gps_compass": pg[:n].copy()}
+        if self._rgb is not None:
+            obs["rgb"] = self._rgb[:n].copy()
+        for v in obs.values():
+            v[inactive] = 0
+        finals = [{"depth": self._depth[n + i].copy(), "pointgoal_with_gps_compass": pg[n + i].copy(),
+                   **({"rgb": self._rgb[n + i].copy()} if self._rgb is not None else {})} for i in range(k)]
+        return obs, finals
+
+    def reset(self) -> dict:
+        for b in range(self.num_envs):
+            self._begin(b, self.source(b))
+        return self._observe(np.arange(self.num_envs), [])[0]
+
+    # -- dynamics --------------------------------------------------------------------------------
+    def _move(self, b: int, action: int) -> bool:
+        """Apply one action to env b; returns the collision flag."""
+        cfg = self.cfg
+        if action in (TURN_LEFT, TURN_RIGHT):
+            self.yaw[b] += np.radians(cfg.turn_angle) * (1 if action == TURN_LEFT else -1)
+            return False
+        if action != MOVE_FORWARD:
+            return False
+        grid = self._grid[b]
+        p = self.pos[b, [0, 2]]
+        d = cfg.forward_step * np.array([-np.sin(self.yaw[b]), -np.cos(self.yaw[b])])
+        q = grid.try_step(p, d, cfg.sliding)
+        moved = float(np.hypot(*(q - p)))
+        new_y = float(grid.floor_at(q[0], q[1]))
+        if not np.isfinite(self._field[b].distance_xz(float(q[0]), float(q[1]))) or np.isnan(new_y):
+            q, new_y, moved = p, self.pos[b, 1], 0.0  # never leave the goal's island
+        new = np.array([q[0], new_y, q[1]])
+        self.path_length[b] += float(np.linalg.norm(new - self.pos[b]))
+        self.pos[b] = new
+        return moved < cfg.forward_step - _EPS
+
+    def step(self, actions) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
+        """-> obs, rewards [B], terminated [B], truncated [B], infos (one dict per env; a finished
+        episode's dict has "metrics", and "final_observation" when truncated by the step cap)."""
+        cfg, b_all = self.cfg, self.num_envs
+        actions = np.asarray(actions, np.int64).reshape(b_all)
+        rewards = np.zeros(b_all, np.float32)
+        terminated = np.zeros(b_all, bool)
+        truncated = np.zeros(b_all, bool)
+        infos: list[dict] = [{} for _ in range(b_all)]
+        finals = []
+        ended: list[int] = []
+        for b in range(b_all):
+            if not self.active[b]:
+                continue
+            a = int(actions[b])
+            collided = self._move(b, a)
+            self.steps[b] += 1
+            self.collisions[b] += collided
+            d = self._field[b].distance_xz(float(self.pos[b, 0]), float(self.pos[b, 2]))
+            success = a == STOP and d < cfg.success_distance
+            rewards[b] = (self.distance[b] - d) + cfg.slack_reward + (cfg.success_reward if success else 0.0)
+            self.distance[b] = d
+            infos[b]["collided"] = bool(collided)
+            if a == STOP or self.collisions[b] >= cfg.max_collisions:
+                terminated[b] = True
+            elif self.steps[b] >= cfg.max_steps:
+                truncated[b] = True
+                finals.append((b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]),
+                               np.asarray(self.episodes[b].goal_position, np.float64)))
+            if terminated[b] or truncated[b]:
+                infos[b]["metrics"] = self.episode_metrics(b, success)
+                ended.append(b)
+        for b in ended:
+            if self.auto_reset:
+                self._begin(b, self.source(b))
+            else:
+                self.active[b] = False  # stays where it ended: the observation is its final one
+        if not self.auto_reset:  # the returned observation already is the final one
+            obs, _ = self._observe(np.arange(b_all), [])
+            for f in finals:
+                infos[f[0]]["final_observation"] = {k: v[f[0]].copy() for k, v in obs.items()}
+            return obs, rewards, terminated, truncated, infos
+        obs, final_obs = self._observe(np.arange(b_all), finals)
+        for f, o in zip(finals, final_obs):
+            infos[f[0]]["final_observation"] = o
+        return obs, rewards, terminated, truncated, infos
+
+    def episode_metrics(self, b: int, success: bool) -> dict:
+        ep, l, p, d = self.episodes[b], float(self.start_distance[b]), float(self.path_length[b]), float(self.distance[b])
+        return {"episode_id": ep.episode_id, "scene_id": ep.scene_id, "distance_to_goal": d,
+                "success": float(success), "spl": spl(success, l, p), "soft_spl": soft_spl(d, l, p),
+                "path_length": p, "geodesic_distance": l, "collisions": int(self.collisions[b]),
+                "steps": int(self.steps[b])}

@@ -1,0 +1,100 @@
+"""Egocentric depth (and RGB) by Embree ray casting, all envs of a process in one call.
+
+Several scenes share one Embree scene: scene k is shifted by k * spacing along X, farther apart
+than the depth range, so a batch whose envs sit in different scenes still costs a single call.
+Depth is habitat's: planar (z-buffer) depth from a pinhole camera 1.25 m above the agent's floor,
+clipped to [min_depth, max_depth] and scaled to [0, 1]; a ray that hits nothing reads max_depth.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+from embreex import rtcore_scene as rtcs
+from embreex.mesh_construction import TriangleMesh
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    width: int = 64
+    height: int = 64
+    hfov: float = 90.0  # degrees
+    sensor_height: float = 1.25
+    min_depth: float = 0.0
+    max_depth: float = 10.0
+    rgb: bool = False
+
+    def ray_directions(self) -> np.ndarray:
+        """(H*W, 3) camera-frame directions (right, up, forward=1): tfar along them is planar depth."""
+        tx = np.tan(np.radians(self.hfov) / 2)
+        ty = tx * self.height / self.width  # square pixels
+        u = ((np.arange(self.width) + 0.5) / self.width * 2 - 1) * tx
+        v = -((np.arange(self.height) + 0.5) / self.height * 2 - 1) * ty  # row 0 looks up
+        U, V = np.meshgrid(u, v)
+        return np.stack([U.ravel(), V.ravel(), np.ones(U.size)], 1)
+
+
+def heading_vectors(yaw: np.ndarray):
+    """Habitat convention: yaw about +Y, yaw 0 looks along -Z, +X is to the right."""
+    s, c = np.sin(yaw), np.cos(yaw)
+    forward = np.stack([-s, np.zeros_like(s), -c], -1)
+    right = np.stack([c, np.zeros_like(s), -s], -1)
+    return forward, right
+
+
+class Renderer:
+    def __init__(self, camera: CameraSpec, meshes: list[trimesh.Trimesh], max_batch: int):
+        self.camera = camera
+        self.max_batch = max_batch
+        self.cam_dirs = camera.ray_directions().astype(np.float32)
+        extent = max(float(np.ptp(m.bounds[:, 0])) for m in meshes) if meshes else 0.0
+        self.spacing = extent + 4 * camera.max_depth + 10.0
+        self.offsets = np.zeros((len(meshes), 3), np.float32)
+        self.offsets[:, 0] = np.arange(len(meshes)) * self.spacing
+        tris, colors = [], []
+        for k, m in enumerate(meshes):
+            tris.append(m.triangles.astype(np.float32) + self.offsets[k])
+            fc = getattr(m.visual, "face_colors", None)
+            colors.append(np.asarray(fc)[:, :3] if fc is not None and len(fc) == len(m.faces)
+                          else np.full((len(m.faces), 3), 160, np.uint8))
+        self.face_colors = np.concatenate(colors + [np.zeros((1, 3), np.uint8)]).astype(np.uint8)  # last = miss
+        self._scene = rtcs.EmbreeScene()
+        TriangleMesh(self._scene, np.concatenate(tris))
+        n = max_batch * len(self.cam_dirs)
+        self._origins = np.empty((n, 3), np.float32)
+        self._dirs = np.empty((n, 3), np.float32)
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict:
+        """Raw Embree intersection of world rays (the benchmark's baseline uses this same call)."""
+        return self._scene.run(origins, dirs, output=1)
+
+    def render(self, slots: np.ndarray, positions: np.ndarray, yaws: np.ndarray,
+               depth_out: np.ndarray, rgb_out: np.ndarray | None = None) -> None:
+        """Fill depth_out [B, H, W, 1] float32 (and rgb_out [B, H, W, 3] uint8) for B agents."""
+        cam = self.camera
+        b = len(slots)
+        hw = len(self.cam_dirs)
+        n = b * hw
+        fwd, right = heading_vectors(np.asarray(yaws, np.float64))
+        eye = np.asarray(positions, np.float32) + self.offsets[slots]
+        eye[:, 1] += cam.sensor_height
+        o = self._origins[:n].reshape(b, hw, 3)
+        o[:] = eye[:, None, :]
+        d = self._dirs[:n].reshape(b, hw, 3)
+        cx, cy = self.cam_dirs[:, 0], self.cam_dirs[:, 1]
+        # world dir = x * right + y * up + 1 * forward (up is +Y and has no X/Z part)
+        np.multiply(cx[None, :], right[:, None, 0].astype(np.float32), out=d[:, :, 0])
+        d[:, :, 0] += fwd[:, None, 0].astype(np.float32)
+        d[:, :, 1] = cy[None, :]
+        np.multiply(cx[None, :], right[:, None, 2].astype(np.float32), out=d[:, :, 2])
+        d[:, :, 2] += fwd[:, None, 2].astype(np.float32)
+        res = self._scene.run(self._origins[:n], self._dirs[:n], output=1)
+        depth = depth_out.reshape(b, hw)
+        np.clip(res["tfar"].reshape(b, hw), cam.min_depth, cam.max_depth, out=depth)
+        depth -= cam.min_depth
+        depth *= 1.0 / (cam.max_depth - cam.min_depth)
+        if rgb_out is not None:
+            prim = res["primID"]
+            prim = np.where(prim < 0, len(self.face_colors) - 1, prim)
+            rgb_out.reshape(n, 3)[:] = self.face_colors[prim]

@@ -1,0 +1,35 @@
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+torch.set_num_threads(1)  # the suite runs on 2 cores; keep torch from oversubscribing them
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+HABITAT_DATA = SHARED / "data" / "habitat"
+
+
+def box_room(width: float = 6.0, depth: float = 4.0, height: float = 2.5, wall: float = 0.1, boxes=()) -> trimesh.Trimesh:
+    """An axis-aligned room centred at the origin: floor top at y=0, walls' inner faces at +-width/2, +-depth/2.
+    `boxes` = [(cx, cz, sx, sz, h)] furniture boxes standing on the floor."""
+    T = trimesh.transformations.translation_matrix
+    w, d = width + 2 * wall, depth + 2 * wall
+    parts = [trimesh.creation.box((w, 0.1, d), T([0, -0.05, 0])), trimesh.creation.box((w, 0.1, d), T([0, height + 0.05, 0]))]
+    for sx in (-1, 1):
+        parts.append(trimesh.creation.box((wall, height, d), T([sx * (width + wall) / 2, height / 2, 0])))
+    for sz in (-1, 1):
+        parts.append(trimesh.creation.box((w, height, wall), T([0, height / 2, sz * (depth + wall) / 2])))
+    for cx, cz, sx, sz, h in boxes:
+        parts.append(trimesh.creation.box((sx, h, sz), T([cx, h / 2, cz])))
+    return trimesh.util.concatenate(parts)
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not HABITAT_DATA.is_dir():
+        pytest.skip(f"shared habitat data not found at {HABITAT_DATA}")
+    return HABITAT_DATA
