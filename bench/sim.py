@@ -33,10 +33,16 @@ def main() -> None:
     lib = SceneLibrary()
     grid = lib.get(args.scene).grid
     rng = np.random.default_rng(args.seed)
-    pool = [sample_episode(grid, args.scene, rng, str(i), island=grid.largest_island()) for i in range(args.episodes)]
     counter = iter(range(10**9))
+    pool = []
     env = PointNavBatchEnv(EnvConfig(camera=CameraSpec(args.res, args.res)), args.envs,
                            lambda b: pool[next(counter) % len(pool)], lib)
+    # Steady state of training: every goal's distance field is already in the env's cache (datasets
+    # repeat their pairs); the one-off cost per field is reported separately.
+    t0 = time.perf_counter()
+    pool += [sample_episode(grid, args.scene, rng, str(i), cache=env.fields, island=grid.largest_island())
+             for i in range(args.episodes)]
+    sample_ms = (time.perf_counter() - t0) * 1e3 / args.episodes
     env.reset()
     # A forward-biased random walk: the mix of moves, turns, collisions and resets a learner sees.
     p = np.array([0.02, 0.68, 0.15, 0.15])
@@ -61,6 +67,7 @@ def main() -> None:
     embree_fps = args.steps * args.envs / ray_dt
     print(json.dumps({"scene": args.scene, "envs": args.envs, "resolution": args.res, "steps": args.steps,
                       "episodes_finished": episodes, "cpu_count": os.cpu_count(),
+                      "episode_sample_ms": round(sample_ms, 2), "grid_shape": list(grid.spec.shape),
                       "sim_steps_per_s": round(sim_sps, 1), "embree_frames_per_s": round(embree_fps, 1),
                       "ratio": round(sim_sps / embree_fps, 3)}))
 

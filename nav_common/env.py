@@ -160,7 +160,7 @@ class PointNavBatchEnv:
         d = cfg.forward_step * np.array([-np.sin(self.yaw[b]), -np.cos(self.yaw[b])])
         q = grid.try_step(p, d, cfg.sliding)
         moved = float(np.hypot(*(q - p)))
-        new_y = float(grid.floor_at(q[0], q[1]))
+        new_y = grid.floor_xz(float(q[0]), float(q[1]))
         if not np.isfinite(self._field[b].distance_xz(float(q[0]), float(q[1]))) or np.isnan(new_y):
             q, new_y, moved = p, self.pos[b, 1], 0.0  # never leave the goal's island
         new = np.array([q[0], new_y, q[1]])

@@ -17,12 +17,12 @@ class PointNavGymEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"]}
 
     def __init__(self, scene_id: str = DEFAULT_SCENE, episodes: list[Episode] | None = None,
-                 config: EnvConfig | None = None, scene_dir: str | None = None, render_mode: str | None = None,
-                 rules: EpisodeRules = EpisodeRules()):
+                 config: EnvConfig | None = None, scene_dir: str | None = None, up_axis: str = "y",
+                 render_mode: str | None = None, rules: EpisodeRules = EpisodeRules()):
         self.config = config or EnvConfig()
         self.scene_id, self.episodes, self.rules, self.render_mode = scene_id, episodes, rules, render_mode
         self._next: Episode | None = None
-        self._env = PointNavBatchEnv(self.config, 1, lambda b: self._next, SceneLibrary(scene_dir), auto_reset=False)
+        self._env = PointNavBatchEnv(self.config, 1, lambda b: self._next, SceneLibrary(scene_dir, up_axis), auto_reset=False)
         cam = self.config.camera
         obs = {"depth": spaces.Box(0.0, 1.0, (cam.height, cam.width, 1), np.float32),
                "pointgoal_with_gps_compass": spaces.Box(np.array([0.0, -np.pi], np.float32),

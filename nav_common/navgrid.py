@@ -8,6 +8,7 @@ are caught by slicing the mesh with horizontal planes, horizontal overhangs by v
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import cv2
@@ -63,6 +64,13 @@ class NavGrid:
         out = np.zeros(np.shape(i), np.int32)
         out[ok] = self.islands[i[ok], j[ok]]
         return out
+
+    def floor_xz(self, x: float, z: float) -> float:
+        """Scalar floor height (NaN off the grid or where there is no floor)."""
+        i = math.floor((z - self.spec.z0) / self.spec.cell)
+        j = math.floor((x - self.spec.x0) / self.spec.cell)
+        rows, cols = self.spec.shape
+        return self.height.item(i, j) if 0 <= i < rows and 0 <= j < cols else math.nan
 
     def floor_at(self, x, z) -> np.ndarray:
         i, j = self.spec.to_cell(x, z)
@@ -124,15 +132,23 @@ class NavGrid:
         return np.array([x, self.height[i, j], z])
 
     # -- motion ----------------------------------------------------------------------------------
-    def free_fraction(self, p: np.ndarray, d: np.ndarray) -> float:
-        """Largest t in [0, 1] such that every sample of the segment p -> p + t d is navigable."""
-        n = max(2, int(np.ceil(np.hypot(d[0], d[1]) / (0.25 * self.spec.cell))) + 1)
-        t = np.linspace(0.0, 1.0, n)
-        ok = self.is_navigable(p[0] + t * d[0], p[1] + t * d[1])
-        if ok.all():
-            return 1.0
-        first_bad = int(np.argmin(ok))
-        return float(t[first_bad - 1]) if first_bad > 0 else 0.0
+    def free_fraction(self, p, d) -> float:
+        """Largest t in [0, 1] such that every sample of the segment p -> p + t d is navigable.
+        Samples every quarter cell; plain-float loop because it runs per agent per step."""
+        spec, nav = self.spec, self.navigable
+        rows, cols = spec.shape
+        px, pz, dx, dz = float(p[0]), float(p[1]), float(d[0]), float(d[1])
+        n = max(2, math.ceil(math.hypot(dx, dz) / (0.25 * spec.cell)) + 1)
+        inv, x0, z0 = 1.0 / spec.cell, spec.x0, spec.z0
+        prev = 0.0
+        for k in range(n):
+            t = k / (n - 1)
+            i = math.floor((pz + t * dz - z0) * inv)
+            j = math.floor((px + t * dx - x0) * inv)
+            if not (0 <= i < rows and 0 <= j < cols and nav.item(i, j)):
+                return prev
+            prev = t
+        return 1.0
 
     def wall_normal(self, p: np.ndarray) -> np.ndarray:
         """Unit (x, z) direction of increasing clearance at p: points away from the nearest wall."""

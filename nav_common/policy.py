@@ -1,0 +1,255 @@
+"""The recurrent PointNav policy shared by PPO (actor + critic) and BC (actor only).
+
+Shape follows DD-PPO's PointNavResNetNet, CPU-sized by default:
+
+    depth [H,W,1] (+ rgb [H,W,3]) -> visual encoder -> 256-d (ReLU)
+    pointgoal [rho, -phi]          -> [rho, cos(-phi), sin(-phi)] -> Linear 32
+    previous action a              -> Embedding(num_actions + 1, 32) at index (a + 1) * mask  (0 = episode start)
+    concat -> GRU / LSTM core -> Linear actor logits (+ Linear critic value for PPO)
+
+There is ONE code path: `forward` takes [T, N, ...] tensors (T = 1 when acting, T = rollout length when
+learning), so the probabilities PPO re-computes at update time are the ones the actor sampled from, up to float
+rounding. The recurrent state is always one tensor [layers, N, H] (LSTM packs h and c as [2 * layers, N, H]) so
+the wire format of "the RNN state at the start of a chunk" never depends on the cell type.
+
+Weights travel as plain {name: np.ndarray} dicts (`export_weights` / `import_weights`): no pickle on the wire
+or in checkpoints.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+@dataclass
+class PolicyConfig:
+    depth: tuple[int, int] = (64, 64)  # (H, W) of the depth image
+    rgb: bool = False  # also feed an RGB image of the same size
+    encoder: str = "cnn"  # "cnn": 3-conv CPU default | "resnet": small GroupNorm ResNet for GPU users
+    hidden: int = 256  # RNN width; DD-PPO uses 512
+    rnn: str = "gru"  # "gru" | "lstm"
+    rnn_layers: int = 1  # DD-PPO uses a 2-layer LSTM
+    num_actions: int = 4  # STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+    critic: bool = True  # True for PPO, False for BC (BC's net == PPO's actor, same parameter names)
+    visual_features: int = 256  # width of the encoder output
+    goal_features: int = 32
+    action_features: int = 32
+
+
+def layer_init(layer: nn.Module, gain: float = np.sqrt(2), bias: float = 0.0) -> nn.Module:
+    """Orthogonal init as in CleanRL / habitat: keeps activations well scaled at the start of training."""
+    nn.init.orthogonal_(layer.weight, gain)
+    if layer.bias is not None:
+        nn.init.constant_(layer.bias, bias)
+    return layer
+
+
+class SimpleCNN(nn.Module):
+    """habitat's SimpleCNN: 3 convs (8/4, 4/2, 3/1) then Linear -> ReLU. Needs H, W >= 36."""
+
+    def __init__(self, in_channels: int, hw: tuple[int, int], out_features: int):
+        super().__init__()
+        self.convs = nn.Sequential(
+            layer_init(nn.Conv2d(in_channels, 32, 8, stride=4)), nn.ReLU(),
+            layer_init(nn.Conv2d(32, 64, 4, stride=2)), nn.ReLU(),
+            layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(),
+            nn.Flatten(),
+        )
+        with torch.no_grad():  # flattened size for this resolution
+            n_flat = self.convs(torch.zeros(1, in_channels, *hw)).shape[1]
+        self.fc = layer_init(nn.Linear(n_flat, out_features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.fc(self.convs(x)))
+
+
+class BasicBlock(nn.Module):
+    """ResNet basic block with GroupNorm: BatchNorm statistics would differ between acting (batch of N
+    single frames) and learning (T*N frames), breaking the 'same probabilities' guarantee."""
+
+    def __init__(self, cin: int, cout: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
+        self.gn1 = nn.GroupNorm(cout // 2, cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, stride=1, padding=1, bias=False)
+        self.gn2 = nn.GroupNorm(cout // 2, cout)
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride, bias=False), nn.GroupNorm(cout // 2, cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.gn1(self.conv1(x)))
+        y = self.gn2(self.conv2(y))
+        return F.relu(y + (x if self.down is None else self.down(x)))
+
+
+class SmallResNet(nn.Module):
+    """A ResNet-10-ish encoder (one block per stage, base 32 channels, total stride 16), then a 1x1 compression
+    conv and Linear -> ReLU, in the spirit of DD-PPO's GroupNorm ResNet. Meant for GPU users."""
+
+    def __init__(self, in_channels: int, hw: tuple[int, int], out_features: int, base: int = 32):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(in_channels, base, 3, stride=2, padding=1, bias=False), nn.GroupNorm(base // 2, base), nn.ReLU(),
+            BasicBlock(base, base, 1),
+            BasicBlock(base, 2 * base, 2),
+            BasicBlock(2 * base, 4 * base, 2),
+            BasicBlock(4 * base, 8 * base, 2),
+            nn.Conv2d(8 * base, 64, 1, bias=False), nn.GroupNorm(32, 64), nn.ReLU(),  # compression
+            nn.Flatten(),
+        )
+        with torch.no_grad():
+            n_flat = self.net(torch.zeros(1, in_channels, *hw)).shape[1]
+        self.fc = layer_init(nn.Linear(n_flat, out_features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.fc(self.net(x)))
+
+
+class Policy(nn.Module):
+    def __init__(self, cfg: PolicyConfig | None = None):
+        super().__init__()
+        cfg = cfg or PolicyConfig()
+        self.cfg = cfg
+        in_ch = 1 + (3 if cfg.rgb else 0)
+        if cfg.encoder == "cnn":
+            self.encoder = SimpleCNN(in_ch, tuple(cfg.depth), cfg.visual_features)
+        elif cfg.encoder == "resnet":
+            self.encoder = SmallResNet(in_ch, tuple(cfg.depth), cfg.visual_features)
+        else:
+            raise ValueError(f"unknown encoder {cfg.encoder!r} (expected 'cnn' or 'resnet')")
+        self.goal_fc = nn.Linear(3, cfg.goal_features)  # DD-PPO: a plain linear, no activation
+        self.prev_action_embed = nn.Embedding(cfg.num_actions + 1, cfg.action_features)  # index 0 = start
+
+        rnn_in = cfg.visual_features + cfg.goal_features + cfg.action_features
+        if cfg.rnn == "gru":
+            self.rnn = nn.GRU(rnn_in, cfg.hidden, num_layers=cfg.rnn_layers)
+        elif cfg.rnn == "lstm":
+            self.rnn = nn.LSTM(rnn_in, cfg.hidden, num_layers=cfg.rnn_layers)
+        else:
+            raise ValueError(f"unknown rnn {cfg.rnn!r} (expected 'gru' or 'lstm')")
+        for name, p in self.rnn.named_parameters():  # habitat's RNN init
+            if "weight" in name:
+                nn.init.orthogonal_(p)
+            else:
+                nn.init.constant_(p, 0.0)
+
+        self.actor = layer_init(nn.Linear(cfg.hidden, cfg.num_actions), gain=0.01)  # near-uniform at start
+        # Registered last and only for PPO, so a BC state dict is exactly the PPO one minus "critic.*".
+        self.critic = layer_init(nn.Linear(cfg.hidden, 1), gain=1.0) if cfg.critic else None
+
+    # ---- recurrent state -------------------------------------------------------------------------------------
+    @property
+    def num_recurrent_layers(self) -> int:
+        """First dim of the packed hidden state: layers for GRU, 2 * layers (h then c) for LSTM."""
+        return self.cfg.rnn_layers * (2 if self.cfg.rnn == "lstm" else 1)
+
+    def initial_hidden(self, n: int, device: torch.device | str | None = None) -> torch.Tensor:
+        if device is None:
+            device = self.actor.weight.device
+        return torch.zeros(self.num_recurrent_layers, n, self.cfg.hidden, device=device)
+
+    def _run_rnn(self, x: torch.Tensor, hidden: torch.Tensor, masks: torch.Tensor):
+        """x [T,N,D], hidden [L,N,H], masks [T,N] -> (out [T,N,H], hidden [L,N,H]).
+
+        Semantics are those of a per-step loop `h = rnn_cell(x[t], h * masks[t])`. For speed we use habitat's
+        trick: split time at every step where ANY env has mask 0, and run the fused RNN over each segment,
+        zeroing the state of the resetting envs at the segment start. Inside a segment no mask is 0, so this is
+        exactly the per-step loop.
+        """
+        T = x.shape[0]
+        # Steps t >= 1 where some env starts a new episode; t = 0 is always a segment start.
+        starts = ((masks[1:] == 0).any(dim=1).nonzero().squeeze(-1) + 1).tolist()
+        bounds = [0] + starts + [T]
+        outs = []
+        for s, e in zip(bounds[:-1], bounds[1:]):
+            hidden = hidden * masks[s].view(1, -1, 1)
+            out, hidden = self._rnn_segment(x[s:e], hidden)
+            outs.append(out)
+        return torch.cat(outs, dim=0), hidden
+
+    def _rnn_segment(self, x: torch.Tensor, hidden: torch.Tensor):
+        if self.cfg.rnn == "lstm":
+            L = self.cfg.rnn_layers
+            out, (h, c) = self.rnn(x, (hidden[:L].contiguous(), hidden[L:].contiguous()))
+            return out, torch.cat([h, c], dim=0)
+        return self.rnn(x, hidden.contiguous())
+
+    # ---- the one code path ---------------------------------------------------------------------------------
+    def forward(self, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor, masks: torch.Tensor,
+                hidden: torch.Tensor):
+        """obs["depth"] float [T,N,H,W,1] in [0,1]; obs["rgb"] uint8 [T,N,H,W,3] if cfg.rgb;
+        obs["pointgoal"] (or habitat's "pointgoal_with_gps_compass") float [T,N,2] = [rho, -phi]; prev_actions int64 [T,N] (the raw previous action;
+        its value at a mask-0 step is ignored); masks float [T,N] (0 = first step of an episode);
+        hidden [L,N,H] = state BEFORE step 0.
+        Returns logits [T,N,A], value [T,N] (None without critic), hidden after step T-1 [L,N,H]."""
+        depth = obs["depth"]
+        T, N = depth.shape[:2]
+        masks = masks.to(torch.float32)
+        # Visual: fold time into batch, channels first.
+        img = depth.reshape(T * N, *depth.shape[2:]).to(torch.float32)
+        if self.cfg.rgb:
+            rgb = obs["rgb"].reshape(T * N, *obs["rgb"].shape[2:]).to(torch.float32) / 255.0
+            img = torch.cat([img, rgb], dim=-1)
+        vis = self.encoder(img.permute(0, 3, 1, 2))
+        # Goal: the angle goes through cos/sin so -pi and pi look the same to the net.
+        pg = obs["pointgoal"] if "pointgoal" in obs else obs["pointgoal_with_gps_compass"]  # habitat's key
+        pg = pg.reshape(T * N, 2).to(torch.float32)
+        goal = self.goal_fc(torch.stack([pg[:, 0], torch.cos(pg[:, 1]), torch.sin(pg[:, 1])], dim=-1))
+        # Previous action: embedded at a + 1; the mask sends episode starts to index 0 (habitat's formula).
+        idx = ((prev_actions.reshape(T * N).long() + 1) * masks.reshape(T * N).long()).clamp_(min=0)
+        act = self.prev_action_embed(idx)
+
+        x = torch.cat([vis, goal, act], dim=-1).view(T, N, -1)
+        out, hidden = self._run_rnn(x, hidden, masks)
+        logits = self.actor(out)
+        value = self.critic(out).squeeze(-1) if self.critic is not None else None
+        return logits, value, hidden
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor, masks: torch.Tensor,
+            hidden: torch.Tensor, deterministic: bool = False, generator: torch.Generator | None = None):
+        """One step for N envs: obs values [N,...], prev_actions [N], masks [N], hidden [L,N,H].
+        Returns actions int64 [N], log_probs [N], values [N] (None without critic), hidden [L,N,H].
+        Sampling uses torch.multinomial so a seeded `generator` makes rollouts reproducible."""
+        obs1 = {k: v.unsqueeze(0) for k, v in obs.items()}
+        logits, value, hidden = self.forward(obs1, prev_actions.unsqueeze(0), masks.unsqueeze(0), hidden)
+        logp_all = torch.log_softmax(logits[0], dim=-1)
+        if deterministic:
+            actions = logp_all.argmax(dim=-1)
+        else:
+            actions = torch.multinomial(logp_all.exp(), 1, generator=generator).squeeze(-1)
+        log_probs = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        return actions, log_probs, (value[0] if value is not None else None), hidden
+
+
+# ---- weights as plain arrays (wire + checkpoints) ----------------------------------------------------------------
+def export_weights(model: nn.Module) -> dict[str, np.ndarray]:
+    """{state-dict name: float array} copies on the CPU, safe to send while the model keeps training."""
+    return {k: v.detach().cpu().numpy().copy() for k, v in model.state_dict().items()}
+
+
+def import_weights(model: nn.Module, weights: dict[str, np.ndarray]) -> None:
+    """Load arrays into `model` in place. Names and shapes must match exactly; the first mismatch raises a
+    ValueError naming the key (a BC net loading PPO weights fails on 'critic.*', by design)."""
+    state = model.state_dict()
+    missing = sorted(set(state) - set(weights))
+    unexpected = sorted(set(weights) - set(state))
+    if missing:
+        raise ValueError(f"import_weights: missing key {missing[0]!r} ({len(missing)} missing in all)")
+    if unexpected:
+        raise ValueError(f"import_weights: unexpected key {unexpected[0]!r} ({len(unexpected)} unexpected in all)")
+    for k, t in state.items():
+        arr = np.asarray(weights[k])
+        if tuple(arr.shape) != tuple(t.shape):
+            raise ValueError(f"import_weights: shape mismatch for key {k!r}: got {tuple(arr.shape)}, "
+                             f"model has {tuple(t.shape)}")
+    with torch.no_grad():
+        for k, t in state.items():
+            # np.array copies, so read-only zero-copy views from the wire decoder are fine; copy_ casts dtype
+            # and moves to the model's device.
+            t.copy_(torch.from_numpy(np.array(weights[k])))

@@ -1,0 +1,206 @@
+"""PPO update for the recurrent policy, DD-PPO style (habitat-lab's PPO with CleanRL's readability).
+
+One update = GAE over the whole [T, N] rollout, then `epochs` passes over minibatches that split the batch BY
+ENVIRONMENT: each minibatch holds whole columns, so the RNN is re-run from the stored initial hidden state over
+the whole sequence with the same masks, exactly as the actors ran it (one forward code path). Hence the very
+first minibatch of the first epoch must reproduce the actors' log-probs: ratio == 1 up to float error, reported
+as `first_ratio_max_abs_dev` (a cheap end-to-end check that actors and learner agree on weights, observations,
+masks and hidden states).
+
+Padding: `valid` [T, N] marks envs that delivered fewer than T steps (straggler preemption) - each column is a
+prefix of valid steps followed by padding. Padded steps are excluded from every mean (torch.where, so even
+non-finite garbage in padded loss terms cannot leak in), their advantages are 0, and the env's bootstrap_value
+is taken as the value after its last valid step. Padding must come after the valid steps so that, the RNN being
+causal, it cannot change any valid step's output. Pad observations with finite values (zeros): the encoder still
+runs on them.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields, replace
+
+import torch
+import torch.nn as nn
+
+from nav_learner.returns import gae
+
+
+@dataclass
+class PPOConfig:
+    rollout_steps: int = 128  # T, steps per env per update (used by the actors)
+    epochs: int = 2
+    num_minibatches: int = 2  # split over envs; clamped to the number of envs present
+    clip: float = 0.2  # policy ratio clip and value clip
+    lr: float = 2.5e-4
+    adam_eps: float = 1e-5
+    entropy_coef: float = 0.01
+    value_coef: float = 0.5
+    max_grad_norm: float = 0.2
+    gamma: float = 0.99
+    gae_lambda: float = 0.95  # the paper writes Monte-Carlo returns: set 1.0 for that
+    clipped_value_loss: bool = True
+    normalize_advantages: bool = True  # over all valid steps of the batch (habitat), not per minibatch
+
+
+def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5) -> torch.optim.Optimizer:
+    return torch.optim.Adam(policy.parameters(), lr=lr, eps=eps)
+
+
+@dataclass
+class RolloutBatch:
+    """One synchronous rollout, every tensor time-major [T, N, ...] (see returns.py for the index convention)."""
+    obs: dict[str, torch.Tensor]  # "depth" [T,N,H,W,1], "pointgoal" [T,N,2], ("rgb" [T,N,H,W,3])
+    prev_actions: torch.Tensor  # int64 [T,N], action taken at t-1 (ignored where masks == 0)
+    masks: torch.Tensor  # float [T,N], 0 where obs_t starts an episode
+    actions: torch.Tensor  # int64 [T,N]
+    old_log_probs: torch.Tensor  # [T,N] log pi_k(a_t | h_t) from the actor
+    old_values: torch.Tensor  # [T,N] V_k(h_t) from the actor
+    rewards: torch.Tensor  # [T,N]
+    dones: torch.Tensor  # bool [T,N], episode ended after step t
+    truncated: torch.Tensor  # bool [T,N], ... and the end was a time-limit cut, not a true terminal
+    bootstrap_value: torch.Tensor  # [N], V(obs after the env's last valid step)
+    hidden: torch.Tensor  # [L,N,H], RNN state before step 0 (masks[0] is applied to it by the policy)
+    valid: torch.Tensor | None = None  # bool [T,N], False on padding; None = all valid
+    truncation_values: torch.Tensor | None = None  # [T,N], V(final obs) where truncated; None -> bootstrap 0
+
+    @property
+    def num_steps(self) -> int:
+        return self.actions.shape[0]
+
+    @property
+    def num_envs(self) -> int:
+        return self.actions.shape[1]
+
+    def select_envs(self, idx: torch.Tensor) -> "RolloutBatch":
+        """The sub-batch of env columns `idx`, whole sequences (hidden is [L,N,H]: columns are dim 1)."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if v is None:
+                out[f.name] = None
+            elif f.name == "obs":
+                out[f.name] = {k: x[:, idx] for k, x in v.items()}
+            elif f.name == "bootstrap_value":
+                out[f.name] = v[idx]
+            else:  # [T,N,...] and hidden [L,N,H] both have envs on dim 1
+                out[f.name] = v[:, idx]
+        return RolloutBatch(**out)
+
+    def to(self, device) -> "RolloutBatch":
+        moved = {f.name: getattr(self, f.name) for f in fields(self)}
+        for k, v in moved.items():
+            if isinstance(v, torch.Tensor):
+                moved[k] = v.to(device)
+        moved["obs"] = {k: x.to(device) for k, x in self.obs.items()}
+        return replace(self, **moved)
+
+    def valid_mask(self) -> torch.Tensor:
+        if self.valid is None:
+            return torch.ones_like(self.actions, dtype=torch.bool)
+        return self.valid.bool()
+
+
+def masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    return torch.where(valid, x, torch.zeros_like(x)).sum() / valid.sum().clamp(min=1)
+
+
+def minibatch_env_indices(num_envs: int, num_minibatches: int, generator: torch.Generator | None = None):
+    """A random partition of env columns into min(num_minibatches, num_envs) near-equal groups."""
+    perm = torch.randperm(num_envs, generator=generator)
+    return list(perm.chunk(min(num_minibatches, num_envs)))
+
+
+def ppo_loss(policy: nn.Module, mb: RolloutBatch, advantages: torch.Tensor, returns: torch.Tensor,
+             cfg: PPOConfig):
+    """Clipped-surrogate PPO loss on one minibatch of whole env sequences [T, n].
+    Returns (loss scalar, dict of detached scalar tensors)."""
+    valid = mb.valid_mask()
+    # Zero the padded per-step targets first: a masked-out inf there would still turn gradients into 0*inf=NaN.
+    zero = torch.zeros_like(mb.old_log_probs)
+    old_log_probs = torch.where(valid, mb.old_log_probs, zero)
+    old_values = torch.where(valid, mb.old_values, zero)
+    advantages = torch.where(valid, advantages, zero)
+    returns = torch.where(valid, returns, zero)
+
+    logits, values, _ = policy(mb.obs, mb.prev_actions, mb.masks, mb.hidden)
+    logp_all = torch.log_softmax(logits, dim=-1)
+    new_log_probs = logp_all.gather(-1, mb.actions.long().unsqueeze(-1)).squeeze(-1)
+    entropy = -(logp_all.exp() * logp_all).sum(-1)
+
+    logratio = new_log_probs - old_log_probs
+    ratio = logratio.exp()
+    pg_loss1 = -advantages * ratio
+    pg_loss2 = -advantages * torch.clamp(ratio, 1 - cfg.clip, 1 + cfg.clip)
+    policy_loss = masked_mean(torch.max(pg_loss1, pg_loss2), valid)
+
+    if cfg.clipped_value_loss:  # habitat / CleanRL: don't let V move more than `clip` from the actor's value
+        v_clipped = old_values + torch.clamp(values - old_values, -cfg.clip, cfg.clip)
+        v_loss = torch.max((values - returns) ** 2, (v_clipped - returns) ** 2)
+    else:
+        v_loss = (values - returns) ** 2
+    value_loss = 0.5 * masked_mean(v_loss, valid)
+    entropy_mean = masked_mean(entropy, valid)
+
+    loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy_mean
+    with torch.no_grad():
+        dev = torch.where(valid, (ratio - 1).abs(), torch.zeros_like(ratio))
+        metrics = {
+            "policy_loss": policy_loss.detach(),
+            "value_loss": value_loss.detach(),
+            "entropy": entropy_mean.detach(),
+            "approx_kl": masked_mean((ratio - 1) - logratio, valid),  # k3 estimator, >= 0
+            "clip_fraction": masked_mean(((ratio - 1).abs() > cfg.clip).float(), valid),
+            "ratio_max_abs_dev": dev.max() if dev.numel() else torch.zeros(()),
+        }
+    return loss, metrics
+
+
+def explained_variance(y_pred: torch.Tensor, y_true: torch.Tensor, valid: torch.Tensor) -> float:
+    """1 - Var[y_true - y_pred] / Var[y_true] over valid entries (1 = perfect critic, 0 = constant)."""
+    yp, yt = y_pred[valid].float(), y_true[valid].float()
+    var_y = yt.var(unbiased=False)
+    if yt.numel() == 0 or var_y == 0:
+        return float("nan")
+    return float(1 - (yt - yp).var(unbiased=False) / var_y)
+
+
+def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch, cfg: PPOConfig,
+               generator: torch.Generator | None = None) -> dict[str, float]:
+    """epochs x minibatches PPO steps on one rollout; returns metrics averaged over the gradient steps plus
+    explained_variance (of the actors' values), first_ratio_max_abs_dev and num_valid."""
+    if getattr(policy, "critic", None) is None:
+        raise ValueError("ppo_update needs a policy with a critic (PolicyConfig(critic=True))")
+    valid = batch.valid_mask()
+    with torch.no_grad():
+        advantages, returns = gae(batch.rewards, batch.old_values, batch.dones, batch.truncated,
+                                  batch.bootstrap_value, batch.truncation_values, cfg.gamma, cfg.gae_lambda,
+                                  valid)
+        if cfg.normalize_advantages:
+            a = advantages[valid]
+            std = a.std(unbiased=False) if a.numel() > 1 else torch.ones(())
+            advantages = torch.where(valid, (advantages - a.mean()) / (std + 1e-5), torch.zeros_like(advantages))
+
+    sums: dict[str, float] = {}
+    n_steps = 0
+    first_dev = None
+    for _epoch in range(cfg.epochs):
+        for idx in minibatch_env_indices(batch.num_envs, cfg.num_minibatches, generator):
+            idx = idx.to(batch.actions.device)
+            mb = batch.select_envs(idx)
+            loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            # clip_grad_norm_ returns the norm BEFORE clipping: the number worth logging.
+            m["grad_norm"] = nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            optimizer.step()
+            if first_dev is None:
+                first_dev = float(m["ratio_max_abs_dev"])
+            for k, v in m.items():
+                if k != "ratio_max_abs_dev":
+                    sums[k] = sums.get(k, 0.0) + float(v)
+            n_steps += 1
+
+    out = {k: v / max(n_steps, 1) for k, v in sums.items()}
+    out["explained_variance"] = explained_variance(batch.old_values, returns, valid)
+    out["first_ratio_max_abs_dev"] = first_dev if first_dev is not None else float("nan")
+    out["num_valid"] = float(valid.sum())
+    return out

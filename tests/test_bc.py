@@ -1,0 +1,123 @@
+"""Behavior cloning: padding/masks, memory through the RNN on a cue task, loss decreases on a fixed batch."""
+import numpy as np
+import torch
+
+from nav_common.policy import Policy, PolicyConfig
+from nav_learner.bc import BCConfig, bc_loss, bc_update, iterate_minibatches, pad_trajectories
+from nav_learner.ppo import make_optimizer
+
+torch.set_num_threads(1)
+
+HW = (40, 40)
+
+
+def make_policy(seed=0, rnn="gru", hidden=64):
+    torch.manual_seed(seed)
+    return Policy(PolicyConfig(depth=HW, hidden=hidden, rnn=rnn, critic=False))
+
+
+def random_trajectory(rng, length):
+    return {"obs": {"depth": rng.random((length, *HW, 1), dtype=np.float32),
+                    "pointgoal": rng.standard_normal((length, 2)).astype(np.float32)},
+            "actions": rng.integers(0, 4, length)}
+
+
+def test_pad_trajectories_layout():
+    rng = np.random.default_rng(0)
+    trajs = [random_trajectory(rng, n) for n in (3, 5, 1)]
+    b = pad_trajectories(trajs)
+    assert b.obs["depth"].shape == (5, 3, *HW, 1) and b.obs["pointgoal"].shape == (5, 3, 2)
+    assert b.actions.shape == b.prev_actions.shape == b.masks.shape == b.valid.shape == (5, 3)
+    assert b.lengths.tolist() == [3, 5, 1]
+    assert b.valid.T.tolist() == [[1, 1, 1, 0, 0], [1, 1, 1, 1, 1], [1, 0, 0, 0, 0]]
+    assert (b.masks[0] == 0).all() and (b.masks[1:] == 1).all()
+    for n, tr in enumerate(trajs):
+        L = len(tr["actions"])
+        assert b.actions[:L, n].tolist() == tr["actions"].tolist()
+        assert b.prev_actions[0, n] == 0 and b.prev_actions[1:L, n].tolist() == tr["actions"][:-1].tolist()
+        np.testing.assert_array_equal(b.obs["depth"][:L, n].numpy(), tr["obs"]["depth"])
+        assert (b.obs["depth"][L:, n] == 0).all() and (b.actions[L:, n] == 0).all()
+    assert b.obs["depth"].dtype == torch.float32 and b.actions.dtype == torch.int64
+
+
+def test_padding_does_not_change_loss():
+    """The loss of a padded batch is the step-weighted mean of the per-trajectory losses."""
+    rng = np.random.default_rng(1)
+    trajs = [random_trajectory(rng, n) for n in (4, 9)]
+    policy = make_policy()
+    with torch.no_grad():
+        joint, _ = bc_loss(policy, pad_trajectories(trajs))
+        singles = [float(bc_loss(policy, pad_trajectories([t]))[0]) for t in trajs]
+    assert abs(float(joint) - (4 * singles[0] + 9 * singles[1]) / 13) < 1e-5
+
+
+def cue_trajectory(rng, length):
+    """t = 0 shows a cue c (in the goal angle) and the expert answers c; middle steps show a random instruction
+    and the expert follows it; the last step is a query with an uninformative observation where the expert must
+    answer c again. The previous action at the query step is a random instruction, so only the RNN's memory of
+    t = 0 can solve it."""
+    cue = int(rng.integers(0, 4))
+    instr = rng.integers(0, 4, length - 2)
+    actions = np.concatenate([[cue], instr, [cue]])
+    flag = np.concatenate([[1.0], np.full(length - 2, 2.0), [3.0]])  # "rho" says which kind of step
+    angle = np.concatenate([[cue], instr, [0]]) * (np.pi / 2)
+    return {"obs": {"depth": np.zeros((length, *HW, 1), dtype=np.float32),
+                    "pointgoal": np.stack([flag, angle], -1).astype(np.float32)},
+            "actions": actions}
+
+
+def query_accuracy(policy, trajs):
+    b = pad_trajectories(trajs)
+    with torch.no_grad():
+        logits, _, _ = policy(b.obs, b.prev_actions, b.masks, policy.initial_hidden(len(trajs)))
+    last = b.lengths - 1
+    pred = logits[last, torch.arange(len(trajs))].argmax(-1)
+    return float((pred == b.actions[last, torch.arange(len(trajs))]).float().mean())
+
+
+def test_bc_learns_memory_task():
+    rng = np.random.default_rng(0)
+    train = [cue_trajectory(rng, int(rng.integers(3, 11))) for _ in range(256)]
+    test = [cue_trajectory(rng, int(rng.integers(3, 11))) for _ in range(256)]
+    policy = make_policy()
+    cfg = BCConfig(lr=3e-3, batch_size=32)  # default grad clip 0.2
+    opt = make_optimizer(policy, lr=cfg.lr, eps=cfg.adam_eps)
+    updates, metrics = 0, {}
+    while updates < 400:
+        for batch in iterate_minibatches(train, cfg.batch_size, rng):
+            metrics = bc_update(policy, opt, batch, cfg)
+            updates += 1
+        if updates >= 80 and query_accuracy(policy, test) > 0.97:
+            break
+    acc_query = query_accuracy(policy, test)
+    with torch.no_grad():
+        _, m = bc_loss(policy, pad_trajectories(test))
+    assert acc_query > 0.95, (updates, acc_query)  # only memory solves the query step (chance: 0.25)
+    assert float(m["accuracy"]) > 0.95, (updates, m)
+    assert set(metrics) == {"loss", "accuracy", "entropy", "grad_norm"}
+
+
+def test_loss_decreases_on_fixed_batch():
+    rng = np.random.default_rng(2)
+    batch = pad_trajectories([random_trajectory(rng, int(n)) for n in rng.integers(2, 12, 8)])
+    policy = make_policy(rnn="lstm", hidden=32)
+    cfg = BCConfig()
+    opt = make_optimizer(policy, lr=1e-3, eps=cfg.adam_eps)
+    losses = [bc_update(policy, opt, batch, cfg)["loss"] for _ in range(30)]
+    assert losses[-1] < losses[0] - 0.3, losses
+
+
+def test_iterate_minibatches_shuffles_and_covers():
+    rng = np.random.default_rng(3)
+    trajs = [random_trajectory(rng, 2) for _ in range(10)]
+    for i, t in enumerate(trajs):
+        t["actions"] = np.array([i % 4, i // 4])  # identifies the trajectory
+    orders = []
+    for _ in range(2):
+        seen = []
+        for b in iterate_minibatches(trajs, 4, rng):
+            assert b.actions.shape[1] <= 4
+            seen += (b.actions[0] + 4 * b.actions[1]).tolist()
+        assert sorted(seen) == list(range(10))
+        orders.append(seen)
+    assert orders[0] != orders[1]
