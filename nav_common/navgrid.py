@@ -162,22 +162,37 @@ class NavGrid:
         norm = np.hypot(*n)
         return n / norm if norm > 0 else n
 
+    def _nav_xz(self, x: float, z: float) -> bool:
+        i = math.floor((z - self.spec.z0) / self.spec.cell)
+        j = math.floor((x - self.spec.x0) / self.spec.cell)
+        rows, cols = self.spec.shape
+        return 0 <= i < rows and 0 <= j < cols and bool(self.navigable.item(i, j))
+
     def try_step(self, p: np.ndarray, d: np.ndarray, sliding: bool = True) -> np.ndarray:
-        """Move p (x, z) by d (x, z) as far as navigable; with sliding, the blocked remainder is
-        projected onto the wall tangent (habitat's navmesh tryStep slides the same way)."""
+        """Move p (x, z) by d (x, z) as far as navigable. With sliding (habitat's default) the blocked
+        remainder slides along the obstacle: of the wall-tangent projection and the two axis-aligned
+        parts (the grid's walls are cell edges), the one that advances farthest along d is taken."""
         t = self.free_fraction(p, d)
         if t >= 1.0:
             return p + d
         c = p + t * d
+        if not self._nav_xz(c[0], c[1]):  # rounding put the contact point across a cell edge
+            c = p
         if not sliding:
             return c
-        rem = (1.0 - t) * d
+        rem = p + d - c
+        candidates = [np.array([rem[0], 0.0]), np.array([0.0, rem[1]])]
         n = self.wall_normal(c)
         into = float(rem @ n)
-        if into >= 0 or not n.any():
-            return c
-        tangent = rem - into * n
-        return c + self.free_fraction(c, tangent) * tangent
+        if into < 0:
+            candidates.append(rem - into * n)
+        best, best_gain = c, 1e-9
+        for v in candidates:
+            q = c + self.free_fraction(c, v) * v
+            gain = float((q - c) @ d)
+            if gain > best_gain and self._nav_xz(q[0], q[1]):
+                best, best_gain = q, gain
+        return best
 
 
 def _cast_down(mesh: trimesh.Trimesh, spec: GridSpec, max_hits: int = 16):
