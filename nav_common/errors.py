@@ -4,3 +4,7 @@ class SceneError(ValueError):
 
 class EpisodeError(ValueError):
     """An episode is invalid for its scene (start off the navigable area, goal on another island, ...)."""
+
+
+class DatasetError(ValueError):
+    """An episode dataset file is unreadable or not in habitat's schema; the message names the file and the problem."""

@@ -1,0 +1,126 @@
+"""Top-down maps of a NavGrid with episodes drawn over them, and egocentric frames, as OpenCV BGR images.
+
+Image rows follow grid rows (+Z down the image), columns follow +X, `px` pixels per metre. Colours:
+navigable cells of the largest island near-white, other islands tinted (red when smaller than habitat's
+1.5 m island radius, i.e. excluded from sampling), floor that is not navigable (within the agent radius of
+an obstacle) grey, no floor dark. Episodes: start = filled circle with a heading arrow, goal = ring of the
+success radius, geodesic path green, the expert's realised path blue.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from nav_common.episode import Episode
+from nav_common.navgrid import NavGrid
+
+NO_FLOOR, OBSTACLE, MAIN = (40, 40, 40), (120, 120, 120), (238, 238, 238)
+SMALL_ISLAND = (170, 170, 240)
+START, GOAL, GEODESIC, EXPERT = (40, 160, 40), (30, 30, 220), (60, 200, 60), (220, 120, 30)
+_TINTS = [(230, 215, 190), (190, 230, 230), (230, 200, 230), (200, 230, 200), (215, 215, 245), (240, 230, 200)]
+
+
+def map_image(grid: NavGrid, px: float = 40.0, min_island_radius: float = 1.5) -> np.ndarray:
+    """The grid as a BGR image, `px` pixels per metre."""
+    img = np.empty((*grid.spec.shape, 3), np.uint8)
+    img[:] = NO_FLOOR
+    img[~np.isnan(grid.height)] = OBSTACLE
+    main = grid.largest_island()
+    for k, label in enumerate(int(v) for v in grid.island_ids):
+        mask = grid.islands == label
+        if label == main:
+            img[mask] = MAIN
+        elif grid.island_radius(label) < min_island_radius:
+            img[mask] = SMALL_ISLAND
+        else:
+            img[mask] = _TINTS[k % len(_TINTS)]
+    scale = px * grid.spec.cell
+    h, w = grid.spec.shape
+    return cv2.resize(img, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_NEAREST)
+
+
+def to_px(grid: NavGrid, pts, px: float = 40.0) -> np.ndarray:
+    """World points (..., 3) or (..., 2 as x, z) -> integer pixel (col, row)."""
+    pts = np.asarray(pts, np.float64)
+    x, z = (pts[..., 0], pts[..., 2]) if pts.shape[-1] == 3 else (pts[..., 0], pts[..., 1])
+    return np.stack([(x - grid.spec.x0) * px, (z - grid.spec.z0) * px], -1).round().astype(np.int32)
+
+
+def draw_path(img: np.ndarray, grid: NavGrid, path, color, px: float = 40.0, thickness: int = 2) -> None:
+    if path is not None and len(path) > 1:
+        cv2.polylines(img, [to_px(grid, path, px).reshape(-1, 1, 2)], False, color, thickness, cv2.LINE_AA)
+
+
+def draw_episode(img: np.ndarray, grid: NavGrid, ep: Episode, px: float = 40.0, geodesic_path=None,
+                 expert_path=None, label: str | None = None) -> np.ndarray:
+    """Draw one episode in place (paths first, so the markers stay visible); returns img."""
+    draw_path(img, grid, geodesic_path, GEODESIC, px)
+    draw_path(img, grid, expert_path, EXPERT, px, 1)
+    s = to_px(grid, ep.start_position, px)
+    g = to_px(grid, ep.goal_position, px)
+    r = max(3, round((ep.goal_radius or 0.2) * px))
+    cv2.circle(img, tuple(int(v) for v in g), r, GOAL, 2, cv2.LINE_AA)
+    cv2.circle(img, tuple(int(v) for v in g), 2, GOAL, -1)
+    cv2.circle(img, tuple(int(v) for v in s), max(3, round(0.12 * px)), START, -1, cv2.LINE_AA)
+    yaw = ep.start_yaw  # habitat: forward is (-sin yaw, -cos yaw) in (x, z)
+    tip = s + np.round(np.array([-np.sin(yaw), -np.cos(yaw)]) * 0.5 * px).astype(np.int32)
+    cv2.arrowedLine(img, tuple(int(v) for v in s), tuple(int(v) for v in tip), START, 2, cv2.LINE_AA, tipLength=0.35)
+    if label:
+        cv2.putText(img, label, (int(s[0]) + 5, int(s[1]) - 5), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    return img
+
+
+def depth_image(depth: np.ndarray, size: int = 256) -> np.ndarray:
+    """A [H, W, 1] depth frame scaled to [0, 1] as a colour-mapped BGR image `size` pixels high."""
+    d = np.clip(np.asarray(depth, np.float32)[..., 0], 0, 1)
+    img = cv2.applyColorMap((255 * (1 - d)).astype(np.uint8), cv2.COLORMAP_VIRIDIS)  # near = bright
+    w = max(1, round(size * d.shape[1] / d.shape[0]))
+    return cv2.resize(img, (w, size), interpolation=cv2.INTER_NEAREST)
+
+
+def rgb_image(rgb: np.ndarray, size: int = 256) -> np.ndarray:
+    img = cv2.cvtColor(np.asarray(rgb, np.uint8), cv2.COLOR_RGB2BGR)
+    w = max(1, round(size * img.shape[1] / img.shape[0]))
+    return cv2.resize(img, (w, size), interpolation=cv2.INTER_NEAREST)
+
+
+def titled(img: np.ndarray, title: str) -> np.ndarray:
+    bar = np.full((22, img.shape[1], 3), 255, np.uint8)
+    cv2.putText(bar, title[: max(1, img.shape[1] // 7)], (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
+                cv2.LINE_AA)
+    return np.vstack([bar, img])
+
+
+def hstack(images: list[np.ndarray], pad: int = 6) -> np.ndarray:
+    """Images side by side, top-aligned on a white canvas."""
+    h = max(i.shape[0] for i in images)
+    w = sum(i.shape[1] for i in images) + pad * (len(images) - 1)
+    out = np.full((h, w, 3), 255, np.uint8)
+    x = 0
+    for i in images:
+        out[: i.shape[0], x: x + i.shape[1]] = i
+        x += i.shape[1] + pad
+    return out
+
+
+def crop_around(img: np.ndarray, grid: NavGrid, points, px: float = 40.0, margin: float = 1.5) -> np.ndarray:
+    """The part of a map image around some world points (an episode's start, goal and paths)."""
+    p = to_px(grid, np.asarray(points).reshape(-1, 3), px)
+    m = round(margin * px)
+    c0, r0 = np.maximum(p.min(0) - m, 0)
+    c1, r1 = np.minimum(p.max(0) + m, [img.shape[1], img.shape[0]])
+    return img[r0:r1, c0:c1]
+
+
+def render_start(asset, ep: Episode, camera) -> dict:
+    """Egocentric depth (and rgb when the camera has it) at the episode start, on the floor under the start."""
+    from nav_common.render import Renderer
+
+    r = Renderer(camera, [asset.mesh], max_batch=1)
+    pos = np.asarray(ep.start_position, np.float64).copy()
+    y = float(asset.grid.floor_at(pos[0], pos[2]))
+    pos[1] = y if np.isfinite(y) else pos[1]
+    depth = np.zeros((1, camera.height, camera.width, 1), np.float32)
+    rgb = np.zeros((1, camera.height, camera.width, 3), np.uint8) if camera.rgb else None
+    r.render(np.zeros(1, np.int64), pos[None], np.array([ep.start_yaw]), depth, rgb)
+    return {"depth": depth[0], **({"rgb": rgb[0]} if rgb is not None else {})}
