@@ -1,0 +1,322 @@
+"""nav-dataset: build, show and check PointNav episode datasets (habitat's json.gz format).
+
+  nav-dataset build --out DIR [--preset paper|small] [--seed N] [--num-train-scenes K] [--train N ...]
+  nav-dataset show DIR --out PNGDIR [--split S] [--episodes N]      (or --scene ID instead of DIR)
+  nav-dataset check DIR|FILE [--scene-dir D]
+
+Errors are one line on stderr with exit code 2; `check` exits 1 when it finds problems.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from nav_common.dataset import (_atomic_write, attach_shortest_paths, read_split, scene_name, split_path,
+                                write_split)
+from nav_common.episode import EpisodeRules, sample_episode
+from nav_common.errors import DatasetError, EpisodeError, SceneError
+from nav_common.splits import PRESETS, SPLITS, check_episodes, check_splits
+
+MANIFEST = "dataset.json"
+FORMAT = "navfleet-pointnav-v1"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse prints usage + message; the CLI promises one line
+        raise DatasetError(f"{message} (see {self.prog} --help)")
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("navfleet")
+    except Exception:  # not installed (running from a checkout)
+        return "unknown"
+
+
+def _progress():
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=_console(stderr=True), transient=False)
+
+
+def _console(stderr: bool = False):
+    from rich.console import Console
+    return Console(stderr=stderr, width=max(100, int(os.environ.get("COLUMNS", "0") or 0)))
+
+
+# -- build ----------------------------------------------------------------------------------------------
+def cmd_build(a) -> int:
+    from nav_common.procgen import default_scene_set
+    from nav_common.splits import build_splits
+
+    sizes = PRESETS[a.preset]
+    over = {"train": a.train, "seen_pairs": a.seen, "unseen_pairs": a.unseen, "train_aug": a.aug,
+            "unseen_scenes": a.unseen_scenes, "num_train_scenes": a.num_train_scenes, "num_val_scenes": a.num_val_scenes}
+    sizes = dataclasses.replace(sizes, **{k: v for k, v in over.items() if v is not None})
+    try:
+        sizes.validate()
+    except ValueError as e:
+        raise DatasetError(str(e)) from None
+    scene_set = default_scene_set(a.scene_set_seed)
+    rules = EpisodeRules()
+    out = Path(a.out)
+    t0 = time.perf_counter()
+    with _progress() as prog:
+        task = prog.add_task("sampling episodes", total=None)
+        splits = build_splits(scene_set, sizes, a.seed, rules, workers=a.jobs,
+                              progress=lambda done, total: prog.update(task, completed=done, total=total))
+        if a.with_shortest_paths:
+            from nav_common.env import EnvConfig
+            from nav_common.scenes import SceneLibrary
+            lib, cfg = SceneLibrary(), EnvConfig()
+            task = prog.add_task("expert shortest paths", total=None)
+            n_all = sum(len(v) for v in splits.values())
+            base = 0
+            for s in SPLITS:
+                splits[s] = attach_shortest_paths(splits[s], lib, cfg, progress=lambda d, t, b=base: prog.update(
+                    task, completed=b + d, total=n_all))
+                base += len(splits[s])
+    elapsed = time.perf_counter() - t0
+    train_ids = scene_set.scene_ids("train")[: sizes.num_train_scenes]
+    val_ids = scene_set.scene_ids("val")[: sizes.num_val_scenes]
+    manifest = {"format": FORMAT, "navfleet_version": _version(), "preset": a.preset, "seed": a.seed,
+                "scene_set": {"name": scene_set.name, "seed": a.scene_set_seed}, "scenes": {"train": train_ids,
+                                                                                         "val": val_ids},
+                "sizes": dataclasses.asdict(sizes), "rules": dataclasses.asdict(rules), "per_scene": a.per_scene,
+                "with_shortest_paths": a.with_shortest_paths, "splits": {}}
+    for s in SPLITS:
+        p = write_split(out, s, splits[s], per_scene=a.per_scene)
+        manifest["splits"][s] = {"path": str(p.relative_to(out)), "episodes": len(splits[s])}
+    if a.export_glb:
+        from nav_common.mesh_io import export_glb
+        from nav_common.procgen import generate_scene
+        (out / "scenes").mkdir(parents=True, exist_ok=True)
+        for sid in train_ids + val_ids:
+            export_glb(generate_scene(sid), out / "scenes" / f"{scene_name(sid)}.glb")
+    # No timestamps: the same arguments must give the same bytes.
+    _atomic_write(out / MANIFEST, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+    _table("dataset " + str(out), splits, {}, extra_col=("bytes", lambda s: _size(out / s)))
+    _console().print(f"built in {elapsed:.1f} s: {len(train_ids)} training and {len(val_ids)} validation scenes")
+    return 0
+
+
+def _size(split_dir: Path) -> str:
+    n = sum(f.stat().st_size for f in split_dir.rglob("*.json.gz"))
+    return f"{n / 1024:.1f} KiB"
+
+
+def _table(title, splits, problems, extra_col=None) -> None:
+    from rich.table import Table
+    t = Table(title=title)
+    for c in ("split", "episodes", "scenes", "mean geodesic (m)", *(extra_col[:1] if extra_col else ()), "problems"):
+        t.add_column(c, justify="left" if c == "split" else "right")
+    for s, eps in splits.items():
+        geo = [e.geodesic_distance for e in eps if e.geodesic_distance is not None]
+        row = [s, str(len(eps)), str(len({e.scene_id for e in eps})), f"{np.mean(geo):.2f}" if geo else "-"]
+        if extra_col:
+            row.append(extra_col[1](s))
+        n = problems.get(s, 0)
+        row.append(f"[red]{n}[/red]" if n else "0")
+        t.add_row(*row)
+    _console().print(t)
+
+
+# -- check ----------------------------------------------------------------------------------------------
+def _find_splits(path: Path) -> tuple[dict[str, Path], dict | None]:
+    """split name -> top file, and the manifest when there is one."""
+    if path.is_file():
+        name = path.name.removesuffix(".gz").removesuffix(".json")
+        return {name: path}, None
+    if not path.is_dir():
+        raise DatasetError(f"{path}: no such file or folder")
+    mpath = path / MANIFEST
+    if mpath.is_file():
+        try:
+            manifest = json.loads(mpath.read_text())
+            order = sorted(manifest["splits"], key=lambda s: (SPLITS.index(s) if s in SPLITS else len(SPLITS), s))
+            files = {s: path / manifest["splits"][s]["path"] for s in order}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
+            raise DatasetError(f"{mpath}: not a nav-dataset manifest ({type(e).__name__}: {e})") from None
+        return files, manifest
+    files = {s: split_path(path, s) for s in SPLITS if split_path(path, s).is_file()}
+    files.update({p.parent.name: p for p in sorted(path.glob("*/*.json.gz")) if p.name == f"{p.parent.name}.json.gz"})
+    if not files and (path / f"{path.name}.json.gz").is_file():
+        files = {path.name: path / f"{path.name}.json.gz"}
+    if not files:
+        raise DatasetError(f"{path}: no episode files ({{split}}/{{split}}.json.gz) found")
+    return files, None
+
+
+def cmd_check(a) -> int:
+    from nav_common.geodesic import FieldCache
+    from nav_common.scenes import SceneLibrary
+
+    files, manifest = _find_splits(Path(a.path))
+    splits = {s: read_split(p) for s, p in files.items()}  # DatasetError on any corrupt file
+    rules = EpisodeRules(**manifest["rules"]) if manifest and isinstance(manifest.get("rules"), dict) else EpisodeRules()
+    lib, cache = SceneLibrary(a.scene_dir), FieldCache()
+    problems = check_splits(splits)
+    with _progress() as prog:
+        task = prog.add_task("checking episodes", total=sum(len(v) for v in splits.values()))
+        for s, eps in splits.items():
+            if a.sample and len(eps) > a.sample:  # geometry on a fixed random subset; cross-split checks see all
+                idx = np.random.default_rng(0).choice(len(eps), a.sample, replace=False)
+                eps = [eps[i] for i in sorted(idx)]
+            problems += check_episodes(s, eps, lib, rules, snap=a.snap, cache=cache)
+            prog.advance(task, len(splits[s]))
+    if manifest:
+        for s, v in manifest["splits"].items():
+            if isinstance(v, dict) and v.get("episodes") != len(splits[s]):
+                problems.append(_problem("split size differs from manifest", s, "-",
+                                         f"manifest says {v.get('episodes')}, file has {len(splits[s])}"))
+    per_split: dict[str, int] = {}
+    by_kind: dict[str, list] = {}
+    for p in problems:
+        per_split[p.split] = per_split.get(p.split, 0) + 1
+        by_kind.setdefault(p.kind, []).append(p)
+    _table(f"check {a.path}", splits, per_split)
+    for kind, ps in by_kind.items():
+        p = ps[0]
+        print(f"problem: {kind}: {len(ps)} episode{'s' if len(ps) > 1 else ''} "
+              f"(e.g. {p.split} episode {p.episode_id}: {p.detail})", file=sys.stderr)
+    if not by_kind:
+        _console().print(f"ok: {sum(len(v) for v in splits.values())} episodes in {len(splits)} splits")
+    return 1 if by_kind else 0
+
+
+def _problem(*args):
+    from nav_common.splits import Problem
+    return Problem(*args)
+
+
+# -- show -----------------------------------------------------------------------------------------------
+def cmd_show(a) -> int:
+    import cv2
+
+    from nav_common import topdown as td
+    from nav_common.env import EnvConfig
+    from nav_common.expert import demonstrate
+    from nav_common.geodesic import DistanceField
+    from nav_common.render import CameraSpec
+    from nav_common.scenes import SceneLibrary
+
+    if (a.path is None) == (a.scene is None):
+        raise DatasetError("show needs a dataset folder or --scene ID (one of them)")
+    lib = SceneLibrary(a.scene_dir)
+    if a.scene is not None:
+        grid = lib.get(a.scene).grid
+        rng = np.random.default_rng(a.seed)
+        episodes, split = [sample_episode(grid, a.scene, rng, str(i)) for i in range(a.episodes)], "sampled"
+    else:
+        files, _ = _find_splits(Path(a.path))
+        split = a.split or next((s for s in SPLITS if s in files), next(iter(files)))
+        if split not in files:
+            raise DatasetError(f"{a.path}: no split {split!r} (have {', '.join(files)})")
+        episodes = read_split(files[split])[: a.episodes]
+    cfg = EnvConfig(camera=CameraSpec(a.resolution, a.resolution, rgb=a.rgb))
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    maps: dict[str, np.ndarray] = {}
+    written = []
+    for ep in episodes:
+        asset = lib.get(ep.scene_id)  # SceneError ("scene file ... not found") for absent scenes
+        grid, px = asset.grid, a.px
+        base = maps.setdefault(ep.scene_id, td.map_image(grid, px))
+        try:
+            geo = DistanceField(grid, np.asarray(ep.goal_position)).path(np.asarray(ep.start_position))
+        except EpisodeError:
+            geo = None
+        try:
+            expert = demonstrate(ep, lib, cfg, render=False).positions
+        except EpisodeError:
+            expert = None
+        td.draw_episode(base, grid, ep, px, geo, expert, label=ep.episode_id)
+        one = td.draw_episode(td.map_image(grid, px), grid, ep, px, geo, expert)
+        pts = [ep.start_position, ep.goal_position, *([] if geo is None else geo), *([] if expert is None else expert)]
+        frames = td.render_start(asset, ep, cfg.camera)
+        panels = [td.titled(td.crop_around(one, grid, pts, px), f"{split} {ep.episode_id}: "
+                            f"geodesic {ep.geodesic_distance or float('nan'):.2f} m"),
+                  td.titled(td.depth_image(frames["depth"]), "depth at start")]
+        if "rgb" in frames:
+            panels.append(td.titled(td.rgb_image(frames["rgb"]), "rgb at start"))
+        p = out / f"{split}_{scene_name(ep.scene_id)}_{ep.episode_id}.png"
+        cv2.imwrite(str(p), td.hstack(panels))
+        written.append(p)
+    for sid, img in maps.items():
+        p = out / f"map_{scene_name(sid)}.png"
+        cv2.imwrite(str(p), td.titled(img, f"{sid}: {split}, {sum(e.scene_id == sid for e in episodes)} episodes"))
+        written.append(p)
+    _console().print(f"wrote {len(written)} images to {out}")
+    return 0
+
+
+# -- entry point ----------------------------------------------------------------------------------------
+def parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="nav-dataset", description="Build, show and check PointNav episode datasets.")
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    b = sub.add_parser("build", help="sample the paper's splits for procedural scenes")
+    b.add_argument("--out", required=True, help="output folder")
+    b.add_argument("--preset", choices=sorted(PRESETS), default="paper")
+    b.add_argument("--seed", type=int, default=0, help="episode sampling seed")
+    b.add_argument("--scene-set-seed", type=int, default=0, help="seed of the procedural scene set")
+    b.add_argument("--num-train-scenes", type=int)
+    b.add_argument("--num-val-scenes", type=int)
+    for flag, what in (("--train", "train pairs per training scene"), ("--seen", "seen pairs per training scene"),
+                       ("--unseen", "unseen pairs per training scene"), ("--aug", "train_aug pairs per training scene"),
+                       ("--unseen-scenes", "unseen-scene pairs in total")):
+        b.add_argument(flag, type=int, help=what)
+    b.add_argument("--per-scene", action="store_true", help="habitat's content/{scene}.json.gz layout")
+    b.add_argument("--with-shortest-paths", action="store_true", help="store the expert's actions (shortest_paths)")
+    b.add_argument("--export-glb", action="store_true", help="also write each scene mesh to DIR/scenes/*.glb")
+    b.add_argument("--jobs", type=int, default=1, help="worker processes (one scene each at a time)")
+    s = sub.add_parser("show", help="draw top-down maps, episodes and start frames as PNGs")
+    s.add_argument("path", nargs="?", help="dataset folder or episode file")
+    s.add_argument("--scene", help="draw freshly sampled episodes of this scene id instead")
+    s.add_argument("--out", required=True, help="folder for the PNGs")
+    s.add_argument("--split", help="split to draw (default: the first present)")
+    s.add_argument("--episodes", type=int, default=4)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--px", type=float, default=40.0, help="pixels per metre")
+    s.add_argument("--resolution", type=int, default=128, help="camera resolution of the start frames")
+    s.add_argument("--rgb", action="store_true")
+    s.add_argument("--scene-dir", help="folder holding scene files named by relative scene ids")
+    c = sub.add_parser("check", help="validate schema, splits and geometry; exit 1 on problems")
+    c.add_argument("path", help="dataset folder or one episode file")
+    c.add_argument("--scene-dir", help="folder holding scene files named by relative scene ids")
+    c.add_argument("--snap", type=float, default=0.15, help="start/goal distance to the navigable area allowed (m)")
+    c.add_argument("--sample", type=int, default=0,
+                   help="recompute geometry for at most N episodes per split (0: all; ~7 ms each)")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        a = parser().parse_args(argv)
+        return {"build": cmd_build, "check": cmd_check, "show": cmd_show}[a.cmd](a)
+    except (DatasetError, SceneError, EpisodeError, OSError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"nav-dataset: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nav-dataset: interrupted", file=sys.stderr)
+        return 130
+    except SystemExit as e:  # --help exits 0 through argparse
+        return int(e.code or 0)
+    except Exception as e:  # a bug: still one line, the traceback on request
+        if os.environ.get("NAVFLEET_DEBUG"):
+            raise
+        print(f"nav-dataset: internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
+              "(set NAVFLEET_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,270 @@
+"""The paper's episode splits for a scene set, and the checks a built dataset must pass.
+
+Per training scene: `train` pairs, `seen_pairs` drawn from them (the seen-pairs eval set), `unseen_pairs` and
+`train_aug` (augmented BC), all pairwise disjoint; `unseen_scenes` spread over the validation scenes.
+A pair is directional, (scene, start, goal): (s, g) and (g, s) are two tasks. Two pairs are the same when both
+their starts and their goals lie within 0.1 m, so an "unseen" pair can never be a jittered copy of a seen one.
+
+Every (scene, split) draws from its own child SeedSequence of (seed, crc32(scene id), split), so changing one
+size, adding scenes or building with fewer scenes does not shift the episodes of another (scene, split): the
+1-scene ablation's episodes are exactly the first scene's episodes of the 4-scene build. (The one coupling: a
+later split of a scene skips candidates that near-duplicate an earlier split's pairs; train is drawn first and
+never depends on the others.) Episodes follow habitat's generator: one episode per sampled goal, so ~8-10 ms
+of fast marching each; with workers > 1 whole scenes are built in parallel processes, with identical output.
+"""
+from __future__ import annotations
+
+import dataclasses
+import zlib
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from typing import Callable
+
+import numpy as np
+
+from nav_common.dataset import round_episode
+from nav_common.episode import Episode, EpisodeRules, sample_episode
+from nav_common.errors import EpisodeError, SceneError
+from nav_common.geodesic import FieldCache
+
+SPLITS = ("train", "seen_pairs", "unseen_pairs", "train_aug", "unseen_scenes")
+DISJOINT = ("train", "unseen_pairs", "train_aug")  # seen_pairs is a subset of train, unseen_scenes other scenes
+PAIR_TOL = 0.1  # m
+
+
+@dataclass(frozen=True)
+class SplitSizes:
+    train: int = 2000  # per training scene
+    seen_pairs: int = 200  # per training scene, drawn from its train pairs
+    unseen_pairs: int = 200  # per training scene
+    train_aug: int = 2000  # per training scene
+    unseen_scenes: int = 994  # in total over the validation scenes (the paper: 994 over 14)
+    num_train_scenes: int = 4  # the paper's main setting; its ablation uses 1
+    num_val_scenes: int | None = None  # None: all validation scenes of the scene set
+
+    def validate(self) -> "SplitSizes":
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if v is not None and v < 0:
+                raise ValueError(f"split size {f.name} must be >= 0, got {v}")
+        if self.seen_pairs > self.train:
+            raise ValueError(f"seen_pairs ({self.seen_pairs}) are drawn from train ({self.train}): it cannot be larger")
+        return self
+
+
+PRESETS = {"paper": SplitSizes(),
+           "small": SplitSizes(train=40, seen_pairs=10, unseen_pairs=10, train_aug=40, unseen_scenes=20,
+                               num_train_scenes=2, num_val_scenes=2)}
+
+
+def spread(total: int, n: int) -> list[int]:
+    """total split over n scenes as evenly as possible (994 over 14 -> 71 each), extras to the first scenes."""
+    return [total // n + (k < total % n) for k in range(n)] if n else []
+
+
+def split_rng(seed: int, scene_id: str, split: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(scene_id.encode()), SPLITS.index(split)]))
+
+
+class PairIndex:
+    """Near-duplicate lookup of (scene, start, goal) pairs: a 0.1 m hash of starts, exact test on neighbours."""
+
+    def __init__(self, tol: float = PAIR_TOL):
+        self.tol = tol
+        self._cells: dict[tuple, list[tuple[np.ndarray, np.ndarray, object]]] = {}
+
+    def _key(self, scene: str, p) -> tuple:
+        return scene, int(np.floor(p[0] / self.tol)), int(np.floor(p[2] / self.tol))
+
+    def find(self, scene: str, start, goal):
+        """The tag of a stored pair within tol at both ends, else None."""
+        s, g = np.asarray(start, np.float64), np.asarray(goal, np.float64)
+        _, ci, cj = self._key(scene, s)
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                for s2, g2, tag in self._cells.get((scene, ci + di, cj + dj), ()):
+                    if np.linalg.norm(s - s2) <= self.tol and np.linalg.norm(g - g2) <= self.tol:
+                        return tag
+        return None
+
+    def add(self, scene: str, start, goal, tag=True) -> None:
+        s = np.asarray(start, np.float64)
+        self._cells.setdefault(self._key(scene, s), []).append((s, np.asarray(goal, np.float64), tag))
+
+
+def _sample(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIndex, tick) -> list[Episode]:
+    out, rejected = [], 0
+    while len(out) < n:
+        ep = round_episode(sample_episode(grid, scene_id, rng, "", rules))  # no FieldCache: goals never repeat
+        if index.find(scene_id, ep.start_position, ep.goal_position) is not None:
+            rejected += 1
+            if rejected > 100 + n:
+                raise EpisodeError(f"{scene_id}: cannot find {n} distinct pairs (too small a navigable area)")
+            continue
+        index.add(scene_id, ep.start_position, ep.goal_position)
+        out.append(ep)
+        tick(1)
+    return out
+
+
+def scene_splits(scene_id: str, role: str, counts: dict[str, int], seed: int, rules: EpisodeRules,
+                 scene_dir=None, tick: Callable[[int], None] = lambda n: None, grid=None) -> dict:
+    """All splits of one scene (role 'train' or 'val'); seen_pairs are returned as indices into train."""
+    from nav_common.scenes import load_scene
+
+    grid = grid if grid is not None else load_scene(scene_id, scene_dir).grid
+    index = PairIndex()
+    if role == "val":
+        return {"unseen_scenes": _sample(grid, scene_id, counts["unseen_scenes"],
+                                         split_rng(seed, scene_id, "unseen_scenes"), rules, index, tick)}
+    # Order matters only for the rare rejected near-duplicate: later splits avoid earlier ones.
+    out = {s: _sample(grid, scene_id, counts[s], split_rng(seed, scene_id, s), rules, index, tick) for s in DISJOINT}
+    seen = split_rng(seed, scene_id, "seen_pairs").choice(counts["train"], counts["seen_pairs"], replace=False)
+    out["seen_pairs"] = sorted(int(i) for i in seen)
+    return out
+
+
+def _job(args) -> dict:
+    return scene_splits(*args)
+
+
+def build_splits(scene_set, sizes: SplitSizes = SplitSizes(), seed: int = 0, rules: EpisodeRules = EpisodeRules(),
+                 progress: Callable[[int, int], None] | None = None, scene_dir=None, workers: int = 1,
+                 scenes=None) -> dict[str, list[Episode]]:
+    """{split: [Episode]} for the first `num_train_scenes` training and `num_val_scenes` validation scenes.
+    Episode ids are str(k) per split in scene order; a seen pair keeps its train episode's id. `scenes` (a
+    SceneLibrary) lends already loaded grids in serial mode; worker processes load their own."""
+    sizes.validate()
+    train_ids = scene_set.scene_ids("train")[: sizes.num_train_scenes]
+    val_ids = scene_set.scene_ids("val")[: sizes.num_val_scenes]
+    if len(train_ids) < sizes.num_train_scenes:
+        raise SceneError(f"scene set has {len(train_ids)} training scenes, {sizes.num_train_scenes} asked")
+    if sizes.num_val_scenes is not None and len(val_ids) < sizes.num_val_scenes:
+        raise SceneError(f"scene set has {len(val_ids)} validation scenes, {sizes.num_val_scenes} asked")
+    if sizes.unseen_scenes and not val_ids:  # never drop the unseen-scenes split silently
+        raise SceneError(f"{sizes.unseen_scenes} unseen_scenes episodes asked but no validation scene: "
+                         "set num_val_scenes >= 1 or unseen_scenes = 0")
+    per = {s: getattr(sizes, s) for s in SPLITS}
+    jobs = [(sid, "train", per, seed, rules, scene_dir) for sid in train_ids]
+    jobs += [(sid, "val", {"unseen_scenes": c}, seed, rules, scene_dir)
+             for sid, c in zip(val_ids, spread(sizes.unseen_scenes, len(val_ids)))]
+    total = sum(sizes.train + sizes.unseen_pairs + sizes.train_aug for _ in train_ids) + sizes.unseen_scenes * bool(val_ids)
+    done = [0]
+
+    def tick(n: int) -> None:
+        done[0] += n
+        if progress:
+            progress(done[0], total)
+
+    if workers > 1 and len(jobs) > 1:
+        # spawn, not fork: callers may hold zenoh sessions or torch threads
+        with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn")) as pool:
+            futures = [pool.submit(_job, j) for j in jobs]
+            results = []
+            for j, f in zip(jobs, futures):
+                results.append(f.result())
+                tick(sum(len(v) for k, v in results[-1].items() if k != "seen_pairs"))
+    else:
+        results = [scene_splits(*j, tick=tick, grid=None if scenes is None else scenes.get(j[0]).grid) for j in jobs]
+    out: dict[str, list[Episode]] = {s: [] for s in SPLITS}
+    for res in results:
+        for s in ("train", "unseen_pairs", "train_aug", "unseen_scenes"):
+            for ep in res.get(s, []):
+                out[s].append(dataclasses.replace(ep, episode_id=str(len(out[s]))))
+        if "seen_pairs" in res:
+            first = len(out["train"]) - len(res["train"])
+            out["seen_pairs"] += [dataclasses.replace(out["train"][first + i]) for i in res["seen_pairs"]]
+    return out
+
+
+# -- checks ---------------------------------------------------------------------------------------------
+@dataclass
+class Problem:
+    kind: str  # the problem class, e.g. "geodesic mismatch"
+    split: str
+    episode_id: str
+    detail: str
+
+
+def check_episodes(split: str, episodes: list[Episode], scenes, rules: EpisodeRules = EpisodeRules(),
+                   snap: float = 0.15, rel_tol: float = 0.02, abs_tol: float = 0.05,
+                   cache: FieldCache | None = None) -> list[Problem]:
+    """Per-episode geometry: start/goal navigable (within the env's snapping tolerance) and on one island,
+    stored geodesic = recomputed one (2 % or 5 cm), habitat's rules (1-30 m, |dy| <= 0.5 m, island radius)."""
+    cache = cache or FieldCache()
+    probs: list[Problem] = []
+    bad_scene: dict[str, str] = {}
+    for ep in episodes:
+        P = lambda kind, detail: probs.append(Problem(kind, split, ep.episode_id, detail))  # noqa: E731
+        if ep.scene_id in bad_scene:
+            P("scene not available", bad_scene[ep.scene_id])
+            continue
+        try:
+            grid = scenes.get(ep.scene_id).grid
+        except SceneError as e:
+            bad_scene[ep.scene_id] = str(e)
+            P("scene not available", str(e))
+            continue
+        ends = {}
+        for name, p in (("start", ep.start_position), ("goal", ep.goal_position)):
+            try:
+                ends[name] = grid.snap(np.asarray(p, np.float64), snap)
+            except EpisodeError:
+                P(f"{name} off navigable area", f"{np.round(p, 2).tolist()} is farther than {snap} m from it")
+        dy = abs(ep.start_position[1] - ep.goal_position[1])
+        if dy > rules.max_dy:
+            P("start and goal on different floors", f"|dy| = {dy:.2f} m > {rules.max_dy} m")
+        geo = ep.geodesic_distance
+        if geo is not None and not (rules.min_geodesic <= geo <= rules.max_geodesic):
+            P("geodesic out of range", f"{geo:.2f} m outside [{rules.min_geodesic}, {rules.max_geodesic}] m")
+        if len(ends) < 2:
+            continue
+        s, g = ends["start"], ends["goal"]
+        label = int(grid.island_at(g[0], g[2]))
+        if int(grid.island_at(s[0], s[2])) != label:
+            P("start and goal on different islands", "no path between them")
+            continue
+        if grid.island_radius(label) < rules.min_island_radius:
+            P("island too small", f"island radius {grid.island_radius(label):.2f} m < {rules.min_island_radius} m")
+        field = cache.get(ep.scene_id, grid, g)
+        d = field.distance(s)
+        if geo is not None and abs(d - geo) > max(abs_tol, rel_tol * geo):
+            P("geodesic mismatch", f"stored {geo:.3f} m, recomputed {d:.3f} m")
+    return probs
+
+
+def _pair(ep: Episode) -> tuple:
+    return (ep.scene_id, *ep.start_position, *ep.goal_position)
+
+
+def check_splits(splits: dict[str, list[Episode]]) -> list[Problem]:
+    """Cross-split rules: train / unseen_pairs / train_aug disjoint (0.1 m), seen_pairs a subset of train,
+    unseen_scenes in no training scene, (scene, episode id) unique per split."""
+    probs: list[Problem] = []
+    for s, eps in splits.items():
+        seen_ids: set[tuple[str, str]] = set()
+        for ep in eps:  # habitat's episode identity is (scene_id, episode_id): ids may restart per scene
+            if (ep.scene_id, ep.episode_id) in seen_ids:
+                probs.append(Problem("duplicate episode id", s, ep.episode_id, f"id {ep.episode_id!r} repeats in {ep.scene_id}"))
+            seen_ids.add((ep.scene_id, ep.episode_id))
+    index = PairIndex()
+    for s in DISJOINT:
+        for ep in splits.get(s, []):
+            other = index.find(ep.scene_id, ep.start_position, ep.goal_position)
+            if other is not None:
+                probs.append(Problem("pair in two splits", s, ep.episode_id,
+                                     f"same pair (within {PAIR_TOL} m) as {other[0]} episode {other[1]}"))
+        for ep in splits.get(s, []):
+            index.add(ep.scene_id, ep.start_position, ep.goal_position, (s, ep.episode_id))
+    if "seen_pairs" in splits and "train" in splits:
+        train = {_pair(e) for e in splits["train"]}
+        for ep in splits["seen_pairs"]:
+            if _pair(ep) not in train:
+                probs.append(Problem("seen pair not in train", "seen_pairs", ep.episode_id, "no identical train pair"))
+    train_scenes = {e.scene_id for s in DISJOINT for e in splits.get(s, [])}
+    for ep in splits.get("unseen_scenes", []):
+        if ep.scene_id in train_scenes:
+            probs.append(Problem("unseen scene used for training", "unseen_scenes", ep.episode_id, ep.scene_id))
+    return probs
+
