@@ -1,0 +1,282 @@
+"""Single-process trainer: PPO or BC with the same pure functions the distributed learner uses, no transport.
+
+PPO, one update:   B envs in this process --Policy.act--> RolloutStorage (T x B) --to_batch--> ppo_update
+BC, one epoch:     the fixed expert trajectories, shuffled into minibatches --> bc_update
+Evaluation:        every episode of a list exactly once, actions sampled by default (the paper's protocol).
+
+Determinism: the network init (torch.manual_seed), action sampling (a torch.Generator), the episode order (a
+numpy Generator) and the minibatch order (another torch.Generator) all derive from cfg.seed, so the same seed
+gives the same weights after an update on the same machine.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from nav_common.config import to_dict
+from nav_common.env import EnvConfig, PointNavBatchEnv
+from nav_common.episode import Episode, EpisodeRules, sample_episode
+from nav_common.geodesic import FieldCache
+from nav_common.metrics import summarize
+from nav_common.policy import Policy, export_weights
+from nav_common.scenes import SceneLibrary
+from nav_learner.bc import bc_update, iterate_minibatches
+from nav_learner.ppo import make_optimizer, ppo_update
+from nav_learner.rollout import ActorState, RolloutStorage, collect_rollout, obs_to_torch
+from nav_learner.train_config import TrainConfig
+
+
+# ---- episodes ----------------------------------------------------------------------------------------------------
+def sample_episodes(scenes: SceneLibrary, scene_ids: list[str], n_per_scene: int, seed: int,
+                    rules: EpisodeRules = EpisodeRules(), prefix: str = "ep") -> list[Episode]:
+    """n_per_scene (s0, g) pairs per scene by habitat's rules, reproducible from `seed`."""
+    out = []
+    for k, sid in enumerate(scene_ids):
+        rng = np.random.default_rng([seed, k])
+        grid, cache = scenes.get(sid).grid, FieldCache(64 << 20)
+        out += [sample_episode(grid, sid, rng, f"{prefix}-{k}-{i}", rules, cache) for i in range(n_per_scene)]
+    return out
+
+
+def uniform_source(episodes: list[Episode], rng: np.random.Generator) -> Callable[[int], Episode]:
+    """The paper's training distribution: every new episode is a uniform draw from the training pairs."""
+    if not episodes:
+        raise ValueError("no training episodes")
+    return lambda b: episodes[int(rng.integers(len(episodes)))]
+
+
+# ---- logging -----------------------------------------------------------------------------------------------------
+class Logger:
+    """A console line every `log_every` calls (rich), every scalar to tensorboard when cfg.log_dir is set."""
+
+    # The console gets a readable subset; tensorboard gets everything.
+    SHOWN = ("update", "epoch", "env_steps", "success", "spl", "episode_return", "loss", "accuracy", "entropy",
+             "value_loss", "approx_kl", "explained_variance", "sps")
+
+    def __init__(self, cfg: TrainConfig, total: int, what: str):
+        from rich.console import Console
+
+        self.cfg, self.console, self.writer, self.calls = cfg, Console(), None, 0
+        self.progress = None
+        if cfg.log_dir:
+            from torch.utils.tensorboard import SummaryWriter
+
+            Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
+            (Path(cfg.log_dir) / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
+            self.writer = SummaryWriter(cfg.log_dir)
+            self.writer.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
+        if cfg.progress:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+            self.progress = Progress("[bold]" + what, BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                                     console=self.console, transient=True)
+            self.task = self.progress.add_task(what, total=total)
+            self.progress.start()
+
+    def log(self, step: int, metrics: dict, prefix: str = "train") -> None:
+        self.calls += 1
+        if self.writer is not None:
+            for k, v in metrics.items():
+                if isinstance(v, (int, float)) and np.isfinite(v):
+                    self.writer.add_scalar(f"{prefix}/{k}", v, step)
+        if self.progress is not None and prefix == "train":
+            self.progress.advance(self.task)
+        if prefix != "train" or self.calls % max(self.cfg.log_every, 1) == 0:
+            keys = [k for k in self.SHOWN if k in metrics] if prefix == "train" else list(metrics)
+            shown = " ".join(f"{k}={metrics[k]:.4g}" for k in keys if isinstance(metrics[k], (int, float)))
+            self.console.log(f"{prefix}: {shown}", highlight=False, markup=False)
+
+    def close(self) -> None:
+        if self.progress is not None:
+            self.progress.stop()
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _episode_stats(ended: list[dict], returns: list[float]) -> dict:
+    if not ended:
+        return {"episodes": 0}
+    s = summarize(ended)
+    return {"episodes": len(ended), "success": s["success"], "spl": s["spl"], "episode_steps": s["steps"],
+            "episode_return": float(np.mean(returns))}
+
+
+def make_policy(cfg: TrainConfig, critic: bool) -> Policy:
+    torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
+    return Policy(replace(cfg.policy, critic=critic))
+
+
+# ---- PPO ---------------------------------------------------------------------------------------------------------
+def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
+              on_update: Callable[[int, dict, Policy], None] | None = None,
+              eval_episodes: list[Episode] | None = None) -> tuple[Policy, list[dict]]:
+    """cfg.updates() synchronous PPO updates on B = cfg.num_envs envs fed uniformly from `episodes`.
+    Returns the policy and one metrics dict per update (PPO losses, episodes ended in that rollout, SPS)."""
+    cfg.check()
+    torch.set_num_threads(cfg.torch_threads)
+    policy = make_policy(cfg, critic=True)
+    optimizer = make_optimizer(policy, cfg.ppo.lr, cfg.ppo.adam_eps)
+    act_gen = torch.Generator().manual_seed(cfg.seed)
+    mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
+    env = PointNavBatchEnv(cfg.env, cfg.num_envs, uniform_source(episodes, np.random.default_rng(cfg.seed)), scenes)
+    state = ActorState.initial(policy, env.reset())
+    storage = RolloutStorage.like(cfg.ppo.rollout_steps, state.obs, state.hidden)
+
+    n_updates, history, env_steps = cfg.updates(), [], 0
+    log = Logger(cfg, n_updates, "ppo")
+    try:
+        for update in range(1, n_updates + 1):
+            if cfg.anneal_lr:
+                for g in optimizer.param_groups:
+                    g["lr"] = cfg.ppo.lr * (1.0 - (update - 1) / n_updates)
+            t0 = time.perf_counter()
+            state, bootstrap, ended, returns = collect_rollout(policy, env, storage, state, act_gen)
+            t1 = time.perf_counter()
+            metrics = ppo_update(policy, optimizer, storage.to_batch(bootstrap), cfg.ppo, mb_gen)
+            t2 = time.perf_counter()
+            env_steps += storage.step * cfg.num_envs
+            row = {"update": update, "env_steps": env_steps, **_episode_stats(ended, returns), **metrics,
+                   "sps": storage.step * cfg.num_envs / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1}
+            history.append(row)
+            log.log(env_steps, row)
+            if eval_episodes and cfg.eval.every_updates and update % cfg.eval.every_updates == 0:
+                log.log(env_steps, evaluate(policy, eval_episodes, scenes, cfg.env, cfg.eval.deterministic,
+                                            cfg.eval.seed, cfg.eval.num_envs), prefix="eval")
+            if on_update is not None:
+                on_update(update, row, policy)
+    finally:
+        log.close()
+    return policy, history
+
+
+# ---- BC ----------------------------------------------------------------------------------------------------------
+def demo_to_trajectory(demo) -> dict:
+    """nav_common.expert.Demo (or a dict already) -> {"obs": {key: [L, ...]}, "actions": [L]} for bc.py."""
+    if isinstance(demo, dict):
+        return demo
+    return {"obs": demo.obs, "actions": np.asarray(demo.actions, np.int64)}
+
+
+def collect_demos(episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig) -> list[dict]:
+    """Expert (shortest-path follower) trajectories for `episodes`, rendered with the training camera."""
+    from nav_common.expert import demonstrate
+
+    return [demo_to_trajectory(demonstrate(ep, scenes, env_cfg)) for ep in episodes]
+
+
+def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
+             on_epoch: Callable[[int, dict, Policy], None] | None = None,
+             eval_episodes: list[Episode] | None = None) -> tuple[Policy, list[dict]]:
+    """cfg.bc.epochs passes over the FIXED set of expert trajectories (the paper's BC), cfg.bc.batch_size
+    trajectories per gradient step. Returns the policy (no critic) and one metrics dict per epoch."""
+    cfg.check()
+    torch.set_num_threads(cfg.torch_threads)
+    trajectories = [demo_to_trajectory(d) for d in demos]
+    policy = make_policy(cfg, critic=False)
+    optimizer = make_optimizer(policy, cfg.bc.lr, cfg.bc.adam_eps)
+    rng = np.random.default_rng(cfg.seed)
+    history, step = [], 0
+    log = Logger(cfg, cfg.bc.epochs, "bc")
+    try:
+        for epoch in range(1, cfg.bc.epochs + 1):
+            t0, sums, n = time.perf_counter(), {}, 0
+            for batch in iterate_minibatches(trajectories, cfg.bc.batch_size, rng):
+                m = bc_update(policy, optimizer, batch, cfg.bc)
+                for k, v in m.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n, step = n + 1, step + 1
+            row = {"epoch": epoch, "grad_steps": step, **{k: v / n for k, v in sums.items()},
+                   "epoch_s": time.perf_counter() - t0}
+            history.append(row)
+            log.log(epoch, row)
+            if eval_episodes and scenes is not None and cfg.eval.every_updates and epoch % cfg.eval.every_updates == 0:
+                log.log(epoch, evaluate(policy, eval_episodes, scenes, cfg.env, cfg.eval.deterministic,
+                                        cfg.eval.seed, cfg.eval.num_envs), prefix="eval")
+            if on_epoch is not None:
+                on_epoch(epoch, row, policy)
+    finally:
+        log.close()
+    return policy, history
+
+
+# ---- evaluation --------------------------------------------------------------------------------------------------
+@torch.no_grad()
+def evaluate(policy: Policy, episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig,
+             deterministic: bool = False, seed: int = 0, num_envs: int = 8,
+             return_episodes: bool = False):
+    """Run every episode of `episodes` exactly once (envs go idle when the list is used up) and summarise
+    (habitat metrics: success, spl, soft_spl, ...). Actions are sampled unless `deterministic`.
+    With return_episodes, returns (summary, per-episode metrics in completion order)."""
+    if not episodes:
+        raise ValueError("evaluate: no episodes")
+    queue = iter(list(episodes))
+    n = min(num_envs, len(episodes))
+    env = PointNavBatchEnv(env_cfg, n, lambda b: next(queue, None), scenes)
+    obs = env.reset()
+    gen = torch.Generator().manual_seed(seed)
+    hidden, masks = policy.initial_hidden(n), torch.zeros(n)
+    prev_actions = torch.zeros(n, dtype=torch.int64)
+    results = []
+    while env.active.any():
+        actions, _, _, hidden = policy.act(obs_to_torch(obs), prev_actions, masks, hidden,
+                                           deterministic=deterministic, generator=gen)
+        obs, _, terminated, truncated, infos = env.step(actions.numpy())
+        done = terminated | truncated
+        results += [infos[b]["metrics"] for b in np.flatnonzero(done)]
+        done_t = torch.from_numpy(done)
+        masks = (~done_t).float()
+        prev_actions = torch.where(done_t, torch.zeros_like(actions), actions)
+    summary = summarize(results)
+    return (summary, results) if return_episodes else summary
+
+
+# ---- command line ------------------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> dict:
+    """python -m nav_learner.local_trainer [--config run.toml] [--algo bc] [--ppo.lr 1e-3] ...
+    Trains on cfg.scenes, evaluates seen and unseen pairs, writes config.json + weights.npz to cfg.log_dir."""
+    import argparse
+
+    from nav_common.config import add_dataclass_args, config_from_args
+
+    parser = argparse.ArgumentParser(description="Train PPO or BC in one process (no transport).")
+    parser.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
+    add_dataclass_args(parser, TrainConfig)
+    try:
+        cfg = config_from_args(TrainConfig, parser.parse_args(argv)).check()
+    except ValueError as e:
+        parser.error(str(e))
+    scenes = SceneLibrary(cfg.scene_dir)
+    if cfg.episode_file:
+        from nav_common.dataset import read_episodes_file
+
+        episodes = read_episodes_file(cfg.episode_file)
+    else:
+        episodes = sample_episodes(scenes, cfg.scenes, cfg.episodes_per_scene, cfg.seed, cfg.rules, "train")
+    by_scene: dict[str, list[Episode]] = {}
+    for ep in episodes:
+        by_scene.setdefault(ep.scene_id, []).append(ep)
+    seen = [ep for eps in by_scene.values() for ep in eps[: cfg.eval.pairs]]
+    # Unseen pairs come from another seed stream; distinct from the training pairs with probability 1.
+    unseen = sample_episodes(scenes, list(by_scene), cfg.eval.pairs, cfg.seed + 1_000_003, cfg.rules, "unseen")
+    if cfg.algo == "ppo":
+        policy, _ = train_ppo(cfg, episodes, scenes, eval_episodes=seen)
+    else:
+        policy, _ = train_bc(cfg, collect_demos(episodes, scenes, cfg.env), scenes, eval_episodes=seen)
+    result = {name: evaluate(policy, eps, scenes, cfg.env, cfg.eval.deterministic, cfg.eval.seed, cfg.eval.num_envs)
+              for name, eps in (("seen", seen), ("unseen", unseen))}
+    for name, summary in result.items():
+        print(f"{name:>6}: success {summary['success']:.3f}  spl {summary['spl']:.3f}  ({summary['episodes']} episodes)")
+    if cfg.log_dir:
+        np.savez(Path(cfg.log_dir) / "weights.npz", **export_weights(policy))
+        (Path(cfg.log_dir) / "eval.json").write_text(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""Rollout storage for T steps x N envs, and the acting loop that fills it.
+
+The same two pieces serve the single-process trainer (local_trainer.py) and, later, the actor processes: an
+actor fills a RolloutStorage exactly like the local trainer does and ships its arrays; the learner turns them
+into a RolloutBatch. Buffers are numpy (what the wire encoder wants); `to_batch` wraps them as torch tensors
+without copying.
+
+Conventions (habitat's, see returns.py for the index convention of rewards / dones):
+- masks[t] = 0 when obs_t is the first observation of an episode (the policy then zeroes the RNN state and
+  feeds the "start" previous-action embedding); prev_actions[t] is stored as 0 there.
+- dones[t] = the episode ended after step t (STOP, collision cap or time limit); truncated[t] = it was the
+  time limit. For a truncated step, truncation_values[t] = V(final observation of the cut episode), computed
+  with the hidden state the policy had after step t - the episode would have continued from exactly there.
+- hidden = the RNN state BEFORE step 0 (the policy applies masks[0] to it itself).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from nav_learner.ppo import RolloutBatch
+
+
+def _np(x) -> np.ndarray:
+    return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
+
+
+class RolloutStorage:
+    def __init__(self, num_steps: int, num_envs: int, obs_spec: dict[str, tuple[tuple[int, ...], np.dtype]],
+                 hidden_shape: tuple[int, int]):
+        """obs_spec: {key: (per-env shape, dtype)}, e.g. {"depth": ((64, 64, 1), np.float32)};
+        hidden_shape: (layers, hidden) of the packed RNN state."""
+        T, N = num_steps, num_envs
+        self.num_steps, self.num_envs = T, N
+        self.obs = {k: np.zeros((T, N, *shape), dtype) for k, (shape, dtype) in obs_spec.items()}
+        self.prev_actions = np.zeros((T, N), np.int64)
+        self.masks = np.zeros((T, N), np.float32)
+        self.actions = np.zeros((T, N), np.int64)
+        self.log_probs = np.zeros((T, N), np.float32)
+        self.values = np.zeros((T, N), np.float32)
+        self.rewards = np.zeros((T, N), np.float32)
+        self.dones = np.zeros((T, N), bool)
+        self.truncated = np.zeros((T, N), bool)
+        self.truncation_values = np.zeros((T, N), np.float32)
+        self.hidden = np.zeros((hidden_shape[0], N, hidden_shape[1]), np.float32)
+        self.step = 0
+
+    @classmethod
+    def like(cls, num_steps: int, obs: dict[str, np.ndarray], hidden: torch.Tensor) -> "RolloutStorage":
+        """Storage shaped after one batched observation [N, ...] and a hidden state [L, N, H]."""
+        spec = {k: (tuple(v.shape[1:]), np.asarray(v).dtype) for k, v in obs.items()}
+        return cls(num_steps, hidden.shape[1], spec, (hidden.shape[0], hidden.shape[2]))
+
+    def start(self, hidden) -> None:
+        """Begin a new rollout from RNN state `hidden` [L, N, H] (the state before its first step)."""
+        self.hidden[:] = _np(hidden)
+        self.step = 0
+
+    def insert(self, obs: dict, prev_actions, masks, actions, log_probs, values, rewards, dones, truncated,
+               truncation_values=None) -> None:
+        """Step t = self.step for all N envs: what the agent saw (obs, prev_actions, masks), did and got."""
+        t = self.step
+        if t >= self.num_steps:
+            raise IndexError(f"RolloutStorage is full ({self.num_steps} steps): call start() for a new rollout")
+        for k, buf in self.obs.items():
+            buf[t] = _np(obs[k])
+        self.prev_actions[t] = _np(prev_actions)
+        self.masks[t] = _np(masks)
+        self.actions[t] = _np(actions)
+        self.log_probs[t] = _np(log_probs)
+        self.values[t] = _np(values)
+        self.rewards[t] = _np(rewards)
+        self.dones[t] = _np(dones)
+        self.truncated[t] = _np(truncated)
+        self.truncation_values[t] = 0.0 if truncation_values is None else _np(truncation_values)
+        self.step = t + 1
+
+    def to_batch(self, bootstrap_value) -> RolloutBatch:
+        """The filled steps (all T, or a shorter prefix after preemption) as a RolloutBatch sharing memory."""
+        n = self.step
+        if n == 0:
+            raise ValueError("RolloutStorage.to_batch: no steps inserted")
+        t = torch.from_numpy
+        return RolloutBatch(
+            obs={k: t(v[:n]) for k, v in self.obs.items()},
+            prev_actions=t(self.prev_actions[:n]), masks=t(self.masks[:n]), actions=t(self.actions[:n]),
+            old_log_probs=t(self.log_probs[:n]), old_values=t(self.values[:n]), rewards=t(self.rewards[:n]),
+            dones=t(self.dones[:n]), truncated=t(self.truncated[:n]),
+            bootstrap_value=torch.as_tensor(_np(bootstrap_value), dtype=torch.float32).reshape(self.num_envs),
+            hidden=t(self.hidden), truncation_values=t(self.truncation_values[:n]))
+
+
+# ---- acting ------------------------------------------------------------------------------------------------------
+def obs_to_torch(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in obs.items()}
+
+
+@dataclass
+class ActorState:
+    """What carries over from one rollout to the next for N envs: the observation the next action is taken on,
+    with its previous action, mask and the RNN state before it."""
+    obs: dict[str, np.ndarray]
+    prev_actions: torch.Tensor  # int64 [N]
+    masks: torch.Tensor  # float [N], 0 where obs starts an episode
+    hidden: torch.Tensor  # [L, N, H]
+    episode_returns: np.ndarray | None = None  # running sum of rewards per env (for logging)
+
+    @classmethod
+    def initial(cls, policy, obs: dict[str, np.ndarray]) -> "ActorState":
+        n = next(iter(obs.values())).shape[0]
+        return cls(obs, torch.zeros(n, dtype=torch.int64), torch.zeros(n), policy.initial_hidden(n),
+                   np.zeros(n, np.float64))
+
+
+@torch.no_grad()
+def truncation_values(policy, final_obs: list[dict], envs: list[int], actions: torch.Tensor,
+                      hidden: torch.Tensor) -> torch.Tensor:
+    """V(final observation) for the envs cut by the time limit: one more policy step continuing the cut episode
+    (previous action = its last action, mask 1, the hidden state after that action)."""
+    idx = torch.as_tensor(envs, dtype=torch.long)
+    obs = {k: torch.from_numpy(np.stack([o[k] for o in final_obs]))[None] for k in final_obs[0]}
+    _, value, _ = policy(obs, actions[idx][None], torch.ones(1, len(envs)), hidden[:, idx])
+    return value[0]
+
+
+@torch.no_grad()
+def collect_rollout(policy, env, storage: RolloutStorage, state: ActorState,
+                    generator: torch.Generator | None = None):
+    """Act `storage.num_steps` steps in the batched env with the current policy, filling `storage`.
+    Returns (new state, bootstrap_value [N], metrics of the episodes that ended, their returns)."""
+    storage.start(state.hidden)
+    obs, prev_actions, masks, hidden = state.obs, state.prev_actions, state.masks, state.hidden
+    returns_acc = state.episode_returns if state.episode_returns is not None else np.zeros(env.num_envs)
+    ended, ended_returns = [], []
+    for _ in range(storage.num_steps):
+        actions, log_probs, values, new_hidden = policy.act(obs_to_torch(obs), prev_actions, masks, hidden,
+                                                            generator=generator)
+        next_obs, rewards, terminated, truncated, infos = env.step(actions.numpy())
+        tv = np.zeros(env.num_envs, np.float32)
+        cut = [b for b in range(env.num_envs) if truncated[b] and "final_observation" in infos[b]]
+        if cut:
+            tv[cut] = truncation_values(policy, [infos[b]["final_observation"] for b in cut], cut, actions,
+                                        new_hidden).numpy()
+        done = terminated | truncated
+        storage.insert(obs, prev_actions, masks, actions, log_probs, values, rewards, done, truncated, tv)
+        returns_acc += rewards
+        for b in np.flatnonzero(done):
+            if "metrics" in infos[b]:
+                ended.append(infos[b]["metrics"])
+                ended_returns.append(float(returns_acc[b]))
+            returns_acc[b] = 0.0
+        done_t = torch.from_numpy(done)
+        masks = (~done_t).float()
+        prev_actions = torch.where(done_t, torch.zeros_like(actions), actions)  # habitat: 0 at episode starts
+        obs, hidden = next_obs, new_hidden
+    # V(obs after the last step), from the state the next rollout will start in.
+    _, _, bootstrap, _ = policy.act(obs_to_torch(obs), prev_actions, masks, hidden, deterministic=True)
+    return ActorState(obs, prev_actions, masks, hidden, returns_acc), bootstrap, ended, ended_returns
