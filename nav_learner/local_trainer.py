@@ -22,6 +22,7 @@ import torch
 from nav_common.config import to_dict
 from nav_common.env import EnvConfig, PointNavBatchEnv
 from nav_common.episode import Episode, EpisodeRules, sample_episode
+from nav_common.errors import DatasetError, EpisodeError, SceneError
 from nav_common.geodesic import FieldCache
 from nav_common.metrics import summarize
 from nav_common.policy import Policy, export_weights
@@ -251,6 +252,13 @@ def main(argv: list[str] | None = None) -> dict:
         cfg = config_from_args(TrainConfig, parser.parse_args(argv)).check()
     except ValueError as e:
         parser.error(str(e))
+    try:
+        return _run(cfg)
+    except (SceneError, EpisodeError, DatasetError) as e:  # bad scene ids, episodes or files: one line, no traceback
+        parser.exit(2, f"{parser.prog}: error: {e}\n")
+
+
+def _run(cfg: TrainConfig) -> dict:
     scenes = SceneLibrary(cfg.scene_dir)
     if cfg.episode_file:
         from nav_common.dataset import read_episodes_file

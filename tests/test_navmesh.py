@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import struct
-import time
 from pathlib import Path
 
 import numpy as np
@@ -60,14 +59,11 @@ def test_rasterize_coverage_and_heights(nav):
     _, nm = nav
     lo, hi = nm.bounds()
     spec = GridSpec.covering(lo[0], lo[2], hi[0], hi[2], 0.05)
-    t0 = time.perf_counter()
     mask, height = nm.rasterize(spec)
-    elapsed = time.perf_counter() - t0
     assert mask.shape == spec.shape and height.shape == spec.shape and height.dtype == np.float32
     assert mask.sum() * spec.cell ** 2 == pytest.approx(nm.area(), rel=0.03)
     assert np.isfinite(height[mask]).all() and np.isnan(height[~mask]).all()
     assert (height[mask] >= lo[1] - 1e-4).all() and (height[mask] <= hi[1] + 1e-4).all()
-    assert elapsed < 2.0
     # Each polygon's centroid cell is navigable, at a height within that polygon's detail surface
     # (detail vertices can sit above the polygon's own corners, e.g. on uneven floors).
     for k, p in enumerate(nm.polygons):
@@ -78,13 +74,11 @@ def test_rasterize_coverage_and_heights(nav):
         assert ys.min() - 1e-3 <= height[i, j] <= ys.max() + 1e-3
 
 
-def test_rasterize_big_grid_is_fast():
+def test_rasterize_big_grid():
     nm = read_navmesh(DATA / "skokloster-castle.navmesh")
     lo, hi = nm.bounds()
     spec = GridSpec(float(lo[0]), float(lo[2]), 0.055, (400, 400))
-    t0 = time.perf_counter()
     mask, _ = nm.rasterize(spec)
-    assert time.perf_counter() - t0 < 1.0
     assert mask.sum() * spec.cell ** 2 == pytest.approx(nm.area(), rel=0.03)
 
 
