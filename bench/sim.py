@@ -49,23 +49,27 @@ def main() -> None:
     acts = rng.choice(4, size=(args.steps + 50, args.envs), p=p)
     for a in acts[:50]:
         env.step(a)
-    t0 = time.perf_counter()
-    episodes = 0
-    for a in acts[50:]:
-        _, _, te, tr, _ = env.step(a)
-        episodes += int(te.sum() + tr.sum())
-    sim_dt = time.perf_counter() - t0
-    sim_sps = args.steps * args.envs / sim_dt
-
+    # Interleave the two measurements in rounds so that load from elsewhere hits both alike.
     n = args.envs * args.res * args.res
-    origins = np.ascontiguousarray(env.renderer._origins[:n])
-    dirs = np.ascontiguousarray(env.renderer._dirs[:n])
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        env.renderer.cast(origins, dirs)
-    ray_dt = time.perf_counter() - t0
-    embree_fps = args.steps * args.envs / ray_dt
-    print(json.dumps({"scene": args.scene, "envs": args.envs, "resolution": args.res, "steps": args.steps,
+    rounds = 10
+    per = max(1, args.steps // rounds)
+    sim_dt = ray_dt = 0.0
+    episodes = 0
+    for r in range(rounds):
+        t0 = time.perf_counter()
+        for a in acts[50 + r * per: 50 + (r + 1) * per]:
+            _, _, te, tr, _ = env.step(a)
+            episodes += int(te.sum() + tr.sum())
+        sim_dt += time.perf_counter() - t0
+        origins = np.ascontiguousarray(env.renderer._origins[:n])  # the rays of the last sim step
+        dirs = np.ascontiguousarray(env.renderer._dirs[:n])
+        t0 = time.perf_counter()
+        for _ in range(per):
+            env.renderer.cast(origins, dirs)
+        ray_dt += time.perf_counter() - t0
+    sim_sps = rounds * per * args.envs / sim_dt
+    embree_fps = rounds * per * args.envs / ray_dt
+    print(json.dumps({"scene": args.scene, "envs": args.envs, "resolution": args.res, "steps": rounds * per,
                       "episodes_finished": episodes, "cpu_count": os.cpu_count(),
                       "episode_sample_ms": round(sample_ms, 2), "grid_shape": list(grid.spec.shape),
                       "sim_steps_per_s": round(sim_sps, 1), "embree_frames_per_s": round(embree_fps, 1),

@@ -8,6 +8,7 @@ Envs auto-reset: the observation returned for a finished env is the first of its
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -156,17 +157,17 @@ class PointNavBatchEnv:
         if action != MOVE_FORWARD:
             return False
         grid = self._grid[b]
-        p = self.pos[b, [0, 2]]
-        d = cfg.forward_step * np.array([-np.sin(self.yaw[b]), -np.cos(self.yaw[b])])
-        q = grid.try_step(p, d, cfg.sliding)
-        moved = float(np.hypot(*(q - p)))
-        new_y = grid.floor_xz(float(q[0]), float(q[1]))
-        if not np.isfinite(self._field[b].distance_xz(float(q[0]), float(q[1]))) or np.isnan(new_y):
-            q, new_y, moved = p, self.pos[b, 1], 0.0  # never leave the goal's island
-        new = np.array([q[0], new_y, q[1]])
-        self.path_length[b] += float(np.linalg.norm(new - self.pos[b]))
-        self.pos[b] = new
-        return moved < cfg.forward_step - _EPS
+        x, y, z = self.pos[b]
+        yaw = self.yaw[b]
+        d = np.array([-cfg.forward_step * math.sin(yaw), -cfg.forward_step * math.cos(yaw)])
+        q = grid.try_step(np.array([x, z]), d, cfg.sliding)
+        nx, nz = float(q[0]), float(q[1])
+        ny = grid.floor_xz(nx, nz)
+        if math.isnan(ny) or not math.isfinite(self._field[b].distance_xz(nx, nz)):
+            nx, ny, nz = x, y, z  # never leave the goal's island
+        self.path_length[b] += math.sqrt((nx - x) ** 2 + (ny - y) ** 2 + (nz - z) ** 2)
+        self.pos[b] = nx, ny, nz
+        return math.hypot(nx - x, nz - z) < cfg.forward_step - _EPS
 
     def step(self, actions) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """-> obs, rewards [B], terminated [B], truncated [B], infos (one dict per env; a finished

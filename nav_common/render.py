@@ -81,18 +81,15 @@ class Renderer:
         eye[:, 1] += cam.sensor_height
         o = self._origins[:n].reshape(b, hw, 3)
         o[:] = eye[:, None, :]
-        d = self._dirs[:n].reshape(b, hw, 3)
-        cx, cy = self.cam_dirs[:, 0], self.cam_dirs[:, 1]
-        # world dir = x * right + y * up + 1 * forward (up is +Y and has no X/Z part)
-        np.multiply(cx[None, :], right[:, None, 0].astype(np.float32), out=d[:, :, 0])
-        d[:, :, 0] += fwd[:, None, 0].astype(np.float32)
-        d[:, :, 1] = cy[None, :]
-        np.multiply(cx[None, :], right[:, None, 2].astype(np.float32), out=d[:, :, 2])
-        d[:, :, 2] += fwd[:, None, 2].astype(np.float32)
+        # world dir = camera dir (x right, y up, z forward) @ rows [right; up; forward]: one batched matmul
+        basis = np.empty((b, 3, 3), np.float32)
+        basis[:, 0], basis[:, 1], basis[:, 2] = right, (0.0, 1.0, 0.0), fwd
+        np.matmul(self.cam_dirs[None], basis, out=self._dirs[:n].reshape(b, hw, 3))
         res = self._scene.run(self._origins[:n], self._dirs[:n], output=1)
         depth = depth_out.reshape(b, hw)
         np.clip(res["tfar"].reshape(b, hw), cam.min_depth, cam.max_depth, out=depth)
-        depth -= cam.min_depth
+        if cam.min_depth:
+            depth -= cam.min_depth
         depth *= 1.0 / (cam.max_depth - cam.min_depth)
         if rgb_out is not None:
             prim = res["primID"]

@@ -1,0 +1,16 @@
+"""The benchmarks keep running and keep printing their JSON (numbers are read by people, not asserted)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_sim_bench_prints_json_last_line():
+    out = subprocess.run([sys.executable, str(ROOT / "bench" / "sim.py"), "--envs", "2", "--steps", "20", "--episodes", "4",
+                          "--res", "16"], capture_output=True, text=True, timeout=300, check=True).stdout
+    row = json.loads(out.strip().splitlines()[-1])
+    assert {"sim_steps_per_s", "embree_frames_per_s", "ratio"} <= set(row)
+    assert row["sim_steps_per_s"] > 0 and row["embree_frames_per_s"] > 0
+    assert row["ratio"] == round(row["sim_steps_per_s"] / row["embree_frames_per_s"], 3)
