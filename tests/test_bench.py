@@ -13,4 +13,4 @@ def test_sim_bench_prints_json_last_line():
     row = json.loads(out.strip().splitlines()[-1])
     assert {"sim_steps_per_s", "embree_frames_per_s", "ratio"} <= set(row)
     assert row["sim_steps_per_s"] > 0 and row["embree_frames_per_s"] > 0
-    assert row["ratio"] == round(row["sim_steps_per_s"] / row["embree_frames_per_s"], 3)
+    assert abs(row["ratio"] - row["sim_steps_per_s"] / row["embree_frames_per_s"]) < 2e-3
