@@ -49,7 +49,8 @@ class PointNavBatchEnv:
                  auto_reset: bool = True):
         self.cfg, self.num_envs, self.source, self.auto_reset = cfg, num_envs, source, auto_reset
         self.scenes = scenes or SceneLibrary()
-        self.fields = FieldCache(cfg.field_cache_mb << 20)
+        # Fast (F=1) fields: they shape the per-step reward; SPL's l comes from the episode (habitat does the same).
+        self.fields = FieldCache(cfg.field_cache_mb << 20, upsample=1)
         self._slots: dict[str, int] = {}
         self.renderer: Renderer | None = None
         b = num_envs
@@ -104,7 +105,8 @@ class PointNavBatchEnv:
         self.pos[b], self.yaw[b], self.slot[b] = start, ep.start_yaw, slot
         self.steps[b] = self.collisions[b] = 0
         self.path_length[b] = 0.0
-        self.start_distance[b] = self.distance[b] = d
+        self.distance[b] = d
+        self.start_distance[b] = ep.geodesic_distance if ep.geodesic_distance is not None else d
         self._field[b], self._grid[b] = fld, grid
         self.active[b] = True
 

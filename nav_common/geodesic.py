@@ -13,16 +13,24 @@ import numpy as np
 import skfmm
 
 from nav_common.errors import EpisodeError
+from nav_common.grid import GridSpec
 from nav_common.navgrid import NavGrid
 
 _SEED_RADIUS_CELLS = 1.5
 
 
 class DistanceField:
-    """Geodesic distance from every navigable cell centre to one goal point."""
+    """Geodesic distance to one goal point on the goal's island of the navigable area.
 
-    def __init__(self, grid: NavGrid, goal: np.ndarray):
-        self.grid = grid
+    `upsample` F runs fast marching on a grid F times finer than the NavGrid (the navigable mask
+    repeated): FMM's error is in its stencil, behind corners, not in the mask, and it shrinks with
+    the cell. Against the exact oracle on polygon layouts, F=1 gives ~0.9 % median / 3.8 % max
+    relative error and F=2 ~0.6 % / 2.3 % at 4.5x the cost (5 cm cells, 200 pairs): recorded
+    distances (episodes, checks) use F=2; the env's per-step reward shaping uses F=1.
+    """
+
+    def __init__(self, grid: NavGrid, goal: np.ndarray, upsample: int = 2):
+        self.grid, self.upsample = grid, int(upsample)
         spec = grid.spec
         goal = np.asarray(goal, np.float64)
         gi, gj = spec.to_cell(goal[0], goal[2])
@@ -31,13 +39,16 @@ class DistanceField:
             gi, gj = spec.to_cell(goal[0], goal[2])
         self.goal = goal
         self.island = int(grid.islands[gi, gj])
-        X, Z = spec.centers()
-        r0 = _SEED_RADIUS_CELLS * spec.cell
-        euclid = np.hypot(X - goal[0], Z - goal[2])
+        f = self.upsample
+        self.fspec = fspec = GridSpec(spec.x0, spec.z0, spec.cell / f, (spec.shape[0] * f, spec.shape[1] * f))
         island = grid.islands == self.island
-        phi = np.ma.MaskedArray(euclid - r0, mask=~island)
-        d = skfmm.distance(phi, dx=spec.cell, order=2)
-        field = np.where(d.mask, np.inf, d.data + r0) if np.ma.is_masked(d) else d.data + r0
+        if f > 1:
+            island = island.repeat(f, 0).repeat(f, 1)
+        X, Z = fspec.centers()
+        r0 = _SEED_RADIUS_CELLS * fspec.cell
+        euclid = np.hypot(X - goal[0], Z - goal[2])
+        d = skfmm.distance(np.ma.MaskedArray(euclid - r0, mask=~island), dx=fspec.cell, order=2)
+        field = np.where(np.ma.getmaskarray(d), np.inf, np.ma.getdata(d) + r0)
         near = euclid <= r0
         field[near & island] = euclid[near & island]  # exact inside the seed disc
         field[~island] = np.inf
@@ -47,10 +58,10 @@ class DistanceField:
         """Distance at continuous positions (arrays of equal shape); inf off the goal's island."""
         x, z = np.atleast_1d(np.asarray(x, np.float64)), np.atleast_1d(np.asarray(z, np.float64))
         spec = self.grid.spec
-        fi, fj = spec.to_frac(x, z)
+        fi, fj = self.fspec.to_frac(x, z)
         i0, j0 = np.floor(fi).astype(np.int64), np.floor(fj).astype(np.int64)
         wi, wj = fi - i0, fj - j0
-        rows, cols = spec.shape
+        rows, cols = self.fspec.shape
         total = np.zeros_like(x)
         weight = np.zeros_like(x)
         for di, dj, w in ((0, 0, (1 - wi) * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 0, wi * (1 - wj)), (1, 1, wi * wj)):
@@ -75,6 +86,8 @@ class DistanceField:
         ci, cj = math.floor((z - spec.z0) / spec.cell), math.floor((x - spec.x0) / spec.cell)
         if not (0 <= ci < rows and 0 <= cj < cols) or self.grid.islands.item(ci, cj) != self.island:
             return math.inf
+        spec = self.fspec
+        rows, cols = spec.shape
         fi, fj = (z - spec.z0) / spec.cell - 0.5, (x - spec.x0) / spec.cell - 0.5
         i0, j0 = math.floor(fi), math.floor(fj)
         wi, wj = fi - i0, fj - j0
@@ -94,9 +107,9 @@ class DistanceField:
     def path(self, start: np.ndarray) -> np.ndarray:
         """Shortest path start -> goal as (k, 3) waypoints: steepest descent over the 8-neighbour
         cell graph, then string-pulled with line-of-sight checks so it hugs corners like a navmesh path."""
-        grid, spec = self.grid, self.grid.spec
+        grid, spec = self.grid, self.fspec
         start = np.asarray(start, np.float64)
-        if not np.isfinite(self.distance(start)):
+        if not np.isfinite(self.distance_xz(float(start[0]), float(start[2]))):
             raise EpisodeError("no path: start and goal are on different islands of the navigable area")
         i, j = (int(v) for v in spec.to_cell(start[0], start[2]))
         gi, gj = (int(v) for v in spec.to_cell(self.goal[0], self.goal[2]))
@@ -144,18 +157,18 @@ class DistanceField:
 class FieldCache:
     """LRU of distance fields keyed by (scene, goal): episodes repeat goals, FMM costs ~10 ms."""
 
-    def __init__(self, max_bytes: int = 256 << 20):
-        self.max_bytes = max_bytes
+    def __init__(self, max_bytes: int = 256 << 20, upsample: int = 2):
+        self.max_bytes, self.upsample = max_bytes, upsample
         self._items: OrderedDict[tuple, DistanceField] = OrderedDict()
         self._bytes = 0
 
     def get(self, key: str, grid: NavGrid, goal: np.ndarray) -> DistanceField:
-        k = (key, *np.round(np.asarray(goal, np.float64), 4).tolist())
+        k = (key, self.upsample, *np.round(np.asarray(goal, np.float64), 4).tolist())
         hit = self._items.get(k)
         if hit is not None:
             self._items.move_to_end(k)
             return hit
-        f = DistanceField(grid, goal)
+        f = DistanceField(grid, goal, self.upsample)
         self._items[k] = f
         self._bytes += f.field.nbytes
         while self._bytes > self.max_bytes and len(self._items) > 1:

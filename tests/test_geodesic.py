@@ -78,22 +78,24 @@ def test_fmm_matches_visibility_graph_oracle(kind):
     rng = np.random.default_rng(kind)
     inner = oracle.free.buffer(-0.05)  # keep samples off the exact boundary, where the grid is ambiguous
     pts = []
-    while len(pts) < 40:
+    while len(pts) < 160:
         p = rng.uniform([0, 0], [10, 8])
         if inner.contains(Point(p)) and grid.is_navigable(p[0], p[1]):
             pts.append(p)
-    rel = []
+    accurate, fast = [], []
     for a, b in zip(pts[::2], pts[1::2]):
         exact = oracle.distance(tuple(a), tuple(b))
         if exact < 1.0:
             continue
-        f = DistanceField(grid, np.array([b[0], 0.0, b[1]]))
-        got = f.distance(np.array([a[0], 0.0, a[1]]))
-        rel.append(abs(got - exact) / exact)
-    rel = np.array(rel)
-    assert len(rel) >= 15
-    assert np.median(rel) <= 0.01, rel
-    assert rel.max() <= 0.03, rel
+        goal, start = np.array([b[0], 0.0, b[1]]), np.array([a[0], 0.0, a[1]])
+        accurate.append(abs(DistanceField(grid, goal).distance(start) - exact) / exact)
+        fast.append(abs(DistanceField(grid, goal, upsample=1).distance(start) - exact) / exact)
+    accurate, fast = np.array(accurate), np.array(fast)
+    assert len(accurate) >= 60
+    # The bar, for the distances that are recorded (episodes, SPL's l, dataset checks).
+    assert np.median(accurate) <= 0.01 and accurate.max() <= 0.03, (np.median(accurate), accurate.max())
+    # The env's fast reward-shaping field: same median bar, a looser tail behind corners.
+    assert np.median(fast) <= 0.01 and fast.max() <= 0.05, (np.median(fast), fast.max())
 
 
 def test_unreachable_is_infinite():
