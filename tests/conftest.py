@@ -28,6 +28,14 @@ def box_room(width: float = 6.0, depth: float = 4.0, height: float = 2.5, wall: 
     return trimesh.util.concatenate(parts)
 
 
+def assert_one_line(exc: pytest.ExceptionInfo, *words: str) -> None:
+    """A user-facing error: one short line that names what was wrong."""
+    msg = str(exc.value)
+    assert "\n" not in msg and len(msg) < 300, msg
+    for w in words:
+        assert w in msg, msg
+
+
 @pytest.fixture
 def shared_data() -> Path:
     if not HABITAT_DATA.is_dir():

@@ -10,6 +10,7 @@ from PIL import Image
 
 from nav_common.errors import SceneError
 from nav_common.mesh_io import export_glb, load_mesh
+from conftest import assert_one_line
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "habitat"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared habitat data folder {DATA} is absent")
@@ -21,13 +22,6 @@ def _assert_face_colors(mesh: trimesh.Trimesh) -> np.ndarray:
     assert fc.shape == (len(mesh.faces), 4) and fc.dtype == np.uint8
     assert (fc[:, 3] > 0).all()
     return fc
-
-
-def _assert_one_line(exc: pytest.ExceptionInfo, *words: str) -> None:
-    msg = str(exc.value)
-    assert "\n" not in msg and len(msg) < 300, msg
-    for w in words:
-        assert w in msg, msg
 
 
 @needs_data
@@ -131,7 +125,7 @@ def test_obj_and_ply_load_with_colors(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(SceneError) as exc:
         load_mesh(tmp_path / "nope.glb")
-    _assert_one_line(exc, "nope.glb", "does not exist")
+    assert_one_line(exc, "nope.glb", "does not exist")
 
 
 def test_unknown_extension(tmp_path):
@@ -139,14 +133,14 @@ def test_unknown_extension(tmp_path):
     p.write_bytes(b"Kaydara FBX Binary")
     with pytest.raises(SceneError) as exc:
         load_mesh(p)
-    _assert_one_line(exc, "scene.fbx", ".fbx", ".glb")
+    assert_one_line(exc, "scene.fbx", ".fbx", ".glb")
 
 
 @needs_data
 def test_navmesh_given_to_load_mesh():
     with pytest.raises(SceneError) as exc:
         load_mesh(DATA / "van-gogh-room.navmesh")
-    _assert_one_line(exc, "read_navmesh")
+    assert_one_line(exc, "read_navmesh")
 
 
 @needs_data
@@ -155,7 +149,7 @@ def test_unparsable_glb(tmp_path):
     p.write_bytes((DATA / "stage_floor1.glb").read_bytes()[:3000])
     with pytest.raises(SceneError) as exc:
         load_mesh(p)
-    _assert_one_line(exc, "cut.glb", "could not be parsed")
+    assert_one_line(exc, "cut.glb", "could not be parsed")
 
 
 def test_empty_mesh(tmp_path):
@@ -164,7 +158,7 @@ def test_empty_mesh(tmp_path):
                  "property float z\nend_header\n0 0 0\n1 0 0\n0 1 0\n")
     with pytest.raises(SceneError) as exc:
         load_mesh(p)
-    _assert_one_line(exc, "points.ply", "no triangles")
+    assert_one_line(exc, "points.ply", "no triangles")
 
 
 def test_bad_up_axis_and_bad_export(tmp_path):
@@ -172,7 +166,7 @@ def test_bad_up_axis_and_bad_export(tmp_path):
         load_mesh(tmp_path / "x.glb", up_axis="x")
     with pytest.raises(SceneError) as exc:
         export_glb(trimesh.Trimesh(), tmp_path / "empty.glb")
-    _assert_one_line(exc, "no triangles")
+    assert_one_line(exc, "no triangles")
     with pytest.raises(SceneError) as exc:
         export_glb(trimesh.creation.box(), tmp_path / "missing_dir" / "b.glb")
-    _assert_one_line(exc, "does not exist")
+    assert_one_line(exc, "does not exist")

@@ -10,6 +10,7 @@ import pytest
 from nav_common.errors import SceneError
 from nav_common.grid import GridSpec
 from nav_common.navmesh import CEILING_RGBA, FLOOR_RGBA, WALL_RGBA, read_navmesh
+from conftest import assert_one_line
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "habitat"
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared habitat data folder {DATA} is absent")
@@ -112,17 +113,10 @@ def _copy(tmp_path: Path, data: bytes, name: str = "bad.navmesh") -> Path:
     return p
 
 
-def _msg(exc: pytest.ExceptionInfo, *words: str) -> None:
-    msg = str(exc.value)
-    assert "\n" not in msg and len(msg) < 300, msg
-    for w in words:
-        assert w in msg, msg
-
-
 def test_missing_file(tmp_path):
     with pytest.raises(SceneError) as exc:
         read_navmesh(tmp_path / "gone.navmesh")
-    _msg(exc, "gone.navmesh", "does not exist")
+    assert_one_line(exc, "gone.navmesh", "does not exist")
 
 
 @pytest.mark.parametrize("cut", [20, 48 + 50, 1000, 28191])
@@ -130,13 +124,13 @@ def test_truncated(tmp_path, cut):
     data = (DATA / "skokloster-castle.navmesh").read_bytes()[:cut]
     with pytest.raises(SceneError) as exc:
         read_navmesh(_copy(tmp_path, data))
-    _msg(exc, "bad.navmesh", "truncated")
+    assert_one_line(exc, "bad.navmesh", "truncated")
 
 
 def test_glb_is_not_a_navmesh():
     with pytest.raises(SceneError) as exc:
         read_navmesh(DATA / "simple_room.glb")
-    _msg(exc, "simple_room.glb", "not a habitat navmesh", "MSET", "load_mesh")
+    assert_one_line(exc, "simple_room.glb", "not a habitat navmesh", "MSET", "load_mesh")
 
 
 def test_wrong_version_and_tile_magic(tmp_path):
@@ -145,14 +139,14 @@ def test_wrong_version_and_tile_magic(tmp_path):
     struct.pack_into("<i", v2, 4, 2)
     with pytest.raises(SceneError) as exc:
         read_navmesh(_copy(tmp_path, bytes(v2)))
-    _msg(exc, "version 2")
+    assert_one_line(exc, "version 2")
     bad_tile = data.copy()
     bad_tile[48:52] = b"abcd"
     with pytest.raises(SceneError) as exc:
         read_navmesh(_copy(tmp_path, bytes(bad_tile)))
-    _msg(exc, "DNAV")
+    assert_one_line(exc, "DNAV")
     old_detour = data.copy()
     struct.pack_into("<i", old_detour, 52, 6)
     with pytest.raises(SceneError) as exc:
         read_navmesh(_copy(tmp_path, bytes(old_detour)))
-    _msg(exc, "Detour version 6")
+    assert_one_line(exc, "Detour version 6")
