@@ -53,7 +53,7 @@ class PointNavGymEnv(gym.Env):
         return self._one(obs), float(r[0]), bool(te[0]), bool(tr[0]), infos[0]
 
     def render(self):
-        """Top-down-free quick look: the depth frame as an RGB image."""
+        """The current depth frame as an RGB image (near = dark)."""
         obs = self._env._observe(np.arange(1), [])[0]
         return np.repeat((obs["depth"][0] * 255).astype(np.uint8), 3, axis=-1)
 
