@@ -14,3 +14,10 @@ def test_sim_bench_prints_json_last_line():
     assert {"sim_steps_per_s", "embree_frames_per_s", "ratio"} <= set(row)
     assert row["sim_steps_per_s"] > 0 and row["embree_frames_per_s"] > 0
     assert abs(row["ratio"] - row["sim_steps_per_s"] / row["embree_frames_per_s"]) < 2e-3
+
+
+def test_expert_bench_prints_json_last_line():
+    out = subprocess.run([sys.executable, str(ROOT / "bench" / "expert.py"), "--scenes", "1", "--episodes", "2"],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
+    row = json.loads(out.strip().splitlines()[-1])
+    assert row["episodes"] == 2 and 0.0 <= row["spl"] <= row["success"] <= 1.0
