@@ -110,10 +110,6 @@ class PointNavBatchEnv:
         self._field[b], self._grid[b] = fld, grid
         self.active[b] = True
 
-    def set_episode(self, b: int, ep: Episode) -> None:
-        """Put env b at the start of `ep` now (the evaluator drives episodes this way)."""
-        self._begin(b, ep)
-
     # -- observations ----------------------------------------------------------------------------
     def _pointgoal(self, pos: np.ndarray, yaw: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward."""

@@ -54,33 +54,9 @@ class DistanceField:
         field[~island] = np.inf
         self.field = field.astype(np.float64)
 
-    def at(self, x, z) -> np.ndarray:
-        """Distance at continuous positions (arrays of equal shape); inf off the goal's island."""
-        x, z = np.atleast_1d(np.asarray(x, np.float64)), np.atleast_1d(np.asarray(z, np.float64))
-        spec = self.grid.spec
-        fi, fj = self.fspec.to_frac(x, z)
-        i0, j0 = np.floor(fi).astype(np.int64), np.floor(fj).astype(np.int64)
-        wi, wj = fi - i0, fj - j0
-        rows, cols = self.fspec.shape
-        total = np.zeros_like(x)
-        weight = np.zeros_like(x)
-        for di, dj, w in ((0, 0, (1 - wi) * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 0, wi * (1 - wj)), (1, 1, wi * wj)):
-            ii, jj = np.clip(i0 + di, 0, rows - 1), np.clip(j0 + dj, 0, cols - 1)
-            v = self.field[ii, jj]
-            ok = np.isfinite(v)
-            total += np.where(ok, w * np.where(ok, v, 0.0), 0.0)
-            weight += np.where(ok, w, 0.0)
-        out = np.where(weight > 1e-9, total / np.maximum(weight, 1e-12), np.inf)
-        # A point whose own cell is off the goal's island is unreachable whatever its neighbours say.
-        ci, cj = spec.to_cell(x, z)
-        inside = spec.inside(ci, cj)
-        own = np.zeros_like(inside)
-        own[inside] = self.grid.islands[ci[inside], cj[inside]] == self.island
-        out[~own] = np.inf
-        return out
-
     def distance_xz(self, x: float, z: float) -> float:
-        """Scalar `at` for the env's hot path (one agent, plain floats: ~20x faster than numpy)."""
+        """Distance at a continuous position, bilinear over the finite corners; inf off the goal's island.
+        Plain floats: it runs per agent per step."""
         spec = self.grid.spec
         rows, cols = spec.shape
         ci, cj = math.floor((z - spec.z0) / spec.cell), math.floor((x - spec.x0) / spec.cell)

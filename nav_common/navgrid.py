@@ -48,9 +48,6 @@ class NavGrid:
         self._island_radius: dict[int, float] = {}
 
     # -- point queries (vectorised over leading dims) ------------------------------------------
-    def cell_of(self, x, z):
-        return self.spec.to_cell(x, z)
-
     def is_navigable(self, x, z) -> np.ndarray:
         i, j = self.spec.to_cell(x, z)
         ok = self.spec.inside(i, j)

@@ -2,7 +2,6 @@
 from pathlib import Path
 
 import cv2
-import pytest
 
 from nav_common.demo import main
 

@@ -202,7 +202,8 @@ def test_batched_env_matches_single_envs(room):
     batch = PointNavBatchEnv(EnvConfig(camera=CameraSpec(16, 16)), 4, lambda b: eps[b], room, auto_reset=False)
     ob = batch.reset()
     singles = [PointNavBatchEnv(EnvConfig(camera=CameraSpec(16, 16)), 1, lambda b, e=e: e, room, auto_reset=False) for e in eps]
-    os_ = [s.reset() for s in singles]
+    for s in singles:
+        s.reset()
     acts = rng.integers(1, 4, size=(30, 4))
     for a in acts:
         ob, rb, *_ = batch.step(a)

@@ -20,7 +20,7 @@ def test_registered_and_deterministic():
     o2, i2 = env.reset(seed=3)
     assert np.array_equal(o1["depth"], o2["depth"])
     assert np.array_equal(o1["pointgoal_with_gps_compass"], o2["pointgoal_with_gps_compass"])
-    total, done = 0.0, False
+    total = 0.0
     for _ in range(600):
         o, r, te, tr, info = env.step(env.action_space.sample())
         total += r
