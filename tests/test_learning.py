@@ -139,6 +139,12 @@ def test_evaluate_runs_every_episode_exactly_once(scenes, room_pairs):
                                     num_envs=3, return_episodes=True)
     assert sorted(m["episode_id"] for m in per_episode) == sorted(e.episode_id for e in episodes)
     assert summary["episodes"] == 7 and 0.0 <= summary["success"] <= 1.0
+    # Same seed, same evaluation (episode by episode); another seed samples other actions.
+    _, again = evaluate(policy, episodes, scenes, EnvConfig(camera=CAMERA, max_steps=15), num_envs=3,
+                        return_episodes=True)
+    _, other = evaluate(policy, episodes, scenes, EnvConfig(camera=CAMERA, max_steps=15), num_envs=3, seed=1,
+                        return_episodes=True)
+    assert again == per_episode and other != per_episode
 
 
 def test_config_mismatch_is_a_clear_error(scenes, room_pairs):
