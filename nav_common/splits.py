@@ -9,7 +9,7 @@ Every (scene, split) draws from its own child SeedSequence of (seed, crc32(scene
 size, adding scenes or building with fewer scenes does not shift the episodes of another (scene, split): the
 1-scene ablation's episodes are exactly the first scene's episodes of the 4-scene build. (The one coupling: a
 later split of a scene skips candidates that near-duplicate an earlier split's pairs; train is drawn first and
-never depends on the others.) Episodes follow habitat's generator: one episode per sampled goal, so ~8-10 ms
+never depends on the others.) Episodes follow habitat's generator: one episode per sampled goal, so ~25-40 ms
 of fast marching each; with workers > 1 whole scenes are built in parallel processes, with identical output.
 """
 from __future__ import annotations
