@@ -108,6 +108,13 @@ def _episode_stats(ended: list[dict], returns: list[float]) -> dict:
             "episode_return": float(np.mean(returns))}
 
 
+def _periodic_eval(cfg: TrainConfig, log: Logger, k: int, step: int, policy, episodes, scenes) -> None:
+    """Evaluate every cfg.eval.every_updates updates (PPO) or epochs (BC) when eval episodes were given."""
+    if episodes and scenes is not None and cfg.eval.every_updates and k % cfg.eval.every_updates == 0:
+        log.log(step, evaluate(policy, episodes, scenes, cfg.env, cfg.eval.deterministic, cfg.eval.seed,
+                               cfg.eval.num_envs), prefix="eval")
+
+
 def make_policy(cfg: TrainConfig, critic: bool) -> Policy:
     torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
     return Policy(replace(cfg.policy, critic=critic))
@@ -146,9 +153,7 @@ def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
                    "sps": storage.step * cfg.num_envs / (t2 - t0), "collect_s": t1 - t0, "update_s": t2 - t1}
             history.append(row)
             log.log(env_steps, row)
-            if eval_episodes and cfg.eval.every_updates and update % cfg.eval.every_updates == 0:
-                log.log(env_steps, evaluate(policy, eval_episodes, scenes, cfg.env, cfg.eval.deterministic,
-                                            cfg.eval.seed, cfg.eval.num_envs), prefix="eval")
+            _periodic_eval(cfg, log, update, env_steps, policy, eval_episodes, scenes)
             if on_update is not None:
                 on_update(update, row, policy)
     finally:
@@ -196,9 +201,7 @@ def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
                    "epoch_s": time.perf_counter() - t0}
             history.append(row)
             log.log(epoch, row)
-            if eval_episodes and scenes is not None and cfg.eval.every_updates and epoch % cfg.eval.every_updates == 0:
-                log.log(epoch, evaluate(policy, eval_episodes, scenes, cfg.env, cfg.eval.deterministic,
-                                        cfg.eval.seed, cfg.eval.num_envs), prefix="eval")
+            _periodic_eval(cfg, log, epoch, epoch, policy, eval_episodes, scenes)
             if on_epoch is not None:
                 on_epoch(epoch, row, policy)
     finally:
