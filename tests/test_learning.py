@@ -2,7 +2,7 @@
 
 The two `test_learning_bar_*` tests train real agents (about 1 + 1 minutes on one core of the 2-core dev box) and
 run by default: they are the proof that PPO and BC learn through this code. Deselect them while iterating with
-`pytest -k "not learning_bar"`. Budgets and the numbers they reached when tuned (seed 0 is asserted; seeds 1-3
+`pytest -m "not learning"`. Budgets and the numbers they reached when tuned (seed 0 is asserted; seeds 1-3
 were checked by hand with the same budget):
 
   PPO, open 4x4 room, goals 1-3 m, 100-step cap, 40x40 depth, GRU-128, 16 envs x 64 steps, 4 epochs,
@@ -153,6 +153,7 @@ def test_config_mismatch_is_a_clear_error(scenes, room_pairs):
 
 
 # ---- learning bars (slow: ~1 min each) -----------------------------------------------------------------------------
+@pytest.mark.learning
 def test_learning_bar_ppo_open_room_heldout_pairs(scenes, room_pairs):
     train, held = room_pairs
     seen = {(tuple(e.start_position), tuple(e.goal_position)) for e in train}
@@ -171,6 +172,7 @@ def test_learning_bar_ppo_open_room_heldout_pairs(scenes, room_pairs):
     assert greedy["success"] >= 0.8, greedy
 
 
+@pytest.mark.learning
 def test_learning_bar_bc_memorises_expert_trajectories(scenes):
     scene = "proc://train/0?seed=0"
     env = EnvConfig(camera=CAMERA)
