@@ -12,10 +12,10 @@ import time
 
 import numpy as np
 
-from nav_common.env import EnvConfig
-from nav_common.episode import sample_episode
-from nav_common.expert import demonstrate
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.episode import sample_episode
+from nav_common.sim.expert import demonstrate
+from nav_common.sim.scenes import SceneLibrary
 
 
 def main() -> None:

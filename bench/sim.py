@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from nav_common.env import EnvConfig, PointNavBatchEnv
-from nav_common.episode import sample_episode
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.env import EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import sample_episode
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
 
 
 def main() -> None:

@@ -20,16 +20,17 @@ import numpy as np
 import torch
 
 from nav_common.config import to_dict
-from nav_common.env import EnvConfig, PointNavBatchEnv
-from nav_common.episode import Episode, EpisodeRules, sample_episode
+from nav_common.sim.env import EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError, SceneError
-from nav_common.geodesic import FieldCache
-from nav_common.metrics import summarize
-from nav_common.policy import Policy, export_weights
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.geodesic import FieldCache
+from nav_common.sim.metrics import summarize
+from nav_common.agent.policy import Policy, export_weights
+from nav_common.sim.scenes import SceneLibrary
 from nav_learner.bc import bc_update, iterate_minibatches
 from nav_learner.ppo import make_optimizer, ppo_update
-from nav_learner.rollout import ActorState, RolloutStorage, collect_rollout, obs_to_torch
+from nav_common.agent.evaluate import evaluate
+from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_learner.train_config import TrainConfig
 
 
@@ -163,7 +164,7 @@ def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
 
 # ---- BC ----------------------------------------------------------------------------------------------------------
 def demo_to_trajectory(demo) -> dict:
-    """nav_common.expert.Demo (or a dict already) -> {"obs": {key: [L, ...]}, "actions": [L]} for bc.py."""
+    """nav_common.sim.expert.Demo (or a dict already) -> {"obs": {key: [L, ...]}, "actions": [L]} for bc.py."""
     if isinstance(demo, dict):
         return demo
     return {"obs": demo.obs, "actions": np.asarray(demo.actions, np.int64)}
@@ -171,7 +172,7 @@ def demo_to_trajectory(demo) -> dict:
 
 def collect_demos(episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig) -> list[dict]:
     """Expert (shortest-path follower) trajectories for `episodes`, rendered with the training camera."""
-    from nav_common.expert import demonstrate
+    from nav_common.sim.expert import demonstrate
 
     return [demo_to_trajectory(demonstrate(ep, scenes, env_cfg)) for ep in episodes]
 
@@ -209,37 +210,6 @@ def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
     return policy, history
 
 
-# ---- evaluation --------------------------------------------------------------------------------------------------
-@torch.no_grad()
-def evaluate(policy: Policy, episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig,
-             deterministic: bool = False, seed: int = 0, num_envs: int = 8,
-             return_episodes: bool = False):
-    """Run every episode of `episodes` exactly once (envs go idle when the list is used up) and summarise
-    (habitat metrics: success, spl, soft_spl, ...). Actions are sampled unless `deterministic`.
-    With return_episodes, returns (summary, per-episode metrics in completion order)."""
-    if not episodes:
-        raise ValueError("evaluate: no episodes")
-    queue = iter(list(episodes))
-    n = min(num_envs, len(episodes))
-    env = PointNavBatchEnv(env_cfg, n, lambda b: next(queue, None), scenes)
-    obs = env.reset()
-    gen = torch.Generator().manual_seed(seed)
-    hidden, masks = policy.initial_hidden(n), torch.zeros(n)
-    prev_actions = torch.zeros(n, dtype=torch.int64)
-    results = []
-    while env.active.any():
-        actions, _, _, hidden = policy.act(obs_to_torch(obs), prev_actions, masks, hidden,
-                                           deterministic=deterministic, generator=gen)
-        obs, _, terminated, truncated, infos = env.step(actions.numpy())
-        done = terminated | truncated
-        results += [infos[b]["metrics"] for b in np.flatnonzero(done)]
-        done_t = torch.from_numpy(done)
-        masks = (~done_t).float()
-        prev_actions = torch.where(done_t, torch.zeros_like(actions), actions)
-    summary = summarize(results)
-    return (summary, results) if return_episodes else summary
-
-
 # ---- command line ------------------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> dict:
     """python -m nav_learner.local_trainer [--config run.toml] [--algo bc] [--ppo.lr 1e-3] ...
@@ -264,7 +234,7 @@ def main(argv: list[str] | None = None) -> dict:
 def _run(cfg: TrainConfig) -> dict:
     scenes = SceneLibrary(cfg.scene_dir)
     if cfg.episode_file:
-        from nav_common.dataset import read_episodes_file
+        from nav_common.data.dataset import read_episodes_file
 
         episodes = read_episodes_file(cfg.episode_file)
     else:

@@ -16,11 +16,12 @@ runs on them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 
+from nav_common.agent.rollout import RolloutBatch
 from nav_learner.returns import gae
 
 
@@ -43,60 +44,6 @@ class PPOConfig:
 
 def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5) -> torch.optim.Optimizer:
     return torch.optim.Adam(policy.parameters(), lr=lr, eps=eps)
-
-
-@dataclass
-class RolloutBatch:
-    """One synchronous rollout, every tensor time-major [T, N, ...] (see returns.py for the index convention)."""
-    obs: dict[str, torch.Tensor]  # "depth" [T,N,H,W,1], "pointgoal" [T,N,2], ("rgb" [T,N,H,W,3])
-    prev_actions: torch.Tensor  # int64 [T,N], action taken at t-1 (ignored where masks == 0)
-    masks: torch.Tensor  # float [T,N], 0 where obs_t starts an episode
-    actions: torch.Tensor  # int64 [T,N]
-    old_log_probs: torch.Tensor  # [T,N] log pi_k(a_t | h_t) from the actor
-    old_values: torch.Tensor  # [T,N] V_k(h_t) from the actor
-    rewards: torch.Tensor  # [T,N]
-    dones: torch.Tensor  # bool [T,N], episode ended after step t
-    truncated: torch.Tensor  # bool [T,N], ... and the end was a time-limit cut, not a true terminal
-    bootstrap_value: torch.Tensor  # [N], V(obs after the env's last valid step)
-    hidden: torch.Tensor  # [L,N,H], RNN state before step 0 (masks[0] is applied to it by the policy)
-    valid: torch.Tensor | None = None  # bool [T,N], False on padding; None = all valid
-    truncation_values: torch.Tensor | None = None  # [T,N], V(final obs) where truncated; None -> bootstrap 0
-
-    @property
-    def num_steps(self) -> int:
-        return self.actions.shape[0]
-
-    @property
-    def num_envs(self) -> int:
-        return self.actions.shape[1]
-
-    def select_envs(self, idx: torch.Tensor) -> "RolloutBatch":
-        """The sub-batch of env columns `idx`, whole sequences (hidden is [L,N,H]: columns are dim 1)."""
-        out = {}
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if v is None:
-                out[f.name] = None
-            elif f.name == "obs":
-                out[f.name] = {k: x[:, idx] for k, x in v.items()}
-            elif f.name == "bootstrap_value":
-                out[f.name] = v[idx]
-            else:  # [T,N,...] and hidden [L,N,H] both have envs on dim 1
-                out[f.name] = v[:, idx]
-        return RolloutBatch(**out)
-
-    def to(self, device) -> "RolloutBatch":
-        moved = {f.name: getattr(self, f.name) for f in fields(self)}
-        for k, v in moved.items():
-            if isinstance(v, torch.Tensor):
-                moved[k] = v.to(device)
-        moved["obs"] = {k: x.to(device) for k, x in self.obs.items()}
-        return replace(self, **moved)
-
-    def valid_mask(self) -> torch.Tensor:
-        if self.valid is None:
-            return torch.ones_like(self.actions, dtype=torch.bool)
-        return self.valid.bool()
 
 
 def masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

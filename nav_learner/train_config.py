@@ -9,9 +9,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from nav_common.env import EnvConfig
-from nav_common.episode import EpisodeRules
-from nav_common.policy import PolicyConfig
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.episode import EpisodeRules
+from nav_common.agent.policy import PolicyConfig
 from nav_learner.bc import BCConfig
 from nav_learner.ppo import PPOConfig
 

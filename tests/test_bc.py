@@ -2,7 +2,7 @@
 import numpy as np
 import torch
 
-from nav_common.policy import Policy, PolicyConfig
+from nav_common.agent.policy import Policy, PolicyConfig
 from nav_learner.bc import BCConfig, bc_loss, bc_update, iterate_minibatches, pad_trajectories
 from nav_learner.ppo import make_optimizer
 

@@ -9,8 +9,8 @@ from typing import Literal
 import pytest
 
 from nav_common.config import add_dataclass_args, coerce, config_from_args, from_dict, to_dict
-from nav_common.env import EnvConfig
-from nav_common.policy import PolicyConfig
+from nav_common.sim.env import EnvConfig
+from nav_common.agent.policy import PolicyConfig
 from nav_learner.ppo import PPOConfig
 from nav_learner.train_config import TrainConfig
 

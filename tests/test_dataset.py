@@ -10,18 +10,18 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from nav_common.cli_dataset import main
-from nav_common.dataset import (attach_shortest_paths, build_demonstrations, dumps, episode_from_json, read_split,
+from nav_common.cli.dataset import main
+from nav_common.data.dataset import (attach_shortest_paths, build_demonstrations, dumps, episode_from_json, read_split,
                                 round_episode,
                                 scene_name, write_split)
-from nav_common.env import EnvConfig
-from nav_common.episode import Episode, EpisodeRules
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.episode import Episode, EpisodeRules
 from nav_common.errors import DatasetError, SceneError
-from nav_common.geodesic import DistanceField
-from nav_common.procgen import default_scene_set
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary
-from nav_common.splits import SPLITS, SplitSizes, build_splits, check_splits
+from nav_common.sim.geodesic import DistanceField
+from nav_common.sim.procgen import default_scene_set
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
+from nav_common.data.splits import SPLITS, SplitSizes, build_splits, check_splits
 
 SIZES = ["--train", "16", "--seen", "4", "--unseen", "6", "--aug", "12", "--unseen-scenes", "6"]
 HABITAT_KEYS = {"episode_id", "scene_id", "start_position", "start_rotation", "info", "goals", "shortest_paths",
@@ -213,7 +213,7 @@ def test_corrupt_file_one_line_error(tmp_path, capsys, content, problem):
 
 def test_cli_process_error_is_one_line(tmp_path):
     (tmp_path / "x.json.gz").write_bytes(b"\x1f\x8bgarbage")
-    r = subprocess.run([sys.executable, "-m", "nav_common.cli_dataset", "check", str(tmp_path / "x.json.gz")],
+    r = subprocess.run([sys.executable, "-m", "nav_common.cli.dataset", "check", str(tmp_path / "x.json.gz")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "corrupt gzip" in r.stderr, r.stderr
     assert main(["build", "--out", str(tmp_path), "--seen", "5", "--train", "2"]) == 2  # seen must be <= train
@@ -234,7 +234,7 @@ def test_demonstrations_cached_and_shortest_paths(splits, lib, tmp_path, monkeyp
     def no_expert(*a, **k):
         raise AssertionError("the cache should have answered")
 
-    monkeypatch.setattr("nav_common.expert.demonstrate", no_expert)
+    monkeypatch.setattr("nav_common.sim.expert.demonstrate", no_expert)
     for render in (True, False):  # a rendered cache also serves an actions-only request
         again = build_demonstrations(eps, lib, cfg, out_dir=tmp_path, render=render)
         for a, b in zip(demos, again):

@@ -3,7 +3,7 @@ from pathlib import Path
 
 import cv2
 
-from nav_common.demo import main
+from nav_common.cli.demo import main
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -3,13 +3,13 @@ import numpy as np
 import pytest
 
 from conftest import box_room
-from nav_common.env import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
-from nav_common.episode import Episode, yaw_to_quat
+from nav_common.sim.env import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import Episode, yaw_to_quat
 from nav_common.errors import EpisodeError, SceneError
-from nav_common.metrics import soft_spl, spl
-from nav_common.navgrid import build_navgrid
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneAsset, SceneLibrary, load_scene
+from nav_common.sim.metrics import soft_spl, spl
+from nav_common.sim.navgrid import build_navgrid
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneAsset, SceneLibrary, load_scene
 
 
 def _library(mesh, name="room"):

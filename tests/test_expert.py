@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from nav_common.env import TURN_LEFT, TURN_RIGHT, EnvConfig
-from nav_common.episode import sample_episode
-from nav_common.expert import demonstrate
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.env import TURN_LEFT, TURN_RIGHT, EnvConfig
+from nav_common.sim.episode import sample_episode
+from nav_common.sim.expert import demonstrate
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
 
 
 @pytest.fixture(scope="module")

@@ -6,8 +6,8 @@ import trimesh
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.ops import unary_union
 
-from nav_common.geodesic import DistanceField, geodesic_distance
-from nav_common.navgrid import AgentSpec, build_navgrid
+from nav_common.sim.geodesic import DistanceField, geodesic_distance
+from nav_common.sim.navgrid import AgentSpec, build_navgrid
 
 RADIUS = AgentSpec().radius
 

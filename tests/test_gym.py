@@ -3,9 +3,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils.env_checker import check_env
 
-from nav_common.env import EnvConfig
-from nav_common.gym_env import PointNavGymEnv
-from nav_common.render import CameraSpec
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.gym_env import PointNavGymEnv
+from nav_common.sim.render import CameraSpec
 
 
 def test_gymnasium_env_checker(shared_data):
@@ -15,7 +15,7 @@ def test_gymnasium_env_checker(shared_data):
 
 
 def test_registered_and_deterministic():
-    env = gym.make("nav_common.gym_env:navfleet/PointNav-v0", config=EnvConfig(camera=CameraSpec(16, 16)))
+    env = gym.make("nav_common.sim.gym_env:navfleet/PointNav-v0", config=EnvConfig(camera=CameraSpec(16, 16)))
     o1, i1 = env.reset(seed=3)
     o2, i2 = env.reset(seed=3)
     assert np.array_equal(o1["depth"], o2["depth"])

@@ -14,15 +14,16 @@ import numpy as np
 import pytest
 import torch
 
-from nav_common.env import EnvConfig
-from nav_common.episode import EpisodeRules
-from nav_common.policy import Policy, PolicyConfig, export_weights
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.episode import EpisodeRules
+from nav_common.agent.policy import Policy, PolicyConfig, export_weights
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
 from nav_learner.bc import BCConfig
-from nav_learner.local_trainer import collect_demos, evaluate, sample_episodes, train_bc, train_ppo
+from nav_common.agent.evaluate import evaluate
+from nav_learner.local_trainer import collect_demos, sample_episodes, train_bc, train_ppo
 from nav_learner.ppo import PPOConfig
-from nav_learner.rollout import ActorState, RolloutStorage, collect_rollout
+from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_learner.train_config import TrainConfig
 
 ROOM = "proc://room/0?w=4&d=4"
@@ -63,7 +64,7 @@ class RecordingEnv:
 
 
 def test_rollout_masks_prev_actions_and_truncation_values(scenes, room_pairs):
-    from nav_common.env import PointNavBatchEnv
+    from nav_common.sim.env import PointNavBatchEnv
 
     torch.manual_seed(0)
     policy = Policy(PolicyConfig(depth=(HW, HW), hidden=32))

@@ -9,7 +9,7 @@ import trimesh
 from PIL import Image
 
 from nav_common.errors import SceneError
-from nav_common.mesh_io import export_glb, load_mesh
+from nav_common.sim.mesh_io import export_glb, load_mesh
 from conftest import assert_one_line
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "habitat"

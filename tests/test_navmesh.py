@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from nav_common.errors import SceneError
-from nav_common.grid import GridSpec
-from nav_common.navmesh import CEILING_RGBA, FLOOR_RGBA, WALL_RGBA, read_navmesh
+from nav_common.sim.grid import GridSpec
+from nav_common.sim.navmesh import CEILING_RGBA, FLOOR_RGBA, WALL_RGBA, read_navmesh
 from conftest import assert_one_line
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "habitat"

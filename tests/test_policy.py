@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 import torch
 
-from nav_common.policy import Policy, PolicyConfig, export_weights, import_weights
+from nav_common.agent.policy import Policy, PolicyConfig, export_weights, import_weights
 
 torch.set_num_threads(1)
 

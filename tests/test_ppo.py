@@ -4,8 +4,9 @@ import copy
 import pytest
 import torch
 
-from nav_common.policy import Policy, PolicyConfig
-from nav_learner.ppo import (PPOConfig, RolloutBatch, make_optimizer, minibatch_env_indices, ppo_loss,
+from nav_common.agent.policy import Policy, PolicyConfig
+from nav_common.agent.rollout import RolloutBatch
+from nav_learner.ppo import (PPOConfig, make_optimizer, minibatch_env_indices, ppo_loss,
                              ppo_update)
 from nav_learner.returns import gae
 

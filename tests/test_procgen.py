@@ -4,7 +4,7 @@ import pytest
 from scipy import ndimage
 
 from nav_common.errors import SceneError
-from nav_common.procgen import (SceneParams, build_mesh, default_scene_set, generate_layout, generate_scene,
+from nav_common.sim.procgen import (SceneParams, build_mesh, default_scene_set, generate_layout, generate_scene,
                                 open_room_scene, parse_scene_id, scene_id)
 
 N_STATS = 20

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from nav_common.env import MOVE_FORWARD, EnvConfig, PointNavBatchEnv
-from nav_common.episode import sample_episode
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary, load_scene
+from nav_common.sim.env import MOVE_FORWARD, EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import sample_episode
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary, load_scene
 
 
 def _run(lib, scene_id, steps=20):

@@ -23,10 +23,10 @@ from typing import Callable
 
 import numpy as np
 
-from nav_common.dataset import round_episode
-from nav_common.episode import Episode, EpisodeRules, sample_episode
+from nav_common.data.dataset import round_episode
+from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
 from nav_common.errors import EpisodeError, SceneError
-from nav_common.geodesic import FieldCache
+from nav_common.sim.geodesic import FieldCache
 
 SPLITS = ("train", "seen_pairs", "unseen_pairs", "train_aug", "unseen_scenes")
 DISJOINT = ("train", "unseen_pairs", "train_aug")  # seen_pairs is a subset of train, unseen_scenes other scenes
@@ -111,7 +111,7 @@ def _sample(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIn
 def scene_splits(scene_id: str, role: str, counts: dict[str, int], seed: int, rules: EpisodeRules,
                  scene_dir=None, tick: Callable[[int], None] = lambda n: None, grid=None) -> dict:
     """All splits of one scene (role 'train' or 'val'); seen_pairs are returned as indices into train."""
-    from nav_common.scenes import load_scene
+    from nav_common.sim.scenes import load_scene
 
     grid = grid if grid is not None else load_scene(scene_id, scene_dir).grid
     index = PairIndex()

@@ -25,7 +25,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from nav_common.episode import Episode, yaw_to_quat
+from nav_common.sim.episode import Episode, yaw_to_quat
 from nav_common.errors import DatasetError
 
 DECIMALS = 6
@@ -293,7 +293,7 @@ def build_demonstrations(episodes: list[Episode], scenes, env_cfg, out_dir: str 
     """Run the shortest-path expert on each episode -> [{episode_id, scene_id, obs, actions, positions,
     metrics}] in input order (obs = {} unless render). With out_dir, each scene's demonstrations are cached
     in `{out_dir}/{scene}.npz`, keyed by the episodes and env config, and reused when they match."""
-    from nav_common.expert import demonstrate  # imported late: the expert needs the env, the I/O does not
+    from nav_common.sim.expert import demonstrate  # imported late: the expert needs the env, the I/O does not
 
     by_scene: dict[str, list[int]] = {}
     for i, ep in enumerate(episodes):

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nav_common.errors import EpisodeError
-from nav_common.geodesic import DistanceField, FieldCache
-from nav_common.navgrid import NavGrid
+from nav_common.sim.geodesic import DistanceField, FieldCache
+from nav_common.sim.navgrid import NavGrid
 
 
 def yaw_to_quat(yaw: float) -> list[float]:

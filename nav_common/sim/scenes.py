@@ -15,7 +15,7 @@ from pathlib import Path
 import trimesh
 
 from nav_common.errors import SceneError
-from nav_common.navgrid import AgentSpec, NavGrid, build_navgrid
+from nav_common.sim.navgrid import AgentSpec, NavGrid, build_navgrid
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 
@@ -44,7 +44,7 @@ def _resolve(scene_id: str, scene_dir: str | Path | None) -> Path:
 def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str = "y", cell: float = 0.05,
                agent: AgentSpec | None = None) -> SceneAsset:
     if scene_id.startswith("proc://"):
-        from nav_common.procgen import generate_scene, parse_scene_id
+        from nav_common.sim.procgen import generate_scene, parse_scene_id
 
         mesh = generate_scene(parse_scene_id(scene_id))
         return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent))
@@ -53,12 +53,12 @@ def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str 
         raise SceneError(f"unknown scene id {scene_id!r}: expected proc://FAMILY/INDEX?seed=S or a "
                          f"{'/'.join(MESH_SUFFIXES + ('.navmesh',))} file")
     path = _resolve(scene_id, scene_dir)
-    from nav_common.navmesh import read_navmesh
+    from nav_common.sim.navmesh import read_navmesh
 
     if suffix == ".navmesh":
         nm = read_navmesh(path)
         return SceneAsset(scene_id, nm.extrude_walls(), build_navgrid(None, cell, agent, navmesh=nm))
-    from nav_common.mesh_io import load_mesh
+    from nav_common.sim.mesh_io import load_mesh
 
     mesh = load_mesh(path, up_axis=up_axis)
     sidecar = path.with_suffix(".navmesh")

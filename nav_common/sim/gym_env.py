@@ -1,14 +1,14 @@
 """A Gymnasium `Env` over one PointNav agent: gymnasium.make("navfleet/PointNav-v0") after importing
-this module, or gymnasium.make("nav_common.gym_env:navfleet/PointNav-v0") which imports it for you."""
+this module, or gymnasium.make("nav_common.sim.gym_env:navfleet/PointNav-v0") which imports it for you."""
 from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from nav_common.env import EnvConfig, PointNavBatchEnv
-from nav_common.episode import Episode, EpisodeRules, sample_episode
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.env import EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
+from nav_common.sim.scenes import SceneLibrary
 
 DEFAULT_SCENE = "proc://room/0?w=4&d=4"
 
@@ -58,4 +58,4 @@ class PointNavGymEnv(gym.Env):
         return np.repeat((obs["depth"][0] * 255).astype(np.uint8), 3, axis=-1)
 
 
-gym.register(id="navfleet/PointNav-v0", entry_point="nav_common.gym_env:PointNavGymEnv", max_episode_steps=None)
+gym.register(id="navfleet/PointNav-v0", entry_point="nav_common.sim.gym_env:PointNavGymEnv", max_episode_steps=None)

@@ -35,7 +35,7 @@ def load_mesh(path: str | Path, up_axis: str = "y") -> trimesh.Trimesh:
                          f"(relative paths resolve from {Path.cwd()})")
     ext = p.suffix.lower()
     if ext == ".navmesh":
-        raise SceneError(f"{p.name} is a navmesh, not a scene mesh; read it with nav_common.navmesh.read_navmesh "
+        raise SceneError(f"{p.name} is a navmesh, not a scene mesh; read it with nav_common.sim.navmesh.read_navmesh "
                          "(NavMesh.extrude_walls gives a renderable mesh)")
     if ext not in SUPPORTED_EXTENSIONS:
         raise SceneError(f"{p.name}: unsupported scene format {ext or '(no extension)'!r}; "

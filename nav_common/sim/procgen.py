@@ -15,8 +15,8 @@ import numpy as np
 import trimesh
 
 from nav_common.errors import SceneError
-from nav_common.grid import GridSpec
-from nav_common.procgen_layout import (AREA_RANGE, BASEBOARD, FAMILIES, Door, Furniture, Layout, Room, SceneParams,
+from nav_common.sim.grid import GridSpec
+from nav_common.sim.procgen_layout import (AREA_RANGE, BASEBOARD, FAMILIES, Door, Furniture, Layout, Room, SceneParams,
                                        Wall, flood_fill, generate_plan, open_room_layout, raster_furniture,
                                        raster_rects)
 

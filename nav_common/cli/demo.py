@@ -16,14 +16,14 @@ from rich.console import Console
 from rich.progress import Progress
 from rich.table import Table
 
-from nav_common import topdown
-from nav_common.env import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
-from nav_common.episode import sample_episode
+from nav_common.sim import topdown
+from nav_common.sim.env import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import sample_episode
 from nav_common.errors import DatasetError, EpisodeError, SceneError
-from nav_common.expert import demonstrate
-from nav_common.geodesic import DistanceField
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.expert import demonstrate
+from nav_common.sim.geodesic import DistanceField
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
 
 RANDOM_PATH = (40, 40, 200)
 

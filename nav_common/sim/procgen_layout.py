@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nav_common.errors import SceneError
-from nav_common.grid import GridSpec
+from nav_common.sim.grid import GridSpec
 
 FAMILIES = {"train": 1, "val": 2, "room": 3}
 SNAP = 0.05           # plan coordinates are multiples of 5 cm

@@ -18,11 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from nav_common.dataset import (_atomic_write, attach_shortest_paths, read_split, scene_name, split_path,
+from nav_common.data.dataset import (_atomic_write, attach_shortest_paths, read_split, scene_name, split_path,
                                 write_split)
-from nav_common.episode import EpisodeRules, sample_episode
+from nav_common.sim.episode import EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError, SceneError
-from nav_common.splits import PRESETS, SPLITS, check_episodes, check_splits
+from nav_common.data.splits import PRESETS, SPLITS, check_episodes, check_splits
 
 MANIFEST = "dataset.json"
 FORMAT = "navfleet-pointnav-v1"
@@ -54,8 +54,8 @@ def _console(stderr: bool = False):
 
 # -- build ----------------------------------------------------------------------------------------------
 def cmd_build(a) -> int:
-    from nav_common.procgen import default_scene_set
-    from nav_common.splits import build_splits
+    from nav_common.sim.procgen import default_scene_set
+    from nav_common.data.splits import build_splits
 
     sizes = PRESETS[a.preset]
     over = {"train": a.train, "seen_pairs": a.seen, "unseen_pairs": a.unseen, "train_aug": a.aug,
@@ -74,8 +74,8 @@ def cmd_build(a) -> int:
         splits = build_splits(scene_set, sizes, a.seed, rules, workers=a.jobs,
                               progress=lambda done, total: prog.update(task, completed=done, total=total))
         if a.with_shortest_paths:
-            from nav_common.env import EnvConfig
-            from nav_common.scenes import SceneLibrary
+            from nav_common.sim.env import EnvConfig
+            from nav_common.sim.scenes import SceneLibrary
             lib, cfg = SceneLibrary(), EnvConfig()
             task = prog.add_task("expert shortest paths", total=None)
             n_all = sum(len(v) for v in splits.values())
@@ -96,8 +96,8 @@ def cmd_build(a) -> int:
         p = write_split(out, s, splits[s], per_scene=a.per_scene)
         manifest["splits"][s] = {"path": str(p.relative_to(out)), "episodes": len(splits[s])}
     if a.export_glb:
-        from nav_common.mesh_io import export_glb
-        from nav_common.procgen import generate_scene
+        from nav_common.sim.mesh_io import export_glb
+        from nav_common.sim.procgen import generate_scene
         (out / "scenes").mkdir(parents=True, exist_ok=True)
         for sid in train_ids + val_ids:
             export_glb(generate_scene(sid), out / "scenes" / f"{scene_name(sid)}.glb")
@@ -156,8 +156,8 @@ def _find_splits(path: Path) -> tuple[dict[str, Path], dict | None]:
 
 
 def cmd_check(a) -> int:
-    from nav_common.geodesic import FieldCache
-    from nav_common.scenes import SceneLibrary
+    from nav_common.sim.geodesic import FieldCache
+    from nav_common.sim.scenes import SceneLibrary
 
     files, manifest = _find_splits(Path(a.path))
     splits = {s: read_split(p) for s, p in files.items()}  # DatasetError on any corrupt file
@@ -193,7 +193,7 @@ def cmd_check(a) -> int:
 
 
 def _problem(*args):
-    from nav_common.splits import Problem
+    from nav_common.data.splits import Problem
     return Problem(*args)
 
 
@@ -201,12 +201,12 @@ def _problem(*args):
 def cmd_show(a) -> int:
     import cv2
 
-    from nav_common import topdown as td
-    from nav_common.env import EnvConfig
-    from nav_common.expert import demonstrate
-    from nav_common.geodesic import DistanceField
-    from nav_common.render import CameraSpec
-    from nav_common.scenes import SceneLibrary
+    from nav_common.sim import topdown as td
+    from nav_common.sim.env import EnvConfig
+    from nav_common.sim.expert import demonstrate
+    from nav_common.sim.geodesic import DistanceField
+    from nav_common.sim.render import CameraSpec
+    from nav_common.sim.scenes import SceneLibrary
 
     if (a.path is None) == (a.scene is None):
         raise DatasetError("show needs a dataset folder or --scene ID (one of them)")

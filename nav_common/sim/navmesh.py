@@ -17,7 +17,7 @@ import numpy as np
 import trimesh
 
 from nav_common.errors import SceneError
-from nav_common.grid import GridSpec
+from nav_common.sim.grid import GridSpec
 
 _SET_MAGIC = ord("M") << 24 | ord("S") << 16 | ord("E") << 8 | ord("T")
 _SET_VERSION = 1
@@ -189,7 +189,7 @@ def read_navmesh(path: str | Path) -> NavMesh:
         if buf[:4] == b"MSET":
             raise SceneError(f"{name} is a big-endian navmesh; only little-endian files "
                              "(habitat-sim on x86/ARM) are supported")
-        hint = ("it is a glTF scene, load it with nav_common.mesh_io.load_mesh" if buf[:4] == b"glTF"
+        hint = ("it is a glTF scene, load it with nav_common.sim.mesh_io.load_mesh" if buf[:4] == b"glTF"
                 else "pass a file saved by habitat-sim's PathFinder.save_nav_mesh")
         raise SceneError(f"{name} is not a habitat navmesh (magic {buf[:4][::-1]!r}, expected b'MSET', "
                          f"stored little-endian as b'TESM'); {hint}")

@@ -20,7 +20,7 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from nav_common.errors import EpisodeError, SceneError
-from nav_common.grid import GridSpec
+from nav_common.sim.grid import GridSpec
 
 
 @dataclass(frozen=True)

@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nav_common.env import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
-from nav_common.episode import Episode
-from nav_common.geodesic import DistanceField
-from nav_common.navgrid import NavGrid
-from nav_common.render import CameraSpec
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.env import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import Episode
+from nav_common.sim.geodesic import DistanceField
+from nav_common.sim.navgrid import NavGrid
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
 
 
 def _wrap(a: float) -> float:
@@ -94,7 +94,7 @@ def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, rend
         cfg = EnvConfig(**{**env_cfg.__dict__, "camera": CameraSpec(1, 1)})
     env = PointNavBatchEnv(cfg, 1, lambda b: episode, scenes, auto_reset=False)
     obs = env.reset()
-    grid, fld = env._grid[0], env._field[0]
+    grid, fld = env.navgrid(0), env.goal_field(0)
     frames: list[dict] = []
     actions, positions = [], [env.pos[0].copy()]
     metrics: dict = {}

@@ -13,8 +13,8 @@ import numpy as np
 import skfmm
 
 from nav_common.errors import EpisodeError
-from nav_common.grid import GridSpec
-from nav_common.navgrid import NavGrid
+from nav_common.sim.grid import GridSpec
+from nav_common.sim.navgrid import NavGrid
 
 _SEED_RADIUS_CELLS = 1.5
 

@@ -14,12 +14,12 @@ from typing import Callable
 
 import numpy as np
 
-from nav_common.episode import Episode
+from nav_common.sim.episode import Episode
 from nav_common.errors import EpisodeError
-from nav_common.geodesic import FieldCache
-from nav_common.metrics import soft_spl, spl
-from nav_common.render import CameraSpec, Renderer, heading_vectors
-from nav_common.scenes import SceneLibrary
+from nav_common.sim.geodesic import FieldCache
+from nav_common.sim.metrics import soft_spl, spl
+from nav_common.sim.render import CameraSpec, Renderer, heading_vectors
+from nav_common.sim.scenes import SceneLibrary
 
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
@@ -109,6 +109,21 @@ class PointNavBatchEnv:
         self.start_distance[b] = ep.geodesic_distance if ep.geodesic_distance is not None else d
         self._field[b], self._grid[b] = fld, grid
         self.active[b] = True
+
+    # -- public state of env b (the expert, the gym wrapper and tools read these) ------------------------------
+    def navgrid(self, b: int):
+        """The NavGrid of env b's current scene (None before its first episode)."""
+        return self._grid[b]
+
+    def goal_field(self, b: int):
+        """The geodesic DistanceField to env b's current goal (None before its first episode)."""
+        return self._field[b]
+
+    def expert_action(self, b: int) -> int:
+        """The shortest-path expert's action for env b's current pose."""
+        from nav_common.sim.expert import expert_action  # the expert imports this module
+
+        return expert_action(self._grid[b], self._field[b], self.pos[b], float(self.yaw[b]), self.cfg)
 
     # -- observations ----------------------------------------------------------------------------
     def _pointgoal(self, pos: np.ndarray, yaw: np.ndarray, goals: np.ndarray) -> np.ndarray:
