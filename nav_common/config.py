@@ -14,6 +14,9 @@ not given is absent from the namespace and cannot shadow the file. Values are ch
 nested dataclasses); a bad value or an unknown key raises a one-line ValueError naming it (on the command line
 argparse turns the same message into its usual usage error).
 
+Presets: a dataclass with a `PRESETS: ClassVar[dict[str, dict]]` gets a `--section.preset NAME` flag (and a
+`preset` key in files); the preset's values are applied first and every other key of that section on top.
+
 Help text comes from `field(metadata={"help": ...})`, else the field's attribute docstring, else the trailing
 `# comment` on the field's line - the style the configs in this project already use.
 """
@@ -161,6 +164,15 @@ def _build(cls, d: dict, base, prefix: str):
     """cls(...) from dict d, every key checked; fields missing from d come from `base` (an instance whose values
     are the defaults here, e.g. a parent's default_factory) or from the field defaults."""
     fs = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    presets = _presets(cls)
+    if presets and "preset" in d:  # a named set of values, under the other keys of the same table
+        d = dict(d)
+        name = d.pop("preset")
+        if name not in presets:
+            raise ValueError(f"{prefix}preset: {name!r} is not one of {', '.join(repr(p) for p in presets)}")
+        start = base if base is not None else cls(**{n: _field_default(f) for n, f in fs.items()
+                                                     if _field_default(f) is not dataclasses.MISSING})
+        base = dataclasses.replace(start, **presets[name])
     unknown = [k for k in d if k not in fs]
     if unknown:
         raise ValueError(f"unknown config key {prefix}{unknown[0]!r} for {cls.__name__} "
@@ -181,6 +193,11 @@ def _build(cls, d: dict, base, prefix: str):
         else:
             kwargs[name] = coerce(tp, value, f"{prefix}{name}")
     return cls(**kwargs)
+
+
+def _presets(cls) -> dict[str, dict]:
+    """cls.PRESETS ({name: {field: value}}) if the dataclass offers named presets, else {}."""
+    return getattr(cls, "PRESETS", None) or {}
 
 
 def from_dict(cls, d: dict):
@@ -285,6 +302,10 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "", _
     `--name/--no-name`. Flags not typed stay out of the parsed namespace (see config_from_args)."""
     hints, docs = _hints(cls), _field_docs(cls)
     group = parser if not prefix else parser.add_argument_group(prefix.rstrip("."))
+    if _presets(cls):
+        group.add_argument(f"--{prefix}preset", dest=f"{prefix}preset", choices=list(_presets(cls)),
+                           default=argparse.SUPPRESS,
+                           help="named starting values for this section; the other flags and the file override them")
     for f in dataclasses.fields(cls):
         if not f.init:
             continue
@@ -308,7 +329,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls, prefix: str = "", _
 
 
 def _leaf_dests(cls, prefix: str) -> set[str]:
-    out = set()
+    out = {prefix + "preset"} if _presets(cls) else set()
     for f in dataclasses.fields(cls):
         tp = _hints(cls)[f.name]
         out |= _leaf_dests(tp, f"{prefix}{f.name}.") if dataclasses.is_dataclass(tp) else {prefix + f.name}

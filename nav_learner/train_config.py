@@ -54,15 +54,53 @@ class TrainConfig:
         return self.num_updates
 
     def check(self) -> "TrainConfig":
-        """Cross-section consistency the dataclass types cannot express; one-line ValueErrors."""
-        cam = self.env.camera
-        if tuple(self.policy.depth) != (cam.height, cam.width):
-            raise ValueError(f"policy.depth {tuple(self.policy.depth)} must equal the camera's (height, width) "
-                             f"({cam.height}, {cam.width})")
-        if self.policy.rgb != cam.rgb:
-            raise ValueError(f"policy.rgb={self.policy.rgb} but env.camera.rgb={cam.rgb}")
-        if self.num_envs < 1 or self.ppo.rollout_steps < 1:
-            raise ValueError("num_envs and ppo.rollout_steps must be >= 1")
+        """Every combination that cannot work, refused up front: a one-line ValueError naming the flags."""
+        cam, pol, ppo = self.env.camera, self.policy, self.ppo
+        if tuple(pol.depth) != (cam.height, cam.width):
+            raise ValueError(f"--policy.depth {' '.join(map(str, pol.depth))} must equal the camera's "
+                             f"--env.camera.height {cam.height} --env.camera.width {cam.width}")
+        if pol.rgb != cam.rgb:
+            raise ValueError(f"--policy.rgb is {pol.rgb} but --env.camera.rgb is {cam.rgb}: set both or neither")
+        pol.check(where="--policy.")
+        if not 0.0 < cam.hfov < 180.0:
+            raise ValueError(f"--env.camera.hfov {cam.hfov} must be in (0, 180) degrees")
+        if not 0.0 <= cam.min_depth < cam.max_depth:
+            raise ValueError(f"--env.camera.min_depth {cam.min_depth} and --env.camera.max_depth {cam.max_depth}: "
+                             "need 0 <= min_depth < max_depth")
+        if pol.num_actions != 4:
+            raise ValueError(f"--policy.num_actions {pol.num_actions}: the env has 4 actions "
+                             "(STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT)")
+        _at_least(1, num_envs=self.num_envs, torch_threads=self.torch_threads, **{
+            "env.max_steps": self.env.max_steps, "eval.num_envs": self.eval.num_envs})
         if not self.scenes:
-            raise ValueError("scenes: give at least one training scene id")
+            raise ValueError("--scenes: give at least one training scene id")
+        if not self.episode_file:
+            _at_least(1, episodes_per_scene=self.episodes_per_scene)
+        if self.algo == "ppo":
+            _at_least(1, **{"ppo.rollout_steps": ppo.rollout_steps, "ppo.epochs": ppo.epochs,
+                            "ppo.num_minibatches": ppo.num_minibatches})
+            if self.total_env_steps <= 0:
+                _at_least(1, num_updates=self.num_updates)
+            if ppo.num_minibatches > self.num_envs:
+                raise ValueError(f"--ppo.num_minibatches {ppo.num_minibatches} > --num_envs {self.num_envs}: "
+                                 "minibatches hold whole env sequences, so at most one per env")
+            _positive(**{"ppo.lr": ppo.lr, "ppo.clip": ppo.clip, "ppo.max_grad_norm": ppo.max_grad_norm})
+            if not (0.0 < ppo.gamma <= 1.0 and 0.0 <= ppo.gae_lambda <= 1.0):
+                raise ValueError(f"--ppo.gamma {ppo.gamma} must be in (0, 1] and --ppo.gae_lambda "
+                                 f"{ppo.gae_lambda} in [0, 1]")
+        else:
+            _at_least(1, **{"bc.epochs": self.bc.epochs, "bc.batch_size": self.bc.batch_size})
+            _positive(**{"bc.lr": self.bc.lr, "bc.max_grad_norm": self.bc.max_grad_norm})
         return self
+
+
+def _at_least(low: int, **values: int) -> None:
+    for name, v in values.items():
+        if v < low:
+            raise ValueError(f"--{name} must be >= {low}, got {v}")
+
+
+def _positive(**values: float) -> None:
+    for name, v in values.items():
+        if not v > 0:  # also catches NaN
+            raise ValueError(f"--{name} must be > 0, got {v}")

@@ -11,6 +11,8 @@ import pytest
 from nav_common.config import add_dataclass_args, coerce, config_from_args, from_dict, to_dict
 from nav_common.sim.env import EnvConfig
 from nav_common.agent.policy import PolicyConfig
+from nav_common.sim.render import CameraSpec
+from nav_learner.bc import BCConfig
 from nav_learner.ppo import PPOConfig
 from nav_learner.train_config import TrainConfig
 
@@ -104,11 +106,10 @@ def test_strict_and_one_line_errors(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="invalid JSON"):
         parse([], file=bad)
-    for msg in ("unknown config key", "expected"):
-        try:
-            from_dict(Outer, {"lrr": 1} if msg.startswith("unknown") else {"lr": "x"})
-        except ValueError as e:
-            assert "\n" not in str(e)
+    for bad, msg in (({"lrr": 1}, "unknown config key 'lrr'"), ({"lr": "x"}, "lr: expected a number, got 'x'")):
+        with pytest.raises(ValueError, match=msg) as e:
+            from_dict(Outer, bad)
+        assert "\n" not in str(e.value)
 
 
 def test_help_text_from_comments_docstrings_and_metadata():
@@ -124,3 +125,63 @@ def test_coerce_numbers_from_files():
     assert coerce(int, 1e6) == 1000000 and coerce(float, 3) == 3.0
     with pytest.raises(ValueError):
         coerce(int, 2.5)
+
+
+def train_parse(argv, file=None):
+    p = argparse.ArgumentParser(exit_on_error=False)
+    p.add_argument("--config")
+    add_dataclass_args(p, TrainConfig)
+    return config_from_args(TrainConfig, p.parse_args(argv), file=file)
+
+
+def test_policy_preset_flag_then_overrides(tmp_path):
+    cfg = train_parse(["--policy.preset", "paper", "--policy.hidden", "128"])
+    assert cfg.policy == PolicyConfig.preset("paper", hidden=128)  # preset first, the explicit flag on top
+    assert train_parse([]).policy == PolicyConfig()
+    path = tmp_path / "run.toml"
+    path.write_text('[policy]\npreset = "paper"\nrnn = "gru"\n')
+    assert train_parse([], file=path).policy == PolicyConfig.preset("paper", rnn="gru")
+    assert train_parse(["--policy.preset", "cpu"], file=path).policy == PolicyConfig(rnn="gru")  # the flag's preset
+    d = to_dict(train_parse(["--policy.preset", "paper"]))
+    assert "preset" not in d["policy"] and from_dict(TrainConfig, d).policy == PolicyConfig.preset("paper")
+    with pytest.raises(ValueError, match="policy.preset: 'huge' is not one of 'cpu', 'paper'"):
+        from_dict(TrainConfig, {"policy": {"preset": "huge"}})
+    with pytest.raises(argparse.ArgumentError, match="invalid choice: 'huge'"):
+        train_parse(["--policy.preset", "huge"])
+
+
+def cam(h, w=None, **kw):
+    return EnvConfig(camera=CameraSpec(w or h, h, **kw))
+
+
+@pytest.mark.parametrize("kw,flags", [
+    (dict(env=cam(32), policy=PolicyConfig(depth=(40, 40))), "--policy.depth 40 40 must equal the camera's "
+                                                             "--env.camera.height 32 --env.camera.width 32"),
+    (dict(env=cam(64, rgb=True)), "--policy.rgb is False but --env.camera.rgb is True"),
+    (dict(env=cam(8), policy=PolicyConfig(depth=(8, 8))), r"--policy.depth \(8, 8\): .* \[16, 256\]"),
+    (dict(env=cam(300, 64), policy=PolicyConfig(depth=(300, 64))), r"--policy.depth \(300, 64\)"),
+    (dict(env=cam(32), policy=PolicyConfig.preset("paper", depth=(32, 32))), "--policy.encoder=resnet50 .* 64x64"),
+    (dict(policy=PolicyConfig(num_actions=6)), "--policy.num_actions 6: the env has 4 actions"),
+    (dict(num_envs=1), r"--ppo.num_minibatches 2 > --num_envs 1"),
+    (dict(num_envs=0), "--num_envs must be >= 1, got 0"),
+    (dict(ppo=PPOConfig(rollout_steps=0)), "--ppo.rollout_steps must be >= 1"),
+    (dict(ppo=PPOConfig(epochs=0)), "--ppo.epochs must be >= 1"),
+    (dict(num_updates=0), "--num_updates must be >= 1"),
+    (dict(ppo=PPOConfig(lr=float("nan"))), "--ppo.lr must be > 0, got nan"),
+    (dict(ppo=PPOConfig(gamma=1.5)), r"--ppo.gamma 1.5 must be in \(0, 1\]"),
+    (dict(algo="bc", bc=BCConfig(batch_size=0)), "--bc.batch_size must be >= 1"),
+    (dict(env=cam(64, hfov=180.0)), r"--env.camera.hfov 180.0 must be in \(0, 180\)"),
+    (dict(env=EnvConfig(max_steps=0)), "--env.max_steps must be >= 1"),
+    (dict(scenes=[]), "--scenes: give at least one"),
+])
+def test_train_config_refuses_what_cannot_work(kw, flags):
+    with pytest.raises(ValueError, match=flags) as e:
+        TrainConfig(**kw).check()
+    assert "\n" not in str(e.value)
+
+
+def test_train_config_accepts_small_and_paper_cameras():
+    for hw in ((16, 16), (32, 32), (40, 40), (24, 64), (256, 256)):
+        TrainConfig(env=cam(*hw), policy=PolicyConfig(depth=hw)).check()
+    TrainConfig(env=cam(256), policy=PolicyConfig.preset("paper", depth=(256, 256))).check()
+    TrainConfig(algo="bc", num_envs=1).check()  # minibatches over envs are PPO's business only

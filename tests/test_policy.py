@@ -3,11 +3,11 @@ import numpy as np
 import pytest
 import torch
 
-from nav_common.agent.policy import Policy, PolicyConfig, export_weights, import_weights
+from nav_common.agent.policy import MAX_HW, MIN_HW, Policy, PolicyConfig, export_weights, first_conv, import_weights
 
 torch.set_num_threads(1)
 
-HW = (40, 40)  # smallest-ish resolution the 3-conv encoder accepts: keeps the tests fast
+HW = (40, 40)  # small enough to keep the tests fast
 
 
 def make_policy(rnn="gru", critic=True, seed=0, **kw):
@@ -152,3 +152,60 @@ def test_habitat_goal_key_accepted():
         a = policy(obs, prev, masks, h)[0]
         b = policy({"depth": obs["depth"], "pointgoal_with_gps_compass": obs["pointgoal"]}, prev, masks, h)[0]
     assert torch.equal(a, b)
+
+
+# ---- any camera resolution -------------------------------------------------------------------------------------
+SIZES = [(16, 16), (24, 24), (32, 32), (40, 40), (64, 64), (128, 128), (256, 256), (24, 64), (100, 17)]
+
+
+@pytest.mark.parametrize("encoder", ["cnn", "resnet"])
+@pytest.mark.parametrize("hw", SIZES, ids=lambda hw: f"{hw[0]}x{hw[1]}")
+def test_every_resolution_runs_forward_and_backward(encoder, hw):
+    torch.manual_seed(0)
+    rgb = hw[0] != hw[1]  # the non-square sizes also carry RGB
+    policy = Policy(PolicyConfig(depth=hw, rgb=rgb, encoder=encoder, hidden=16, rnn="lstm"))
+    T, N = 2, 2
+    g = torch.Generator().manual_seed(1)
+    obs = {"depth": torch.rand(T, N, *hw, 1, generator=g), "pointgoal": torch.randn(T, N, 2, generator=g)}
+    if rgb:
+        obs["rgb"] = torch.randint(0, 256, (T, N, *hw, 3), generator=g, dtype=torch.uint8)
+    logits, values, h = policy(obs, torch.zeros(T, N, dtype=torch.long), torch.ones(T, N), policy.initial_hidden(N))
+    assert logits.shape == (T, N, 4) and values.shape == (T, N) and h.shape == (2, N, 16)
+    (logits.logsumexp(-1).sum() + values.sum()).backward()
+    first = next(p for p in policy.encoder.parameters() if p.dim() == 4)  # the first conv sees the image
+    assert first.grad is not None and torch.isfinite(first.grad).all() and first.grad.abs().sum() > 0
+
+
+def test_first_conv_is_habitats_from_36_px_and_leaves_a_map_below():
+    for n in range(MIN_HW, MAX_HW + 1):
+        k, s = first_conv(n)
+        out = ((((n - k) // s + 1) - 4) // 2 + 1) - 2  # after 8/4-like, 4/2 and 3/1
+        assert out >= 1, n
+        if n >= 36:
+            assert (k, s) == (8, 4)
+
+
+@pytest.mark.parametrize("depth", [(15, 64), (64, 257), (8, 8)])
+def test_out_of_range_resolution_is_one_line_error(depth):
+    with pytest.raises(ValueError, match=r"policy\.depth .* must each be in \[16, 256\]") as e:
+        Policy(PolicyConfig(depth=depth))
+    assert "\n" not in str(e.value)
+
+
+def test_paper_preset_is_ddppo_and_runs():
+    cfg = PolicyConfig.preset("paper", depth=(64, 64), critic=True)
+    assert (cfg.encoder, cfg.rnn, cfg.rnn_layers, cfg.hidden, cfg.visual_features) == ("resnet50", "lstm", 2, 512, 512)
+    assert PolicyConfig.preset("cpu") == PolicyConfig()  # the CPU default has a name too
+    torch.manual_seed(0)
+    policy = Policy(cfg)
+    g = torch.Generator().manual_seed(0)
+    obs = {"depth": torch.rand(2, 64, 64, 1, generator=g), "pointgoal": torch.randn(2, 2, generator=g)}
+    h0 = policy.initial_hidden(2)
+    assert h0.shape == (4, 2, 512)  # 2 LSTM layers, h and c
+    a, logp, v, h = policy.act(obs, torch.zeros(2, dtype=torch.long), torch.zeros(2), h0)
+    assert a.shape == (2,) and torch.isfinite(logp).all() and v.shape == (2,) and h.shape == (4, 2, 512)
+    assert not torch.equal(h, h0)
+    with pytest.raises(ValueError, match="encoder=resnet50 .* at least 64x64"):
+        Policy(PolicyConfig.preset("paper", depth=(32, 32)))
+    with pytest.raises(ValueError, match="unknown policy preset 'huge'"):
+        PolicyConfig.preset("huge")

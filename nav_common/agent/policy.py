@@ -1,8 +1,9 @@
 """The recurrent PointNav policy shared by PPO (actor + critic) and BC (actor only).
 
-Shape follows DD-PPO's PointNavResNetNet, CPU-sized by default:
+Shape follows DD-PPO's PointNavResNetNet, CPU-sized by default (PolicyConfig.preset("paper") is DD-PPO's own
+sizes: ResNet-50 encoder, 2-layer LSTM, 512 wide):
 
-    depth [H,W,1] (+ rgb [H,W,3]) -> visual encoder -> 256-d (ReLU)
+    depth [H,W,1] (+ rgb [H,W,3]) -> visual encoder -> 256-d (ReLU), any H, W in [16, 256]
     pointgoal [rho, -phi]          -> [rho, cos(-phi), sin(-phi)] -> Linear 32
     previous action a              -> Embedding(num_actions + 1, 32) at index (a + 1) * mask  (0 = episode start)
     concat -> GRU / LSTM core -> Linear actor logits (+ Linear critic value for PPO)
@@ -18,6 +19,7 @@ or in checkpoints.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
 import torch
@@ -25,19 +27,52 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 
+MIN_HW, MAX_HW = 16, 256  # camera sizes every encoder is built and tested for (H and W independently)
+RESNET50_MIN_HW = 64  # resnet50 downsamples by 64: below this its last stages only see padding
+
+
 @dataclass
 class PolicyConfig:
-    depth: tuple[int, int] = (64, 64)  # (H, W) of the depth image
+    depth: tuple[int, int] = (64, 64)  # (H, W) of the depth image, each in [16, 256]
     rgb: bool = False  # also feed an RGB image of the same size
-    encoder: str = "cnn"  # "cnn": 3-conv CPU default | "resnet": small GroupNorm ResNet for GPU users
+    encoder: Literal["cnn", "resnet", "resnet50"] = "cnn"  # cnn: 3-conv CPU default | resnet: small ResNet | resnet50: DD-PPO's
     hidden: int = 256  # RNN width; DD-PPO uses 512
-    rnn: str = "gru"  # "gru" | "lstm"
+    rnn: Literal["gru", "lstm"] = "gru"
     rnn_layers: int = 1  # DD-PPO uses a 2-layer LSTM
     num_actions: int = 4  # STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
     critic: bool = True  # True for PPO, False for BC (BC's net == PPO's actor, same parameter names)
-    visual_features: int = 256  # width of the encoder output
+    visual_features: int = 256  # width of the encoder output; DD-PPO uses 512
     goal_features: int = 32
     action_features: int = 32
+
+    # Named starting points, applied before the other settings (`--policy.preset paper --policy.hidden 256`).
+    # "paper" is DD-PPO's PointNav net, habitat-lab habitat_baselines/config/pointnav/ddppo_pointnav.yaml:
+    # backbone resnet50, rnn_type LSTM, num_recurrent_layers 2, hidden_size 512 (visual_fc -> hidden_size).
+    PRESETS: ClassVar[dict[str, dict]] = {
+        "cpu": {"encoder": "cnn", "hidden": 256, "rnn": "gru", "rnn_layers": 1, "visual_features": 256},
+        "paper": {"encoder": "resnet50", "hidden": 512, "rnn": "lstm", "rnn_layers": 2, "visual_features": 512},
+    }
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "PolicyConfig":
+        """PolicyConfig.preset("paper", depth=(256, 256)): the preset's values, then `overrides`."""
+        if name not in cls.PRESETS:
+            raise ValueError(f"unknown policy preset {name!r} (known: {', '.join(cls.PRESETS)})")
+        return cls(**{**cls.PRESETS[name], **overrides})
+
+    def check(self, where: str = "policy.") -> "PolicyConfig":
+        """What no network can be built for, as one-line ValueErrors naming the settings."""
+        h, w = (int(x) for x in self.depth)
+        if not (MIN_HW <= h <= MAX_HW and MIN_HW <= w <= MAX_HW):
+            raise ValueError(f"{where}depth {(h, w)}: height and width must each be in [{MIN_HW}, {MAX_HW}]")
+        if self.encoder == "resnet50" and min(h, w) < RESNET50_MIN_HW:
+            raise ValueError(f"{where}encoder=resnet50 (the paper preset) needs a camera of at least "
+                             f"{RESNET50_MIN_HW}x{RESNET50_MIN_HW}, got {h}x{w}: use a larger camera or "
+                             f"{where}encoder cnn / resnet")
+        for name in ("hidden", "rnn_layers", "visual_features", "goal_features", "action_features", "num_actions"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{where}{name} must be >= 1, got {getattr(self, name)}")
+        return self
 
 
 def layer_init(layer: nn.Module, gain: float = np.sqrt(2), bias: float = 0.0) -> nn.Module:
@@ -48,13 +83,26 @@ def layer_init(layer: nn.Module, gain: float = np.sqrt(2), bias: float = 0.0) ->
     return layer
 
 
+def first_conv(n: int) -> tuple[int, int]:
+    """(kernel, stride) of SimpleCNN's first conv along an image axis of n pixels.
+
+    habitat's stack (8/4, 4/2, 3/1) needs n >= 36. Here the first stride is the largest <= 4 that still leaves
+    the 4/2 and 3/1 convs at least one output pixel (n // 9, since the first conv outputs n // s - 1 >= 8 pixels),
+    with kernel 2 * stride as habitat's 8/4: from 36 px up this IS habitat's stack; below it the first conv
+    becomes 6/3, 4/2 or 2/1, so every size from 16 up works. Per axis, so non-square images work too."""
+    s = min(4, max(1, n // 9))
+    return 2 * s, s
+
+
 class SimpleCNN(nn.Module):
-    """habitat's SimpleCNN: 3 convs (8/4, 4/2, 3/1) then Linear -> ReLU. Needs H, W >= 36."""
+    """habitat's SimpleCNN layout: 3 convs (8/4, 4/2, 3/1) then Linear -> ReLU (the last conv has 64 channels
+    and a ReLU here, 32 and none in habitat); the first conv shrinks under 36 px (see first_conv). H, W >= 16."""
 
     def __init__(self, in_channels: int, hw: tuple[int, int], out_features: int):
         super().__init__()
+        (kh, sh), (kw, sw) = first_conv(hw[0]), first_conv(hw[1])
         self.convs = nn.Sequential(
-            layer_init(nn.Conv2d(in_channels, 32, 8, stride=4)), nn.ReLU(),
+            layer_init(nn.Conv2d(in_channels, 32, (kh, kw), stride=(sh, sw))), nn.ReLU(),
             layer_init(nn.Conv2d(32, 64, 4, stride=2)), nn.ReLU(),
             layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(),
             nn.Flatten(),
@@ -110,18 +158,68 @@ class SmallResNet(nn.Module):
         return F.relu(self.fc(self.net(x)))
 
 
+class Bottleneck(nn.Module):
+    """ResNet-50's 1x1 -> 3x3 (stride) -> 1x1 (x4 channels) block, GroupNorm as in DD-PPO."""
+
+    def __init__(self, cin: int, planes: int, stride: int, groups: int):
+        super().__init__()
+        cout = 4 * planes
+        self.branch = nn.Sequential(
+            nn.Conv2d(cin, planes, 1, bias=False), nn.GroupNorm(groups, planes), nn.ReLU(),
+            nn.Conv2d(planes, planes, 3, stride=stride, padding=1, bias=False), nn.GroupNorm(groups, planes), nn.ReLU(),
+            nn.Conv2d(planes, cout, 1, bias=False), nn.GroupNorm(groups, cout),
+        )
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride, bias=False), nn.GroupNorm(groups, cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.branch(x) + (x if self.down is None else self.down(x)))
+
+
+class ResNet50Encoder(nn.Module):
+    """DD-PPO's visual encoder (habitat-lab rl/ddppo/policy/resnet_policy.py ResNetEncoder + resnet.py resnet50):
+    2x2 average pool, 7x7/2 stem + 3x3/2 max pool, bottleneck stages [3, 4, 6, 3] from 32 base planes with
+    GroupNorm(16), then a 3x3 compression conv to round(2048 / (h * w)) channels so the flattened map is ~2048
+    wide at any resolution, then Linear -> ReLU. Total stride 64: 256x256 ends at 4x4, as in the paper."""
+
+    def __init__(self, in_channels: int, hw: tuple[int, int], out_features: int, base: int = 32,
+                 layers: tuple[int, ...] = (3, 4, 6, 3)):
+        super().__init__()
+        groups = base // 2
+        mods: list[nn.Module] = [nn.AvgPool2d(2),
+                                 nn.Conv2d(in_channels, base, 7, stride=2, padding=3, bias=False),
+                                 nn.GroupNorm(groups, base), nn.ReLU(), nn.MaxPool2d(3, stride=2, padding=1)]
+        cin = base
+        for i, n in enumerate(layers):
+            planes = base * 2 ** i
+            for j in range(n):
+                mods.append(Bottleneck(cin, planes, 2 if (i > 0 and j == 0) else 1, groups))
+                cin = 4 * planes
+        self.backbone = nn.Sequential(*mods)
+        with torch.no_grad():
+            fh, fw = self.backbone(torch.zeros(1, in_channels, *hw)).shape[2:]
+        c = max(1, round(2048 / (fh * fw)))
+        self.compression = nn.Sequential(nn.Conv2d(cin, c, 3, padding=1, bias=False), nn.GroupNorm(1, c), nn.ReLU(),
+                                         nn.Flatten())
+        self.fc = layer_init(nn.Linear(c * fh * fw, out_features))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.fc(self.compression(self.backbone(x))))
+
+
+ENCODERS = {"cnn": SimpleCNN, "resnet": SmallResNet, "resnet50": ResNet50Encoder}
+
+
 class Policy(nn.Module):
     def __init__(self, cfg: PolicyConfig | None = None):
         super().__init__()
-        cfg = cfg or PolicyConfig()
+        cfg = (cfg or PolicyConfig()).check()
         self.cfg = cfg
         in_ch = 1 + (3 if cfg.rgb else 0)
-        if cfg.encoder == "cnn":
-            self.encoder = SimpleCNN(in_ch, tuple(cfg.depth), cfg.visual_features)
-        elif cfg.encoder == "resnet":
-            self.encoder = SmallResNet(in_ch, tuple(cfg.depth), cfg.visual_features)
-        else:
-            raise ValueError(f"unknown encoder {cfg.encoder!r} (expected 'cnn' or 'resnet')")
+        if cfg.encoder not in ENCODERS:
+            raise ValueError(f"unknown encoder {cfg.encoder!r} (expected one of {', '.join(ENCODERS)})")
+        self.encoder = ENCODERS[cfg.encoder](in_ch, tuple(cfg.depth), cfg.visual_features)
         self.goal_fc = nn.Linear(3, cfg.goal_features)  # DD-PPO: a plain linear, no activation
         self.prev_action_embed = nn.Embedding(cfg.num_actions + 1, cfg.action_features)  # index 0 = start
 
