@@ -39,7 +39,12 @@ class PPOConfig:
     gamma: float = 0.99
     gae_lambda: float = 0.95  # the paper writes Monte-Carlo returns: set 1.0 for that
     clipped_value_loss: bool = True
-    normalize_advantages: bool = True  # over all valid steps of the batch (habitat), not per minibatch
+    # DD-PPO's value (habitat-lab ddppo_pointnav.yaml use_normalized_advantage: False). When on, the mean/std
+    # are taken over all valid steps of the batch, once per update, as habitat's PPO.get_advantages does.
+    normalize_advantages: bool = False
+    # True: a time-limit cut bootstraps with V(final obs) (the sound target). False: the cut is a terminal,
+    # habitat-lab's behaviour (its env sets episode_over at max_episode_steps and the mask zeroes V(next)).
+    bootstrap_truncation: bool = True
 
 
 def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5) -> torch.optim.Optimizer:
@@ -110,6 +115,21 @@ def explained_variance(y_pred: torch.Tensor, y_true: torch.Tensor, valid: torch.
     return float(1 - (yt - yp).var(unbiased=False) / var_y)
 
 
+@torch.no_grad()
+def advantages_and_returns(batch: RolloutBatch, cfg: PPOConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE advantages (normalised if cfg.normalize_advantages) and value targets [T, N] for one rollout.
+    Returns are computed before any normalisation, so the value target never depends on that switch."""
+    valid = batch.valid_mask()
+    truncation_values = batch.truncation_values if cfg.bootstrap_truncation else None  # None: cut = terminal
+    advantages, returns = gae(batch.rewards, batch.old_values, batch.dones, batch.truncated, batch.bootstrap_value,
+                              truncation_values, cfg.gamma, cfg.gae_lambda, valid)
+    if cfg.normalize_advantages:
+        a = advantages[valid]
+        std = a.std(unbiased=False) if a.numel() > 1 else torch.ones(())
+        advantages = torch.where(valid, (advantages - a.mean()) / (std + 1e-5), torch.zeros_like(advantages))
+    return advantages, returns
+
+
 def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch, cfg: PPOConfig,
                generator: torch.Generator | None = None) -> dict[str, float]:
     """epochs x minibatches PPO steps on one rollout; returns metrics averaged over the gradient steps plus
@@ -117,14 +137,7 @@ def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: Rollo
     if getattr(policy, "critic", None) is None:
         raise ValueError("ppo_update needs a policy with a critic (PolicyConfig(critic=True))")
     valid = batch.valid_mask()
-    with torch.no_grad():
-        advantages, returns = gae(batch.rewards, batch.old_values, batch.dones, batch.truncated,
-                                  batch.bootstrap_value, batch.truncation_values, cfg.gamma, cfg.gae_lambda,
-                                  valid)
-        if cfg.normalize_advantages:
-            a = advantages[valid]
-            std = a.std(unbiased=False) if a.numel() > 1 else torch.ones(())
-            advantages = torch.where(valid, (advantages - a.mean()) / (std + 1e-5), torch.zeros_like(advantages))
+    advantages, returns = advantages_and_returns(batch, cfg)
 
     sums: dict[str, float] = {}
     n_steps = 0

@@ -8,7 +8,8 @@ What V(next) is for the TD error delta_t = r_t + gamma * V(next) - V(obs_t):
 
     true terminal  (dones & ~truncated)  -> 0
     time-limit cut (truncated)           -> next_values_for_truncation[t] = V(final obs of the cut episode),
-                                            or 0 when not given (habitat-lab's behaviour: a cut is a terminal)
+                                            or 0 when None: habitat-lab's behaviour, a cut is a terminal
+                                            (PPOConfig.bootstrap_truncation picks between the two)
     last valid step of the rollout       -> bootstrap_value[n] = V(obs after the last step)
     otherwise                            -> values[t + 1]
 

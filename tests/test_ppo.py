@@ -6,7 +6,7 @@ import torch
 
 from nav_common.agent.policy import Policy, PolicyConfig
 from nav_common.agent.rollout import RolloutBatch
-from nav_learner.ppo import (PPOConfig, make_optimizer, minibatch_env_indices, ppo_loss,
+from nav_learner.ppo import (PPOConfig, advantages_and_returns, make_optimizer, minibatch_env_indices, ppo_loss,
                              ppo_update)
 from nav_learner.returns import gae
 
@@ -70,6 +70,42 @@ def test_gae_terminal_vs_truncation_bootstrap():
     # Without truncation values a cut bootstraps 0, like a terminal (habitat-lab's behaviour).
     _, ret3 = gae(rewards, values, dones, truncated, boot, None, gamma=0.5, lam=1.0)
     torch.testing.assert_close(ret3[:, 1], ret3[:, 0])
+
+
+def _hand_batch() -> RolloutBatch:
+    rewards, values, dones, truncated, tv, boot = _hand_example()
+    z = torch.zeros(3, 2)
+    return RolloutBatch(obs={}, prev_actions=z.long(), masks=torch.ones(3, 2), actions=z.long(), old_log_probs=z,
+                        old_values=values, rewards=rewards, dones=dones, truncated=truncated, bootstrap_value=boot,
+                        hidden=torch.zeros(1, 2, 1), truncation_values=tv)
+
+
+def test_bootstrap_truncation_switch_differs_exactly_by_the_cut_value():
+    """habitat's choice (a cut is terminal) vs the default (bootstrap V(final obs) = 4 at env 1's cut after step 1):
+    only env 1's cut episode changes, by gamma * V_f * (gamma * lam)^(1 - t) at its steps t = 0, 1."""
+    gamma, lam, v_final = 0.5, 0.5, 4.0
+    assert PPOConfig().bootstrap_truncation is True
+    sound = PPOConfig(gamma=gamma, gae_lambda=lam)
+    habitat = PPOConfig(gamma=gamma, gae_lambda=lam, bootstrap_truncation=False)
+    adv_s, ret_s = advantages_and_returns(_hand_batch(), sound)
+    adv_h, ret_h = advantages_and_returns(_hand_batch(), habitat)
+    diff = torch.zeros(3, 2)
+    diff[1, 1] = gamma * v_final  # 2.0
+    diff[0, 1] = gamma * lam * gamma * v_final  # 0.5
+    torch.testing.assert_close(adv_s - adv_h, diff)
+    torch.testing.assert_close(ret_s - ret_h, diff)
+    # By hand, habitat's: env 1 is then env 0's terminal case, step for step.
+    torch.testing.assert_close(adv_h[:, 1], adv_h[:, 0])
+    torch.testing.assert_close(adv_h[:, 0], torch.tensor([0.875, 0.5, 1.5]))
+
+
+def test_normalize_advantages_is_off_by_default_like_ddppo():
+    assert PPOConfig().normalize_advantages is False  # habitat-lab ddppo_pointnav.yaml: use_normalized_advantage
+    raw, ret = advantages_and_returns(_hand_batch(), PPOConfig())
+    norm, ret_n = advantages_and_returns(_hand_batch(), PPOConfig(normalize_advantages=True))
+    torch.testing.assert_close(ret_n, ret)  # value targets never depend on the switch
+    assert abs(float(norm.mean())) < 1e-6 and abs(float(norm.std(unbiased=False)) - 1) < 1e-3
+    torch.testing.assert_close(norm, (raw - raw.mean()) / (raw.std(unbiased=False) + 1e-5))
 
 
 def test_gae_rejects_non_prefix_valid():
@@ -226,7 +262,8 @@ def test_padding_garbage_does_not_matter():
     for seed in [1, 2]:
         policy = copy.deepcopy(base)
         b = _pad_env(full, env=1, length=5, seed=seed)
-        m = ppo_update(policy, make_optimizer(policy), b, PPOConfig(), generator=torch.Generator().manual_seed(0))
+        m = ppo_update(policy, make_optimizer(policy), b, PPOConfig(normalize_advantages=True),
+                       generator=torch.Generator().manual_seed(0))
         results.append((m, [p.detach().clone() for p in policy.parameters()]))
     (m1, p1), (m2, p2) = results
     assert m1["first_ratio_max_abs_dev"] < 1e-6 and m1["num_valid"] == 16 * 3 + 5
