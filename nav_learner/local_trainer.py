@@ -11,6 +11,7 @@ gives the same weights after an update on the same machine.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -19,6 +20,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from nav_common.cli.errors import run_cli
 from nav_common.config import to_dict
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
@@ -218,17 +220,20 @@ def main(argv: list[str] | None = None) -> dict:
 
     from nav_common.config import add_dataclass_args, config_from_args
 
-    parser = argparse.ArgumentParser(description="Train PPO or BC in one process (no transport).")
+    parser = argparse.ArgumentParser(prog="python -m nav_learner.local_trainer",
+                                     description="Train PPO or BC in one process (no transport).")
     parser.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
     add_dataclass_args(parser, TrainConfig)
     try:
         cfg = config_from_args(TrainConfig, parser.parse_args(argv)).check()
-    except ValueError as e:
+    except ValueError as e:  # a bad value, file or combination of settings: a usage error
         parser.error(str(e))
-    try:
-        return _run(cfg)
-    except (SceneError, EpisodeError, DatasetError) as e:  # bad scene ids, episodes or files: one line, no traceback
-        parser.exit(2, f"{parser.prog}: error: {e}\n")
+    return _run(cfg)  # bad scenes, episodes or files raise SceneError / EpisodeError / DatasetError: see cli()
+
+
+def cli(argv: list[str] | None = None) -> int:
+    """`python -m nav_learner.local_trainer`: errors are one line (nav_common.cli.errors: 2 bad input, 1 internal)."""
+    return run_cli(main, argv, prog="python -m nav_learner.local_trainer")
 
 
 def _run(cfg: TrainConfig) -> dict:
@@ -260,4 +265,4 @@ def _run(cfg: TrainConfig) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(cli())

@@ -4,7 +4,8 @@
   nav-dataset show DIR --out PNGDIR [--split S] [--episodes N]      (or --scene ID instead of DIR)
   nav-dataset check DIR|FILE [--scene-dir D]
 
-Errors are one line on stderr with exit code 2; `check` exits 1 when it finds problems.
+Errors are one line on stderr: exit 2 for bad input, 1 for an internal error (nav_common.cli.errors);
+`check` also exits 1 when it finds problems. --debug or NAVFLEET_DEBUG=1 shows the traceback.
 """
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ import numpy as np
 
 from nav_common.data.dataset import (_atomic_write, attach_shortest_paths, read_split, scene_name, split_path,
                                 write_split)
+from nav_common.cli.errors import run_cli
 from nav_common.sim.episode import EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError, SceneError
 from nav_common.data.splits import PRESETS, SPLITS, check_episodes, check_splits
@@ -297,25 +299,14 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _main(argv: list[str]) -> int:
+    a = parser().parse_args(argv)
+    return {"build": cmd_build, "check": cmd_check, "show": cmd_show}[a.cmd](a)
+
+
 def main(argv: list[str] | None = None) -> int:
-    try:
-        a = parser().parse_args(argv)
-        return {"build": cmd_build, "check": cmd_check, "show": cmd_show}[a.cmd](a)
-    except (DatasetError, SceneError, EpisodeError, OSError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        print(f"nav-dataset: error: {msg}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("nav-dataset: interrupted", file=sys.stderr)
-        return 130
-    except SystemExit as e:  # --help exits 0 through argparse
-        return int(e.code or 0)
-    except Exception as e:  # a bug: still one line, the traceback on request
-        if os.environ.get("NAVFLEET_DEBUG"):
-            raise
-        print(f"nav-dataset: internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
-              "(set NAVFLEET_DEBUG=1 for the traceback)", file=sys.stderr)
-        return 2
+    """The console script: errors are one line (nav_common.cli.errors: 2 bad input, 1 internal, 130 Ctrl-C)."""
+    return run_cli(_main, argv, prog="nav-dataset")
 
 
 if __name__ == "__main__":

@@ -19,7 +19,7 @@ from rich.table import Table
 from nav_common.sim import topdown
 from nav_common.sim.env import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import sample_episode
-from nav_common.errors import DatasetError, EpisodeError, SceneError
+from nav_common.cli.errors import UsageError, run_cli
 from nav_common.sim.expert import demonstrate
 from nav_common.sim.geodesic import DistanceField
 from nav_common.sim.render import CameraSpec
@@ -85,7 +85,7 @@ def run(args) -> dict:
     return summary
 
 
-def main(argv=None) -> int:
+def _main(argv) -> int:
     ap = argparse.ArgumentParser(prog="nav-demo", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/demo", help="folder for the PNGs and summary.json")
     ap.add_argument("--scene", default="proc://train/0?seed=0", help="a scene id (procedural or a mesh file)")
@@ -96,14 +96,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.res < 1:
-        print("nav-demo: --episodes and --res must be positive integers", file=sys.stderr)
-        return 2
-    try:
-        run(args)
-    except (SceneError, EpisodeError, DatasetError, OSError) as e:
-        print(f"nav-demo: {e}", file=sys.stderr)
-        return 2
+        raise UsageError("--episodes and --res must be positive integers")
+    run(args)
     return 0
+
+
+def main(argv=None) -> int:
+    """The console script: errors are one line (nav_common.cli.errors: 2 bad input, 1 internal, 130 Ctrl-C)."""
+    return run_cli(_main, argv, prog="nav-demo")
 
 
 if __name__ == "__main__":
