@@ -29,3 +29,38 @@ def test_registered_and_deterministic():
             break
     assert te or tr
     env.close()
+
+
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+FRESH = r"""
+import sys, tomllib
+import gymnasium
+from importlib.metadata import entry_points
+from gymnasium.envs.registration import namespace
+assert not any(m.startswith("nav_common") for m in sys.modules), "nothing of navfleet may be imported up front"
+declared = tomllib.load(open(sys.argv[1], "rb"))["project"]["entry-points"]["gymnasium.envs"]
+installed = {e.name: e.value for e in entry_points(group="gymnasium.envs")}
+if int(gymnasium.__version__.split(".")[0]) >= 1 or installed.get("navfleet") != declared["navfleet"]:
+    # gymnasium >= 1.0 dropped plugins (or the venv holds an older install): run what the 0.26-0.29 loader runs
+    # (load_plugin_envs: the entry point's function inside namespace(key)) on the entry point pyproject declares.
+    module, attr = declared["navfleet"].split(":")
+    with namespace("navfleet"):
+        getattr(__import__(module, fromlist=[attr]), attr)()
+assert "nav_common.sim.gym_env" not in sys.modules, "registration must stay lazy"
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.render import CameraSpec
+from gymnasium.utils.env_checker import check_env
+env = gymnasium.make("navfleet/PointNav-v0", config=EnvConfig(camera=CameraSpec(16, 16)))
+check_env(env.unwrapped, skip_render_check=True)
+print("OK", env.spec.id)
+"""
+
+
+def test_gymnasium_make_by_plain_id_in_a_fresh_interpreter():
+    """The plugin entry point pyproject.toml declares registers the plain id, lazily, in a new process."""
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", FRESH, str(ROOT / "pyproject.toml")], capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and "OK navfleet/PointNav-v0" in r.stdout, r.stderr[-2000:]

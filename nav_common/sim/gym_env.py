@@ -1,5 +1,8 @@
-"""A Gymnasium `Env` over one PointNav agent: gymnasium.make("navfleet/PointNav-v0") after importing
-this module, or gymnasium.make("nav_common.sim.gym_env:navfleet/PointNav-v0") which imports it for you."""
+"""A Gymnasium `Env` over one PointNav agent: gymnasium.make("navfleet/PointNav-v0").
+
+With gymnasium 0.26-0.29 the plain id works after `pip install` (a plugin entry point, see gym_plugin.py);
+gymnasium >= 1.0 has no plugins: there use gymnasium.make("nav_common.sim.gym_env:navfleet/PointNav-v0"), which
+imports this module for you, or import it first."""
 from __future__ import annotations
 
 import gymnasium as gym
@@ -8,6 +11,7 @@ from gymnasium import spaces
 
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
+from nav_common.sim.gym_plugin import register_envs
 from nav_common.sim.scenes import SceneLibrary
 
 DEFAULT_SCENE = "proc://room/0?w=4&d=4"
@@ -58,4 +62,4 @@ class PointNavGymEnv(gym.Env):
         return np.repeat((obs["depth"][0] * 255).astype(np.uint8), 3, axis=-1)
 
 
-gym.register(id="navfleet/PointNav-v0", entry_point="nav_common.sim.gym_env:PointNavGymEnv", max_episode_steps=None)
+register_envs()
