@@ -19,7 +19,7 @@ def filled_storage(seed=0) -> tuple[RolloutStorage, np.ndarray]:
     st = RolloutStorage(T, B, spec, (L, H))
     st.start(rng.standard_normal((L, B, H)).astype(np.float32))
     for _ in range(T):
-        st.insert({"depth": rng.random((B, 8, 8, 1), np.float32), "pointgoal": rng.standard_normal((B, 2)).astype(np.float32),
+        st.insert({"depth": rng.random((B, 8, 8, 1), np.float32), "pointgoal_with_gps_compass": rng.standard_normal((B, 2)).astype(np.float32),
                    "rgb": rng.integers(0, 256, (B, 8, 8, 3), dtype=np.uint8)},
                   rng.integers(0, A, B), (rng.random(B) > 0.2).astype(np.float32), rng.integers(0, A, B),
                   rng.standard_normal(B), rng.standard_normal(B), rng.standard_normal(B), rng.random(B) > 0.7,

@@ -16,6 +16,7 @@ Conventions (habitat's, see nav_learner/returns.py for the index convention of r
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
+from typing import Callable
 
 import numpy as np
 import torch
@@ -180,14 +181,18 @@ def truncation_values(policy, final_obs: list[dict], envs: list[int], actions: t
 
 @torch.no_grad()
 def collect_rollout(policy, env, storage: RolloutStorage, state: ActorState,
-                    generator: torch.Generator | None = None):
+                    generator: torch.Generator | None = None, should_stop: Callable[[int], bool] | None = None):
     """Act `storage.num_steps` steps in the batched env with the current policy, filling `storage`.
+    `should_stop(t)`, asked before every step t >= 1, ends the rollout early with t steps (straggler
+    preemption in the actors); storage.step says how many were taken.
     Returns (new state, bootstrap_value [N], metrics of the episodes that ended, their returns)."""
     storage.start(state.hidden)
     obs, prev_actions, masks, hidden = state.obs, state.prev_actions, state.masks, state.hidden
     returns_acc = state.episode_returns if state.episode_returns is not None else np.zeros(env.num_envs)
     ended, ended_returns = [], []
-    for _ in range(storage.num_steps):
+    for t in range(storage.num_steps):
+        if should_stop is not None and t > 0 and should_stop(t):
+            break
         actions, log_probs, values, new_hidden = policy.act(obs_to_torch(obs), prev_actions, masks, hidden,
                                                             generator=generator)
         next_obs, rewards, terminated, truncated, infos = env.step(actions.numpy())

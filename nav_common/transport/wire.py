@@ -55,7 +55,7 @@ class Message:
     version: int
     seq: int
     meta: dict
-    arrays: dict[str, np.ndarray]  # read-only views into the received buffer
+    arrays: dict[str, np.ndarray] = field(repr=False)  # read-only views into the received buffer
     nbytes: int = 0
 
 

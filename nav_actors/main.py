@@ -1,0 +1,86 @@
+"""nav-actor --workers N: N spawned worker processes (nav_actors.worker), reaped on exit.
+
+Each worker opens its own zenoh client session (spawn, never fork after zenoh.open), fetches the run spec
+from the learner and loops until the learner says stop. SIGINT / SIGTERM go to every worker, which closes
+its session (liveliness token undeclared); workers still alive after a grace period are killed.
+"""
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import signal
+import sys
+import time
+
+from nav_actors.worker import WorkerArgs, worker_main
+from nav_common.transport import keys
+
+
+def spawn_workers(n: int, base: WorkerArgs, prefix: str = "w", first_index: int = 0) -> list:
+    ctx = mp.get_context("spawn")
+    procs = []
+    for i in range(first_index, first_index + n):
+        args = WorkerArgs(**{**base.__dict__, "worker_id": f"{prefix}{i}", "index": i})
+        p = ctx.Process(target=worker_main, args=(args,), name=f"nav-actor-{prefix}{i}")
+        p.start()
+        procs.append(p)
+    return procs
+
+
+def reap(procs: list, grace_s: float = 10.0) -> None:
+    """SIGTERM every live worker, wait up to grace_s, then SIGKILL the rest."""
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    deadline = time.monotonic() + grace_s
+    for p in procs:
+        p.join(max(0.0, deadline - time.monotonic()))
+        if p.is_alive():
+            p.kill()
+            p.join(5)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="nav-actor", description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=2, help="worker processes (each B envs, torch threads 1)")
+    ap.add_argument("--run", default="navfleet", help="run id (the learner's --service.run)")
+    ap.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the learner's router endpoint")
+    ap.add_argument("--zenoh-config", default=None, help="zenoh json5 file (its settings win)")
+    ap.add_argument("--user", default=None, help="usr/pwd authentication user")
+    ap.add_argument("--password", default=None)
+    ap.add_argument("--id-prefix", default="w", help="worker ids are <prefix><index>; unique per run")
+    ap.add_argument("--first-index", type=int, default=0, help="index of the first worker (seeds its streams)")
+    ap.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to wait for the learner")
+    args = ap.parse_args(argv)
+    try:
+        if args.workers < 1:
+            raise ValueError("--workers must be >= 1")
+        keys.check_id(args.run, "--run")
+        keys.check_id(f"{args.id_prefix}{args.first_index}", "--id-prefix")
+    except ValueError as e:
+        ap.exit(2, f"nav-actor: error: {e}\n")
+    base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,
+                      args.connect_timeout)
+    stop = {"flag": False}
+
+    def on_signal(signum, frame):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    procs = spawn_workers(args.workers, base, args.id_prefix, args.first_index)
+    try:
+        while not stop["flag"] and any(p.is_alive() for p in procs):
+            time.sleep(0.2)
+    finally:
+        reap(procs)
+    failed = [p.name for p in procs if p.exitcode not in (0, -signal.SIGTERM)]
+    if failed and not stop["flag"]:
+        print(f"nav-actor: error: {len(failed)} worker(s) failed ({', '.join(failed)}); see their messages above",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

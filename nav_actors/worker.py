@@ -1,0 +1,209 @@
+"""One actor worker process: B envs + a local policy copy, talking to the learner over zenoh.
+
+PPO loop (DD-PPO's, one rollout per policy version):
+    wait for weights(k) (newest on the weights key; a query to the learner's queryable when joining late)
+    -> collect T steps with collect_rollout exactly like the local trainer (stopping early when the learner
+       says "preempt version k" and >= min_steps are done) -> publish one chunk of version k -> repeat.
+Episodes continue across rollouts (state carries over) as in the local trainer.
+
+BC: replay the shortest-path expert on the episodes the learner assigns to this worker and publish one
+trajectory message per episode.
+
+Run only as a spawned process (`worker_main`): it opens its own zenoh session, and closes it (tokens
+undeclared) on SIGINT/SIGTERM or when the learner says stop.
+"""
+from __future__ import annotations
+
+import signal
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from nav_common.agent.policy import Policy, import_weights
+from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
+from nav_common.sim.env import PointNavBatchEnv
+from nav_common.sim.scenes import SceneLibrary
+from nav_common.transport import keys
+from nav_common.transport.bus import Bus, BusError, zenoh_config
+from nav_common.transport.messages import actor_expect, storage_arrays, weights_from_arrays
+from nav_common.transport.runspec import RunSpec, decode_spec, plain_metrics
+from nav_common.transport.wire import Message, Rejections, decode, encode
+
+
+@dataclass
+class WorkerArgs:
+    run: str
+    worker_id: str
+    index: int  # seeds this worker's streams: (spec.seed, index)
+    endpoint: str | None = None
+    zenoh_config: str | None = None
+    user: str | None = None
+    password: str | None = None
+    connect_timeout: float = 30.0  # keep retrying the router this long at start
+    max_versions: int = 0  # exit after this many rollouts (0 = until told to stop); tests use it
+
+
+class _Stop(Exception):
+    pass
+
+
+class Worker:
+    def __init__(self, args: WorkerArgs, bus: Bus):
+        self.args, self.bus, self.stop = args, bus, False
+        self.rejections = Rejections()
+        self.weights_sub = bus.ring(keys.weights(args.run))
+        self.control_sub = bus.fifo(keys.control(args.run), 256)
+        self.pub = bus.publisher(keys.chunk(args.run, args.worker_id))
+        self.incarnation = None
+        self.spec, self.episodes = self._fetch_spec()
+        torch.manual_seed(self.spec.seed)
+        self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
+        self.expect = actor_expect(args.run, self.policy.state_dict())
+        self.version, self.seq, self.preempt_at = -1, 0, None
+        self.assigned: list[str] = []
+        bus.token(keys.alive(args.run, "actor", args.worker_id))  # last: we are ready when seen alive
+
+    # ---- messages from the learner ----------------------------------------------------------------------
+    def _fetch_spec(self) -> tuple[RunSpec, list]:
+        deadline = time.monotonic() + self.args.connect_timeout
+        while not self.stop:
+            buf = self.bus.query(keys.spec(self.args.run), timeout=1.0)
+            if buf is not None:
+                msg = decode(buf, actor_expect(self.args.run))
+                self.incarnation = msg.meta.get("incarnation")
+                return decode_spec(msg)
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no learner answered on {keys.spec(self.args.run)} within "
+                                   f"{self.args.connect_timeout:.0f} s (is nav-learner running for this run?)")
+        raise _Stop
+
+    def poll_control(self) -> None:
+        while (s := self.control_sub.try_recv()) is not None:
+            msg = self.rejections.decode_or_count(s.payload.to_bytes(), self.expect)
+            if msg is None:
+                continue
+            cmd = msg.meta.get("cmd")
+            if cmd == "stop":
+                self.stop = True
+            elif cmd == "preempt" and msg.version == self.version:
+                self.preempt_at = int(msg.meta.get("min_steps", 1))
+            elif cmd == "assign" and msg.meta.get("worker") == self.args.worker_id:
+                self.assigned += [str(e) for e in msg.meta.get("episodes", [])]
+
+    def _fresh(self, msg: Message | None) -> bool:
+        """Newer weights than ours, or any weights from a restarted (resumed) learner."""
+        if msg is None:
+            return False
+        inc = msg.meta.get("incarnation")
+        return msg.version > self.version or (inc is not None and inc != self.incarnation)
+
+    def next_weights(self) -> Message:
+        """Block until weights newer than self.version arrive (ring subscriber, else a query every second)."""
+        last_query = 0.0
+        while True:
+            self.poll_control()
+            if self.stop:
+                raise _Stop
+            s = self.weights_sub.try_recv()
+            if s is not None:
+                msg = self.rejections.decode_or_count(s.payload.to_bytes(), self.expect)
+                if self._fresh(msg):
+                    return msg
+            elif time.monotonic() - last_query > 1.0:
+                last_query = time.monotonic()
+                buf = self.bus.query(keys.weights(self.args.run), timeout=1.0)
+                msg = self.rejections.decode_or_count(buf, self.expect) if buf is not None else None
+                if self._fresh(msg):
+                    return msg
+            else:
+                time.sleep(0.002)
+
+    def take(self, msg: Message) -> None:
+        import_weights(self.policy, weights_from_arrays(msg.arrays))
+        self.version, self.incarnation = msg.version, msg.meta.get("incarnation", self.incarnation)
+
+    # ---- PPO ---------------------------------------------------------------------------------------------
+    def run_ppo(self) -> None:
+        spec, a = self.spec, self.args
+        rng = np.random.default_rng([spec.seed, a.index])
+        eps = self.episodes
+        env = PointNavBatchEnv(spec.env, spec.num_envs, lambda b: eps[int(rng.integers(len(eps)))],
+                               SceneLibrary(spec.scene_dir))
+        gen = torch.Generator().manual_seed(spec.seed * 100_003 + a.index)
+        state = storage = None
+        rollouts = 0
+
+        def should_stop(t: int) -> bool:
+            self.poll_control()
+            return self.stop or (self.preempt_at is not None and t >= self.preempt_at)
+
+        while not a.max_versions or rollouts < a.max_versions:
+            self.take(self.next_weights())
+            if state is None:
+                state = ActorState.initial(self.policy, env.reset())
+                storage = RolloutStorage.like(spec.rollout_steps, state.obs, state.hidden)
+            self.preempt_at = None
+            t0 = time.perf_counter()
+            state, bootstrap, ended, returns = collect_rollout(self.policy, env, storage, state, gen, should_stop)
+            if self.stop:
+                raise _Stop
+            meta = {"steps": storage.step, "episodes": [plain_metrics(m) for m in ended], "returns": returns,
+                    "collect_s": time.perf_counter() - t0, "rejected": dict(self.rejections)}
+            self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
+                                storage_arrays(storage, bootstrap), meta))
+            self.seq += 1
+            rollouts += 1
+
+    # ---- BC ----------------------------------------------------------------------------------------------
+    def run_bc(self) -> None:
+        from nav_common.sim.expert import demonstrate
+
+        spec, a = self.spec, self.args
+        by_id = {e.episode_id: e for e in self.episodes}
+        scenes = SceneLibrary(spec.scene_dir)
+        while not self.stop:
+            self.poll_control()
+            if not self.assigned:
+                time.sleep(0.01)
+                continue
+            ep = by_id[self.assigned.pop(0)]
+            demo = demonstrate(ep, scenes, spec.env)
+            arrays = {f"obs/{k}": v for k, v in demo.obs.items()}
+            arrays["actions"] = np.asarray(demo.actions, np.int64)
+            self.pub.put(encode("trajectory", a.run, a.worker_id, 0, self.seq, arrays,
+                                {"episode_id": ep.episode_id, "metrics": plain_metrics(demo.metrics)}))
+            self.seq += 1
+        raise _Stop
+
+
+def worker_main(args: WorkerArgs) -> None:
+    """Entry point of a spawned worker process; a failure is one line on stderr and exit code 2."""
+    import sys
+
+    torch.set_num_threads(1)
+    try:
+        bus = Bus.open(zenoh_config("client", args.endpoint, args.zenoh_config, args.user, args.password),
+                       retry_s=args.connect_timeout)
+    except BusError as e:
+        print(f"nav-actor {args.worker_id}: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    worker = None
+
+    def on_signal(signum, frame):
+        if worker is not None:
+            worker.stop = True
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_signal)
+    try:
+        worker = Worker(args, bus)
+        worker.run_ppo() if worker.spec.algo == "ppo" else worker.run_bc()
+    except (_Stop, KeyboardInterrupt):
+        pass
+    except (TimeoutError, ValueError) as e:  # no learner, or a spec this build cannot run
+        print(f"nav-actor {args.worker_id}: error: {e}", file=sys.stderr)
+        sys.exit(2)
+    finally:
+        bus.close()

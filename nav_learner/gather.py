@@ -1,0 +1,86 @@
+"""The learner's barrier for one policy version, and chunk -> RolloutBatch assembly. Pure: no transport.
+
+DD-PPO's straggler rule (habitat-lab ppo_trainer / the paper): once >= `preempt_frac` of the workers expected
+for version k have delivered, the rest are told to stop after >= `min_steps_frac` of T steps. The expected set
+is the live set when the version starts; a worker that leaves (liveliness) is dropped from it, a worker that
+joins meanwhile is not waited for (it takes part from the next version) but its chunk is used if it comes.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from nav_common.agent.rollout import RolloutBatch
+from nav_common.transport.messages import STEP_FIELDS
+from nav_common.transport.wire import Message
+
+
+@dataclass
+class Gather:
+    version: int
+    expected: set[str]
+    rollout_steps: int  # T
+    preempt_frac: float = 0.6
+    min_steps_frac: float = 0.25
+    chunks: dict[str, Message] = field(default_factory=dict)
+    preempted: bool = False
+
+    @property
+    def min_steps(self) -> int:
+        return max(1, math.ceil(self.min_steps_frac * self.rollout_steps))
+
+    def add(self, worker: str, msg: Message) -> str:
+        """'ok', or why the chunk is not used ('stale' = another version, 'duplicate')."""
+        if msg.version != self.version:
+            return "stale"
+        if worker in self.chunks:
+            return "duplicate"
+        self.chunks[worker] = msg
+        return "ok"
+
+    def leave(self, worker: str) -> None:
+        self.expected.discard(worker)
+
+    def delivered(self) -> int:
+        return len(self.expected & set(self.chunks))
+
+    def should_preempt(self) -> bool:
+        n = len(self.expected)
+        return (not self.preempted and n > 0 and self.delivered() < n
+                and self.delivered() >= self.preempt_frac * n)
+
+    def complete(self) -> bool:
+        return bool(self.chunks) and self.expected <= set(self.chunks)
+
+
+def assemble(chunks: list[Message], rollout_steps: int) -> RolloutBatch:
+    """Concatenate chunks along envs, padding shorter (preempted) ones to T' = the longest with valid=False.
+    Padding is zeros (finite, as ppo_update requires) after each column's valid prefix."""
+    T = max(int(m.arrays["actions"].shape[0]) for m in chunks)
+    assert T <= rollout_steps
+
+    def cat(name: str) -> np.ndarray:
+        parts = []
+        for m in chunks:
+            a = m.arrays[name]
+            if a.shape[0] < T:
+                a = np.concatenate([a, np.zeros((T - a.shape[0], *a.shape[1:]), a.dtype)])
+            parts.append(a)
+        return np.concatenate(parts, axis=1)
+
+    t = torch.from_numpy
+    obs = {name[4:]: t(cat(name)) for name in chunks[0].arrays if name.startswith("obs/")}
+    step = {name: t(cat(name)) for name in STEP_FIELDS}
+    valid = np.concatenate([np.broadcast_to(np.arange(T)[:, None] < m.arrays["actions"].shape[0],
+                                            (T, m.arrays["actions"].shape[1]))
+                            for m in chunks], axis=1)
+    return RolloutBatch(
+        obs=obs, prev_actions=step["prev_actions"], masks=step["masks"], actions=step["actions"],
+        old_log_probs=step["log_probs"], old_values=step["values"], rewards=step["rewards"], dones=step["dones"],
+        truncated=step["truncated"], truncation_values=step["truncation_values"],
+        bootstrap_value=t(np.concatenate([m.arrays["bootstrap_value"] for m in chunks])),
+        hidden=t(np.concatenate([m.arrays["hidden"] for m in chunks], axis=1)),
+        valid=None if valid.all() else t(np.ascontiguousarray(valid)))

@@ -1,0 +1,328 @@
+"""nav-learner: the synchronous PPO / BC learner of the distributed service (hosts the zenoh router).
+
+One PPO update (DD-PPO's loop):
+    put weights(k) on nav/<run>/weights (and keep them for the queryable late joiners ask)
+    -> gather version-k chunks from the live workers (liveliness), with straggler preemption on the control
+       key -> drop + count other versions and malformed messages -> pad partial columns (valid mask)
+    -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1.
+BC: assign the fixed training episodes to the live workers, receive one expert trajectory per episode (kept in
+memory as received: float32 depth, ~16 KB per step at 64x64), then train epochs over exactly that set.
+
+Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb); checkpoints go to <out>/checkpoints
+every --checkpoint-every updates and at exit, are announced on nav/<run>/checkpoint, and --resume continues
+from the latest one with the same update and env-step counters.
+"""
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+import uuid
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nav_common.agent.policy import export_weights, import_weights
+from nav_common.config import to_dict
+from nav_common.sim.episode import Episode
+from nav_common.transport import keys
+from nav_common.transport.bus import Bus, LiveSet, zenoh_config
+from nav_common.transport.messages import learner_expect, obs_spec_of, weights_arrays
+from nav_common.transport.runspec import RunSpec, encode_spec
+from nav_common.transport.wire import Rejections, encode
+from nav_learner import checkpoint
+from nav_learner.gather import Gather, assemble
+from nav_learner.local_trainer import Logger, _episode_stats, make_policy
+from nav_learner.ppo import make_optimizer, ppo_update
+from nav_learner.train_config import TrainConfig
+
+
+@dataclass
+class ServiceConfig:
+    run: str = "navfleet"  # run id: the key prefix nav/<run>/...
+    endpoint: str = "tcp/127.0.0.1:7447"  # the router listens here
+    connect: str | None = None  # join an existing router (client mode) instead of hosting one
+    zenoh_config: str | None = None  # zenoh json5 file (its settings win)
+    user: str | None = None  # usr/pwd authentication of this session
+    password: str | None = None
+    users_file: str | None = None  # router: user:password lines the clients must match
+    out: str = "runs/navfleet"  # checkpoints/, log.jsonl, tb/
+    resume: bool = False  # continue from the latest checkpoint in <out>/checkpoints
+    preempt_frac: float = 0.6  # DD-PPO: preempt stragglers once this share of workers delivered
+    min_steps_frac: float = 0.25  # ... and they have done this share of T
+    checkpoint_every: int = 10  # updates (PPO) / epochs (BC)
+    minutes: float = 0.0  # stop after this wall time (0 = no limit)
+    stop_actors: bool = True  # tell the actors to exit at the end
+
+
+class Learner:
+    def __init__(self, cfg: TrainConfig, svc: ServiceConfig, episodes: list[Episode]):
+        self.cfg, self.svc, self.episodes = cfg, svc, episodes
+        self.out = Path(svc.out)
+        self.incarnation = uuid.uuid4().hex[:12]
+        self.stopping = False
+        torch.set_num_threads(cfg.torch_threads)
+        self.policy = make_policy(cfg, critic=cfg.algo == "ppo")
+        ppo_or_bc = cfg.ppo if cfg.algo == "ppo" else cfg.bc
+        self.optimizer = make_optimizer(self.policy, ppo_or_bc.lr, ppo_or_bc.adam_eps)
+        self.mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
+        self.update = self.env_steps = 0
+        self.rejected, self.dropped = Rejections(), Counter()
+        cam = cfg.env.camera
+        self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb)
+        self.spec = RunSpec(svc.run, cfg.algo, cfg.seed, cfg.num_envs, cfg.ppo.rollout_steps, cfg.scene_dir,
+                            cfg.env, self.policy.cfg)
+        if svc.resume:
+            self._resume()
+        mode, ep = ("client", svc.connect) if svc.connect else ("router", svc.endpoint)
+        self.bus = Bus.open(zenoh_config(mode, ep, svc.zenoh_config, svc.user, svc.password, svc.users_file))
+        b, r = self.bus, svc.run
+        self.weights_msg: bytes | None = None
+        spec_msg = encode_spec(self.spec, episodes, self.incarnation)
+        b.serve_latest(keys.spec(r), lambda: spec_msg)
+        b.serve_latest(keys.weights(r), lambda: self.weights_msg)
+        self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
+        self.ckpt_pub = b.publisher(keys.checkpoint(r))
+        self.chunks = b.fifo(keys.chunks(r), capacity=16)
+        self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
+        b.token(keys.alive(r, "learner", "0"))
+        self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
+                                     self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
+        self.seq = 0
+
+    # ---- checkpoints ---------------------------------------------------------------------------------------
+    def _state(self) -> dict:
+        return {"model": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "update": self.update, "env_steps": self.env_steps, "config": to_dict(self.cfg),
+                "rng": {"torch": torch.get_rng_state(), "minibatch": self.mb_gen.get_state()}}
+
+    def save(self) -> Path:
+        path = checkpoint.save(self.out / "checkpoints", self.update, self._state())
+        self.seq += 1
+        self.ckpt_pub.put(encode("checkpoint", self.svc.run, "learner", self.update, self.seq,
+                                 meta={"path": str(path.resolve()), "update": self.update,
+                                       "env_steps": self.env_steps}))
+        return path
+
+    def _resume(self) -> None:
+        path = checkpoint.latest(self.out / "checkpoints")
+        if path is None:
+            raise ValueError(f"--resume: no checkpoint in {self.out / 'checkpoints'} (drop --resume to start fresh)")
+        st = checkpoint.load(path)
+        self.policy.load_state_dict(st["model"])
+        self.optimizer.load_state_dict(st["optimizer"])
+        self.update, self.env_steps = int(st["update"]), int(st["env_steps"])
+        torch.set_rng_state(st["rng"]["torch"])
+        self.mb_gen.set_state(st["rng"]["minibatch"])
+
+    # ---- messages --------------------------------------------------------------------------------------------
+    def publish_weights(self) -> None:
+        self.seq += 1
+        self.weights_msg = encode("weights", self.svc.run, "learner", self.update, self.seq,
+                                  weights_arrays(export_weights(self.policy)), {"incarnation": self.incarnation})
+        self.weights_pub.put(self.weights_msg)
+
+    def control(self, version: int, **meta) -> None:
+        self.seq += 1
+        self.control_pub.put(encode("control", self.svc.run, "learner", version, self.seq, meta=meta))
+
+    def _recv(self):
+        """(worker, Message) for the next valid message, None when none waits; malformed ones are counted."""
+        s = self.chunks.try_recv()
+        if s is None:
+            return None
+        try:
+            worker = keys.worker_of_chunk(str(s.key_expr))
+        except ValueError:
+            self.rejected["key"] += 1
+            return False
+        msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        return (worker, msg) if msg is not None else False
+
+    def _out_of_budget(self, t_start: float) -> bool:
+        c = self.cfg
+        if self.stopping or (self.svc.minutes and time.monotonic() - t_start > 60 * self.svc.minutes):
+            return True
+        if c.algo == "ppo":
+            return self.env_steps >= c.total_env_steps if c.total_env_steps > 0 else self.update >= c.num_updates
+        return self.update >= c.bc.epochs
+
+    # ---- PPO -------------------------------------------------------------------------------------------------
+    def gather(self) -> Gather:
+        g = Gather(self.update, set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
+                   self.svc.min_steps_frac)
+        while not g.complete() and not self.stopping:
+            joined, left = self.live.poll()
+            for w in left:
+                g.leave(w)
+            if not g.expected and not g.chunks:
+                g.expected |= self.live.members  # nobody was there when the version started
+            got = self._recv()
+            if got:
+                why = g.add(*got)
+                if why != "ok":
+                    self.dropped[why] += 1
+            elif got is None:
+                time.sleep(0.0005)
+            if g.should_preempt():
+                g.preempted = True
+                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
+        return g
+
+    def step_ppo(self, log: Logger) -> dict:
+        t0 = time.perf_counter()
+        self.publish_weights()
+        g = self.gather()
+        if self.stopping:
+            return {}
+        t1 = time.perf_counter()
+        chunks = [g.chunks[w] for w in sorted(g.chunks)]
+        batch = assemble(chunks, self.cfg.ppo.rollout_steps)
+        if self.cfg.anneal_lr and self.cfg.num_updates:
+            for grp in self.optimizer.param_groups:
+                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.num_updates)
+        metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        t2 = time.perf_counter()
+        steps = int(batch.valid_mask().sum())
+        self.update += 1
+        self.env_steps += steps
+        ended = [e for m in chunks for e in m.meta.get("episodes", [])]
+        returns = [r for m in chunks for r in m.meta.get("returns", [])]
+        return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
+                "sps": steps / (t2 - t0), "gather_s": t1 - t0, "update_s": t2 - t1,
+                "workers": len(chunks), "live_workers": len(self.live.members), "preempted": int(g.preempted),
+                "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
+                **{f"dropped_{k}": v for k, v in self.dropped.items()},
+                **{f"rejected_{k}": v for k, v in self.rejected.items()}}
+
+    # ---- BC --------------------------------------------------------------------------------------------------
+    def collect_bc(self) -> list[dict]:
+        """Each training episode's expert trajectory, once, from the live workers (re-assigned if one leaves)."""
+        todo = [e.episode_id for e in self.episodes]
+        got: dict[str, dict] = {}
+        owner: dict[str, list[str]] = {}
+        while len(got) < len(todo) and not self.stopping:
+            _, left = self.live.poll()
+            for w in left:
+                owner.pop(w, None)
+            pending = [e for e in todo if e not in got and not any(e in v for v in owner.values())]
+            workers = sorted(self.live.members)
+            if pending and workers:
+                for i, w in enumerate(workers):
+                    mine = pending[i::len(workers)]
+                    if mine:
+                        owner.setdefault(w, []).extend(mine)
+                        self.control(0, cmd="assign", worker=w, episodes=mine)
+            r = self._recv()
+            if r:
+                w, msg = r
+                if msg.kind == "trajectory" and msg.meta.get("episode_id") in todo:
+                    eid = msg.meta["episode_id"]
+                    got[eid] = {"obs": {k[4:]: np.array(v) for k, v in msg.arrays.items() if k.startswith("obs/")},
+                                "actions": np.array(msg.arrays["actions"])}
+                    if eid in owner.get(w, []):
+                        owner[w].remove(eid)
+            elif r is None:
+                time.sleep(0.001)
+        return [got[e] for e in todo if e in got]
+
+    def train_bc(self, log: Logger, t_start: float) -> list[dict]:
+        from nav_learner.bc import bc_update, iterate_minibatches
+
+        t0 = time.perf_counter()
+        demos = self.collect_bc()
+        history, rng = [], np.random.default_rng(self.cfg.seed)
+        log.log(0, {"demos": len(demos), "collect_s": time.perf_counter() - t0,
+                    "demo_steps": sum(len(d["actions"]) for d in demos)}, prefix="bc_data")
+        while not self._out_of_budget(t_start):
+            t1, sums, n = time.perf_counter(), {}, 0
+            for batch in iterate_minibatches(demos, self.cfg.bc.batch_size, rng):
+                for k, v in bc_update(self.policy, self.optimizer, batch, self.cfg.bc).items():
+                    sums[k] = sums.get(k, 0.0) + v
+                n += 1
+            self.update += 1
+            row = {"epoch": self.update, **{k: v / max(n, 1) for k, v in sums.items()},
+                   "epoch_s": time.perf_counter() - t1}
+            history.append(self._log(log, row))
+        return history
+
+    # ---- the loop ----------------------------------------------------------------------------------------------
+    def _log(self, log: Logger, row: dict) -> dict:
+        log.log(self.env_steps or self.update, row)
+        with open(self.out / "log.jsonl", "a") as f:
+            f.write(json.dumps({k: v for k, v in row.items() if isinstance(v, (int, float, str))}) + "\n")
+        every = self.svc.checkpoint_every
+        if every and self.update % every == 0:
+            self.save()
+        return row
+
+    def run(self) -> list[dict]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        (self.out / "config.json").write_text(json.dumps({"train": to_dict(self.cfg), "service": to_dict(self.svc)},
+                                                         indent=2))
+        total = self.cfg.updates() if self.cfg.algo == "ppo" else self.cfg.bc.epochs
+        log = Logger(TrainConfig(**{**self.cfg.__dict__, "log_dir": str(self.out / "tb")}), total, self.cfg.algo)
+        t_start, history = time.monotonic(), []
+        try:
+            if self.cfg.algo == "bc":
+                history = self.train_bc(log, t_start)
+            while self.cfg.algo == "ppo" and not self._out_of_budget(t_start):
+                row = self.step_ppo(log)
+                if row:
+                    history.append(self._log(log, row))
+        finally:
+            log.close()
+            try:
+                self.save()
+                if self.svc.stop_actors:
+                    self.control(self.update, cmd="stop")
+                    time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
+            finally:
+                self.bus.close()
+        return history
+
+
+def main(argv: list[str] | None = None) -> int:
+    """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
+    import argparse
+    import sys
+
+    from nav_common.config import add_dataclass_args, config_from_args
+    from nav_learner.local_trainer import sample_episodes
+    from nav_common.sim.scenes import SceneLibrary
+
+    p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
+    p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
+    add_dataclass_args(p, TrainConfig)
+    add_dataclass_args(p, ServiceConfig, prefix="service.")
+    args = p.parse_args(argv)
+    try:
+        cfg = config_from_args(TrainConfig, args).check()
+        svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
+        keys.check_id(svc.run, "--service.run")
+        scenes = SceneLibrary(cfg.scene_dir)
+        if cfg.episode_file:
+            from nav_common.data.dataset import read_episodes_file
+            episodes = read_episodes_file(cfg.episode_file)
+        else:
+            episodes = sample_episodes(scenes, cfg.scenes, cfg.episodes_per_scene, cfg.seed, cfg.rules, "train")
+        learner = Learner(cfg, svc, episodes)
+    except (ValueError, RuntimeError, OSError) as e:  # one line, no traceback (shared CLI wrapper: later)
+        print(f"nav-learner: error: {e}", file=sys.stderr)
+        return 2
+
+    def on_signal(signum, frame):
+        learner.stopping = True
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    learner.run()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
