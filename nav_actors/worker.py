@@ -42,7 +42,8 @@ class WorkerArgs:
     user: str | None = None
     password: str | None = None
     connect_timeout: float = 30.0  # keep retrying the router this long at start
-    max_versions: int = 0  # exit after this many rollouts (0 = until told to stop); tests use it
+    max_versions: int = 0  # exit after this many rollouts (0 = until told to stop)
+    step_delay_s: float = 0.0  # sleep before every env step: makes this worker a straggler (tests, benchmarks)
 
 
 class _Stop(Exception):
@@ -136,6 +137,8 @@ class Worker:
         rollouts = 0
 
         def should_stop(t: int) -> bool:
+            if a.step_delay_s:
+                time.sleep(a.step_delay_s)
             self.poll_control()
             return self.stop or (self.preempt_at is not None and t >= self.preempt_at)
 

@@ -56,6 +56,7 @@ class ServiceConfig:
     min_steps_frac: float = 0.25  # ... and they have done this share of T
     checkpoint_every: int = 10  # updates (PPO) / epochs (BC)
     minutes: float = 0.0  # stop after this wall time (0 = no limit)
+    min_workers: int = 1  # a version starts once this many actors are live
     stop_actors: bool = True  # tell the actors to exit at the end
 
 
@@ -93,6 +94,7 @@ class Learner:
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
         self.seq = 0
+        self.history: list[dict] = []  # one row per update / epoch, as logged
 
     # ---- checkpoints ---------------------------------------------------------------------------------------
     def _state(self) -> dict:
@@ -153,6 +155,9 @@ class Learner:
 
     # ---- PPO -------------------------------------------------------------------------------------------------
     def gather(self) -> Gather:
+        while len(self.live.members) < self.svc.min_workers and not self.stopping:
+            self.live.poll()
+            time.sleep(0.01)
         g = Gather(self.update, set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
                    self.svc.min_steps_frac)
         while not g.complete() and not self.stopping:
@@ -194,7 +199,7 @@ class Learner:
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
                 "sps": steps / (t2 - t0), "gather_s": t1 - t0, "update_s": t2 - t1,
-                "workers": len(chunks), "live_workers": len(self.live.members), "preempted": int(g.preempted),
+                "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members), "preempted": int(g.preempted),
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
@@ -255,6 +260,7 @@ class Learner:
         log.log(self.env_steps or self.update, row)
         with open(self.out / "log.jsonl", "a") as f:
             f.write(json.dumps({k: v for k, v in row.items() if isinstance(v, (int, float, str))}) + "\n")
+        self.history.append(row)
         every = self.svc.checkpoint_every
         if every and self.update % every == 0:
             self.save()

@@ -1,0 +1,132 @@
+"""The distributed service end to end: a real learner (router) and real spawned actor workers on loopback.
+
+The learner runs in a thread of the test process (it is the router; nothing forks after it opens), workers are
+spawned processes; every process is killed in a finally block.
+"""
+import multiprocessing as mp
+import os
+import signal
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from nav_actors.worker import WorkerArgs, worker_main
+from nav_common.agent.policy import PolicyConfig
+from nav_common.agent.rollout import RolloutStorage
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
+from nav_common.transport import keys
+from nav_common.transport.bus import Bus, free_port, zenoh_config
+from nav_common.transport.messages import storage_arrays
+from nav_common.transport.wire import encode
+from nav_learner import checkpoint
+from nav_learner.bc import BCConfig
+from nav_learner.learner import Learner, ServiceConfig
+from nav_learner.local_trainer import sample_episodes
+from nav_learner.ppo import PPOConfig
+from nav_learner.train_config import TrainConfig
+
+ROOM = "proc://room/0?w=4&d=4"
+HW, T, B = 40, 16, 2
+CTX = mp.get_context("spawn")
+
+
+def train_cfg(**kw) -> TrainConfig:
+    base = dict(num_envs=B, num_updates=3, scenes=[ROOM], progress=False, log_every=100,
+                env=EnvConfig(camera=CameraSpec(HW, HW), max_steps=30), policy=PolicyConfig(depth=(HW, HW), hidden=32),
+                ppo=PPOConfig(rollout_steps=T, epochs=1), bc=BCConfig(epochs=2, batch_size=2))
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.fixture(scope="module")
+def episodes():
+    return sample_episodes(SceneLibrary(), [ROOM], 6, seed=0)
+
+
+class Cluster:
+    """A learner thread + spawned workers; stop() kills whatever is left."""
+
+    def __init__(self, tmp_path, cfg: TrainConfig, episodes, **svc):
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.run_id = f"t{os.getpid()}x{free_port()}"
+        self.svc = ServiceConfig(run=self.run_id, endpoint=self.endpoint, out=str(tmp_path / "run"), **svc)
+        self.learner = Learner(cfg, self.svc, episodes)
+        self.procs: dict[str, mp.Process] = {}
+        self.thread = threading.Thread(target=self.learner.run, daemon=True)
+
+    def start_worker(self, ident: str, index: int, **kw) -> None:
+        args = WorkerArgs(self.run_id, ident, index, self.endpoint, connect_timeout=60, **kw)
+        p = CTX.Process(target=worker_main, args=(args,), daemon=True)
+        p.start()
+        self.procs[ident] = p
+
+    def wait(self, pred, timeout=120.0, what="condition"):
+        deadline = time.monotonic() + timeout
+        while not pred():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            assert self.thread.is_alive() or pred(), "learner thread died"
+            time.sleep(0.05)
+
+    def stop(self) -> None:
+        self.learner.stopping = True
+        self.thread.join(30)
+        for p in self.procs.values():
+            if p.is_alive():
+                p.kill()
+            p.join(10)
+
+
+@pytest.fixture
+def cluster_factory(tmp_path, episodes):
+    made = []
+
+    def make(cfg, **svc):
+        c = Cluster(tmp_path, cfg, episodes, **svc)
+        made.append(c)
+        return c
+    yield make
+    for c in made:
+        c.stop()
+
+
+def zero_chunk(version: int, run: str, reward: float = 0.0) -> bytes:
+    spec = {"depth": ((HW, HW, 1), np.dtype(np.float32)), "pointgoal_with_gps_compass": ((2,), np.dtype(np.float32))}
+    st = RolloutStorage(T, B, spec, (1, 32))
+    st.step = T
+    st.rewards[:] = reward
+    return encode("chunk", run, "evil", version, 0, storage_arrays(st, np.zeros(B, np.float32)))
+
+
+def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
+    c = cluster_factory(train_cfg(num_updates=3), checkpoint_every=1, min_workers=2)
+    run = c.run_id
+    good = zero_chunk(0, run)
+    bad = [b"garbage bytes", good[:100], zero_chunk(0, "otherrun"), zero_chunk(0, run, float("nan")),
+           zero_chunk(99, run)]
+    with Bus.open(zenoh_config("client", c.endpoint)) as evil:
+        pub = evil.publisher(keys.chunk(run, "evil"))
+        for payload in bad:
+            pub.put(payload)
+        time.sleep(0.3)
+    c.thread.start()
+    for i in range(2):
+        c.start_worker(f"w{i}", i)
+    c.wait(lambda: not c.thread.is_alive(), what="3 updates")
+    h = c.learner.history
+    assert [r["update"] for r in h] == [1, 2, 3]
+    assert all(r["workers"] == 2 and r["num_valid"] == 2 * T * B for r in h)
+    assert h[0]["first_ratio_max_abs_dev"] == 0.0  # actors and learner agree exactly through the wire
+    last = h[-1]
+    assert last["rejected_garbage"] == 1 and last["rejected_truncated"] == 1 and last["rejected_run"] == 1
+    assert last["rejected_nonfinite"] == 1
+    assert last["dropped_stale"] == 1  # version 99 was dropped, and counted
+    assert last["env_steps"] == 3 * 2 * T * B
+    st = checkpoint.load(checkpoint.latest(c.learner.out / "checkpoints"))
+    assert st["update"] == 3 and st["env_steps"] == last["env_steps"]
+    for p in c.procs.values():  # the learner said stop at the end
+        p.join(30)
+        assert p.exitcode == 0
