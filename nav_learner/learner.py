@@ -240,6 +240,7 @@ class Learner:
 
         t0 = time.perf_counter()
         demos = self.collect_bc()
+        self.bc_demos = len(demos)
         history, rng = [], np.random.default_rng(self.cfg.seed)
         log.log(0, {"demos": len(demos), "collect_s": time.perf_counter() - t0,
                     "demo_steps": sum(len(d["actions"]) for d in demos)}, prefix="bc_data")

@@ -130,3 +130,39 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
     for p in c.procs.values():  # the learner said stop at the end
         p.join(30)
         assert p.exitcode == 0
+
+
+def test_preemption_partial_chunks_worker_killed_and_joiner(cluster_factory):
+    c = cluster_factory(train_cfg(num_updates=200), checkpoint_every=0, min_workers=2, preempt_frac=0.5,
+                        min_steps_frac=0.25)
+    c.thread.start()
+    c.start_worker("w0", 0)
+    c.start_worker("w1", 1, step_delay_s=0.05)  # a straggler: 16 steps take >= 0.8 s
+    h = c.learner.history
+    c.wait(lambda: len(h) >= 2, what="2 updates")
+    pre = h[:2]
+    assert all(r["preempted"] == 1 and r["partial_chunks"] == 1 and r["workers"] == 2 for r in pre)
+    # The straggler stopped after >= 25 % of T: between ceil(0.25 T) and T - 1 of its steps are valid.
+    assert all(T * B + 4 * B <= r["num_valid"] < 2 * T * B for r in pre)
+    assert all(r["first_ratio_max_abs_dev"] == 0.0 for r in pre)  # padding does not touch valid steps
+    os.kill(c.procs["w1"].pid, signal.SIGKILL)  # dies mid-rollout (it is always mid-rollout)
+    n_before = len(h)
+    c.start_worker("w2", 2)
+    c.wait(lambda: any(r["worker_ids"] == "w0,w2" for r in h[n_before:]), what="the joiner's chunk")
+    after = h[n_before:]
+    solo = [r for r in after if r["worker_ids"] == "w0"]
+    assert solo, "the learner kept updating with the survivor while the joiner started"
+    assert all("w1" not in r["worker_ids"] for r in after[1:])
+
+
+def test_bc_end_to_end(cluster_factory, episodes):
+    c = cluster_factory(train_cfg(algo="bc"), checkpoint_every=0, min_workers=2)
+    c.thread.start()
+    for i in range(2):
+        c.start_worker(f"w{i}", i)
+    c.wait(lambda: not c.thread.is_alive(), what="BC epochs")
+    assert c.learner.bc_demos == len(episodes)
+    h = c.learner.history
+    assert [r["epoch"] for r in h] == [1, 2] and all(np.isfinite(r["loss"]) for r in h)
+    st = checkpoint.load(checkpoint.latest(c.learner.out / "checkpoints"))
+    assert st["update"] == 2 and not any(k.startswith("critic") for k in st["model"])
