@@ -166,3 +166,54 @@ def test_bc_end_to_end(cluster_factory, episodes):
     assert [r["epoch"] for r in h] == [1, 2] and all(np.isfinite(r["loss"]) for r in h)
     st = checkpoint.load(checkpoint.latest(c.learner.out / "checkpoints"))
     assert st["update"] == 2 and not any(k.startswith("critic") for k in st["model"])
+
+
+def learner_cmd(endpoint: str, run: str, out, updates: int, *extra) -> list[str]:
+    import sys
+    return [sys.executable, "-m", "nav_learner.learner", "--num_envs", str(B), "--num_updates", str(updates),
+            "--scenes", ROOM, "--episodes_per_scene", "6", "--env.camera.height", str(HW), "--env.camera.width",
+            str(HW), "--env.max_steps", "30", "--policy.depth", f"{HW},{HW}", "--policy.hidden", "32",
+            "--ppo.rollout_steps", str(T), "--ppo.epochs", "1", "--no-progress", "--log_every", "100",
+            "--service.run", run, "--service.endpoint", endpoint, "--service.out", str(out),
+            "--service.checkpoint_every", "1", *extra]
+
+
+def test_learner_kill9_then_resume_continues_counters(tmp_path):
+    import json
+    import subprocess
+
+    endpoint, run, out = f"tcp/127.0.0.1:{free_port()}", f"resume{os.getpid()}", tmp_path / "run"
+    log = out / "log.jsonl"
+    rows = lambda: [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+    procs = []
+    try:
+        procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, 1000), stdout=subprocess.DEVNULL))
+        w = CTX.Process(target=worker_main, args=(WorkerArgs(run, "w0", 0, endpoint, connect_timeout=60),),
+                        daemon=True)
+        w.start()
+        deadline = time.monotonic() + 120
+        while len(rows()) < 3:
+            assert time.monotonic() < deadline and procs[0].poll() is None
+            time.sleep(0.05)
+        procs[0].kill()  # kill -9 at an arbitrary point, maybe mid-checkpoint
+        procs[0].wait(10)
+        ckpt = checkpoint.load(checkpoint.latest(out / "checkpoints"))  # readable: written atomically
+        k, steps = int(ckpt["update"]), int(ckpt["env_steps"])
+        assert k >= 3 and steps == k * T * B
+        n_rows = len(rows())
+        procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, k + 2, "--service.resume"),
+                                      stdout=subprocess.DEVNULL))
+        assert procs[1].wait(120) == 0  # the surviving worker reconnected and fed the resumed learner
+        resumed = rows()[n_rows:]
+        assert [r["update"] for r in resumed] == [k + 1, k + 2]
+        assert [r["env_steps"] for r in resumed] == [steps + T * B, steps + 2 * T * B]
+        w.join(30)
+        assert w.exitcode == 0  # told to stop by the resumed learner
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+        if w.is_alive():
+            w.kill()
+            w.join(10)
