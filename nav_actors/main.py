@@ -12,6 +12,7 @@ import signal
 import sys
 import time
 
+from nav_common.cli.errors import UsageError, run_cli
 from nav_actors.worker import WorkerArgs, worker_main
 from nav_common.transport import keys
 
@@ -41,6 +42,10 @@ def reap(procs: list, grace_s: float = 10.0) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    return run_cli(_main, argv, prog="nav-actor")
+
+
+def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="nav-actor", description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="worker processes (each B envs, torch threads 1)")
     ap.add_argument("--run", default="navfleet", help="run id (the learner's --service.run)")
@@ -58,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         keys.check_id(args.run, "--run")
         keys.check_id(f"{args.id_prefix}{args.first_index}", "--id-prefix")
     except ValueError as e:
-        ap.exit(2, f"nav-actor: error: {e}\n")
+        raise UsageError(str(e)) from None
     base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,
                       args.connect_timeout)
     stop = {"flag": False}

@@ -15,7 +15,6 @@ from the latest one with the same update and env-step counters.
 from __future__ import annotations
 
 import json
-import math
 import signal
 import time
 import uuid
@@ -26,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nav_common.agent.policy import export_weights, import_weights
+from nav_common.agent.policy import export_weights
 from nav_common.config import to_dict
 from nav_common.sim.episode import Episode
 from nav_common.transport import keys
@@ -294,9 +293,14 @@ class Learner:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from nav_common.cli.errors import run_cli
+
+    return run_cli(_main, argv, prog="nav-learner")
+
+
+def _main(argv: list[str] | None = None) -> int:
     """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
     import argparse
-    import sys
 
     from nav_common.config import add_dataclass_args, config_from_args
     from nav_learner.local_trainer import sample_episodes
@@ -318,9 +322,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             episodes = sample_episodes(scenes, cfg.scenes, cfg.episodes_per_scene, cfg.seed, cfg.rules, "train")
         learner = Learner(cfg, svc, episodes)
-    except (ValueError, RuntimeError, OSError) as e:  # one line, no traceback (shared CLI wrapper: later)
-        print(f"nav-learner: error: {e}", file=sys.stderr)
-        return 2
+    except (ValueError, RuntimeError, OSError) as e:  # bad config, files or router: one line, exit 2
+        from nav_common.cli.errors import UsageError
+
+        raise UsageError(str(e)) from None
 
     def on_signal(signum, frame):
         learner.stopping = True
