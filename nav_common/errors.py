@@ -8,3 +8,7 @@ class EpisodeError(ValueError):
 
 class DatasetError(ValueError):
     """An episode dataset file is unreadable or not in habitat's schema; the message names the file and the problem."""
+
+
+class SceneWarning(UserWarning):
+    """A scene loaded, but something about it looks wrong (up axis, winding, stray parts); the message says what."""

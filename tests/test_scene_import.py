@@ -48,3 +48,25 @@ def test_episodes_and_rendering_on_real_scenes(shared_data, scene_id, up):
     d = obs["depth"][0]
     assert d.std() > 0.01 and 0 <= d.min() and d.max() <= 1
     assert obs["rgb"][0].reshape(-1, 3).std(0).sum() > 0
+
+
+@pytest.mark.parametrize("name,up", [("simple_room.glb", "z"), ("stage_floor1.glb", "y")])
+def test_auto_up_axis_on_real_scenes(shared_data, name, up):
+    import warnings
+
+    from nav_common.errors import SceneWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SceneWarning)  # confident, and the right axis: no warning
+        auto = load_scene(name, shared_data, up_axis="auto")
+    assert auto.mesh.metadata["up_axis"] == up
+    given = load_scene(name, shared_data, up_axis=up).grid
+    assert (auto.grid.navigable == given.navigable).all()
+
+
+def test_simple_room_cube_inside_is_not_floor(shared_data):
+    # The 2 m cube floats 5 mm above the floor; its bottom faces down with 2 m inside it. Counting that as
+    # floor (|normal_y|) made the cube's inside a navigable island at floor height.
+    g = load_scene("simple_room.glb", shared_data, up_axis="z").grid
+    inside = g.floor_at(np.array([2.35]), np.array([1.4]))
+    assert inside[0] > 2.0  # the cube's top (its own island), never y = 0.15 inside it

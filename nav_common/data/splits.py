@@ -27,6 +27,7 @@ from nav_common.data.dataset import round_episode
 from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
 from nav_common.errors import EpisodeError, SceneError
 from nav_common.sim.geodesic import FieldCache
+from nav_common.sim.navgrid import SNAP_TOLERANCE
 
 SPLITS = ("train", "seen_pairs", "unseen_pairs", "train_aug", "unseen_scenes")
 DISJOINT = ("train", "unseen_pairs", "train_aug")  # seen_pairs is a subset of train, unseen_scenes other scenes
@@ -188,7 +189,7 @@ class Problem:
 
 
 def check_episodes(split: str, episodes: list[Episode], scenes, rules: EpisodeRules = EpisodeRules(),
-                   snap: float = 0.15, rel_tol: float = 0.02, abs_tol: float = 0.05,
+                   snap: float = SNAP_TOLERANCE, rel_tol: float = 0.02, abs_tol: float = 0.05,
                    cache: FieldCache | None = None) -> list[Problem]:
     """Per-episode geometry: start/goal navigable (within the env's snapping tolerance) and on one island,
     stored geodesic = recomputed one (2 % or 5 cm), habitat's rules (1-30 m, |dy| <= 0.5 m, island radius)."""
@@ -209,9 +210,9 @@ def check_episodes(split: str, episodes: list[Episode], scenes, rules: EpisodeRu
         ends = {}
         for name, p in (("start", ep.start_position), ("goal", ep.goal_position)):
             try:
-                ends[name] = grid.snap(np.asarray(p, np.float64), snap)
-            except EpisodeError:
-                P(f"{name} off navigable area", f"{np.round(p, 2).tolist()} is farther than {snap} m from it")
+                ends[name] = grid.snap(np.asarray(p, np.float64), snap, what=name)
+            except EpisodeError as e:
+                P(f"{name} off navigable area", str(e))
         dy = abs(ep.start_position[1] - ep.goal_position[1])
         if dy > rules.max_dy:
             P("start and goal on different floors", f"|dy| = {dy:.2f} m > {rules.max_dy} m")

@@ -19,6 +19,7 @@ from nav_common.errors import EpisodeError
 from nav_common.sim.geodesic import FieldCache
 from nav_common.sim.metrics import soft_spl, spl
 from nav_common.sim.render import CameraSpec, Renderer, heading_vectors
+from nav_common.sim.navgrid import SNAP_TOLERANCE
 from nav_common.sim.scenes import SceneLibrary
 
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
@@ -37,7 +38,7 @@ class EnvConfig:
     max_collisions: int = 200
     success_reward: float = 2.5
     slack_reward: float = -1e-4
-    start_snap: float = 0.15  # a start this close to the navigable area is snapped onto it
+    start_snap: float = SNAP_TOLERANCE  # a start this close to the navigable area is snapped onto it
     field_cache_mb: int = 256
 
 

@@ -35,7 +35,7 @@ class DistanceField:
         goal = np.asarray(goal, np.float64)
         gi, gj = spec.to_cell(goal[0], goal[2])
         if not (spec.inside(gi, gj) and grid.navigable[gi, gj]):
-            goal = grid.snap(goal)  # habitat snaps goals to the navmesh too
+            goal = grid.snap(goal, what="goal")  # habitat snaps goals too; beyond SNAP_TOLERANCE: error
             gi, gj = spec.to_cell(goal[0], goal[2])
         self.goal = goal
         self.island = int(grid.islands[gi, gj])

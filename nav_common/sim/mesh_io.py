@@ -3,33 +3,46 @@
 Every loaded mesh carries ``visual.face_colors`` so the RGB sensor can render it without
 materials: glTF/OBJ base colours, vertex colours and textures (sampled at each face's UV
 centroid) are baked per face; faces with no colour source get a grey shade from their normal.
+Careless files are caught here: non-finite vertices (SceneError), a wrong or unknown up axis
+(``up_axis="auto"`` and a warning), parts far from the rest of the scene (``find_stray_parts``).
 """
 from __future__ import annotations
 
+import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import trimesh
 from trimesh.visual.color import ColorVisuals
 
-from nav_common.errors import SceneError
+from nav_common.errors import SceneError, SceneWarning
 
 SUPPORTED_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
+UP_AXES = ("y", "z", "auto")
+# A face is horizontal for the up-axis vote when its normal is within ~26 degrees of the axis.
+_HORIZONTAL_COS = 0.9
+# The given axis "looks wrong" when the other one holds this many times more horizontal area.
+_WRONG_AXIS_RATIO = 1.5
+# Parts of a scene separated from the rest by this much empty space (m, along X or Z) are "stray".
+STRAY_GAP = 10.0
 
 # File Z-up -> habitat Y-up: (x, y, z) -> (x, z, -y), a -90 degree turn about X (det +1).
 _Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 _LIGHT = np.array([0.35, 0.85, 0.4]) / np.linalg.norm([0.35, 0.85, 0.4])
 
 
-def load_mesh(path: str | Path, up_axis: str = "y") -> trimesh.Trimesh:
+def load_mesh(path: str | Path, up_axis: str = "auto") -> trimesh.Trimesh:
     """Load a glb/gltf/obj/ply scene as a single Y-up mesh with per-face colours.
 
-    ``up_axis`` is the file's up axis: "y" (glTF convention, e.g. stage_floor1.glb) or "z"
-    (e.g. habitat's simple_room.glb, MP3D). Node transforms are applied before concatenation.
+    ``up_axis`` is the file's up axis: "y" (glTF convention, e.g. stage_floor1.glb), "z" (e.g.
+    habitat's simple_room.glb, MP3D) or "auto" (``detect_up_axis``; a SceneWarning when it is a
+    close call). A given axis that the geometry contradicts gives a SceneWarning. The axis used is
+    in ``mesh.metadata["up_axis"]``. Node transforms are applied before concatenation.
     """
     p = Path(path)
-    if up_axis not in ("y", "z"):
-        raise SceneError(f"up_axis must be 'y' or 'z', got {up_axis!r}")
+    if up_axis not in UP_AXES:
+        raise SceneError(f"up_axis must be one of {', '.join(UP_AXES)}, got {up_axis!r}")
     if not p.is_file():
         raise SceneError(f"scene file {p} does not exist; check the path "
                          f"(relative paths resolve from {Path.cwd()})")
@@ -65,11 +78,14 @@ def load_mesh(path: str | Path, up_axis: str = "y") -> trimesh.Trimesh:
                          "export the scene geometry as a triangle mesh")
 
     v = np.concatenate(verts)
+    f = np.concatenate(faces)
+    require_finite(v, f, p.name)
+    up_axis = _choose_up_axis(v, f, up_axis, p.name)
     if up_axis == "z":
         v = v @ _Z_UP_TO_Y_UP.T
-    f = np.concatenate(faces)
     rgba = np.concatenate(colors)
     mesh = trimesh.Trimesh(v, f, process=False)
+    mesh.remove_unreferenced_vertices()  # a NaN vertex no face uses must not poison the bounds
     # Fallback shade is computed in the Y-up frame so floors look alike whatever the file's axis.
     missing = rgba[:, 3] == 0
     if missing.any():
@@ -77,7 +93,145 @@ def load_mesh(path: str | Path, up_axis: str = "y") -> trimesh.Trimesh:
     mesh.visual = ColorVisuals(mesh, face_colors=rgba)
     mesh.merge_vertices()  # weld UV/normal seams so closed parts are watertight; faces keep colours
     mesh.metadata["source"] = str(p)
+    mesh.metadata["up_axis"] = up_axis
     return mesh
+
+
+def require_finite(vertices: np.ndarray, faces: np.ndarray, name: str) -> None:
+    """SceneError naming the file when a face uses a NaN or infinite vertex.
+
+    Such faces are not dropped: a missing wall triangle would silently become a doorway, so a
+    re-export is the only sound fix. Vertices no face uses are harmless and ignored.
+    """
+    v = np.asarray(vertices, np.float64)
+    bad = ~np.isfinite(v).all(axis=1)
+    if not bad.any():
+        return
+    f = np.asarray(faces, np.int64)
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    n_bad, n_faces = int((bad & used).sum()), int(bad[f].any(axis=1).sum())
+    if n_bad:
+        what = f"{n_bad} vertex is" if n_bad == 1 else f"{n_bad} vertices are"
+        raise SceneError(f"{name}: {what} NaN or infinite (used by {n_faces} triangles); the exporter wrote broken "
+                         "geometry: re-export the scene (or delete those triangles in a mesh editor)")
+
+
+def up_axis_scores(vertices: np.ndarray, faces: np.ndarray) -> dict[str, float]:
+    """Horizontal surface area (m²) each candidate up axis ("y", "z") would give the scene.
+
+    Per axis: the larger of the up-facing and the down-facing area of faces within ~26 degrees of
+    it. Floors (and ceilings) are the largest surfaces facing one way; a wall read as a floor has
+    only its own height times length. Taking the larger side keeps the vote independent of the
+    winding (flipped meshes) and of missing ceilings.
+    """
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area2 = np.linalg.norm(n, axis=1)
+    ok = area2 > 0
+    n, area = n[ok] / area2[ok, None], area2[ok] / 2.0
+    out = {}
+    for name, k in (("y", 1), ("z", 2)):
+        up = float(area[n[:, k] >= _HORIZONTAL_COS].sum())
+        down = float(area[n[:, k] <= -_HORIZONTAL_COS].sum())
+        out[name] = max(up, down)
+    return out
+
+
+def detect_up_axis(vertices: np.ndarray, faces: np.ndarray) -> tuple[str, bool, dict[str, float]]:
+    """(axis, confident, scores): the axis with the most horizontal area (``up_axis_scores``) when it
+    leads by 1.5x; otherwise the axis along which the scene is thinnest (floor plans are wider than
+    one storey is tall), not confident. A lone box room is the same shape lying on any side, so no
+    rule can be sure of it: that is what the warning is for.
+    """
+    s = up_axis_scores(vertices, faces)
+    best = "z" if s["z"] > s["y"] else "y"
+    other = "z" if best == "y" else "y"
+    if s[best] >= _WRONG_AXIS_RATIO * s[other]:
+        return best, True, s
+    v = np.asarray(vertices, np.float64)[np.unique(np.asarray(faces, np.int64))]
+    ext = v.max(axis=0) - v.min(axis=0)
+    return ("z" if ext[2] < ext[1] else "y"), False, s
+
+
+def _choose_up_axis(v: np.ndarray, f: np.ndarray, up_axis: str, name: str) -> str:
+    best, confident, s = detect_up_axis(v, f)
+    if up_axis == "auto":
+        if not confident:
+            warnings.warn(f"{name}: up axis unclear ({s['y']:.1f} m² horizontal along Y, {s['z']:.1f} m² along Z); "
+                          f"using {best!r}, the thinner extent: pass up_axis='y' or 'z' (--up-axis) if the scene "
+                          "stands on its side", SceneWarning, stacklevel=3)
+        return best
+    if up_axis != best and confident:
+        warnings.warn(f"{name}: up_axis={up_axis!r} looks wrong: {s[best]:.1f} m² of floor-like surface faces "
+                      f"along {best.upper()} against {s[up_axis]:.1f} m² along {up_axis.upper()}; "
+                      f"pass up_axis={best!r} or 'auto' (--up-axis)", SceneWarning, stacklevel=3)
+    return up_axis
+
+
+@dataclass(frozen=True)
+class StrayParts:
+    """Faces separated from the scene's main part by at least ``gap`` metres of empty space on X or Z."""
+
+    faces: np.ndarray  # indices of the stray faces
+    area: float  # their surface area (m²)
+    center: np.ndarray  # their area-weighted centre (x, y, z)
+    main_lo: np.ndarray  # bounds of the part kept
+    main_hi: np.ndarray
+
+    def describe(self) -> str:
+        c = np.round(self.center, 1).tolist()
+        lo, hi = np.round(self.main_lo, 1), np.round(self.main_hi, 1)
+        n = len(self.faces)
+        what = f"{n} triangles ({self.area:.2g} m²) around {c} lie" if n > 1 else \
+            f"1 triangle ({self.area:.2g} m²) around {c} lies"
+        return f"{what} far from the rest (x {lo[0]}..{hi[0]}, z {lo[2]}..{hi[2]})"
+
+
+def find_stray_parts(mesh: trimesh.Trimesh, gap: float = STRAY_GAP) -> StrayParts | None:
+    """Faces cut off from the largest-area cluster by >= gap m of nothing along X or Z, or None.
+
+    Clusters are unions of the faces' X (then Z) intervals, so fragmented scans still count as one
+    part: only empty space separates parts, connectivity is not needed.
+    """
+    tri = np.asarray(mesh.triangles, np.float64)
+    area = np.asarray(mesh.area_faces, np.float64)
+    keep = np.arange(len(tri))
+    for _ in range(4):  # X, Z, and again: cutting on Z can open a gap on X
+        before = len(keep)
+        for k in (0, 2):
+            lo, hi = tri[keep, :, k].min(axis=1), tri[keep, :, k].max(axis=1)
+            order = np.argsort(lo, kind="stable")
+            reach = np.maximum.accumulate(hi[order])
+            starts = np.concatenate([[True], lo[order][1:] > reach[:-1] + gap])
+            label = np.empty(len(keep), np.int64)
+            label[order] = np.cumsum(starts) - 1
+            main = int(np.argmax(np.bincount(label, weights=area[keep])))
+            keep = keep[label == main]
+        if len(keep) == before:
+            break
+    if len(keep) == len(tri):
+        return None
+    stray = np.setdiff1d(np.arange(len(tri)), keep)
+    w = area[stray]
+    c = tri[stray].mean(axis=1)
+    center = (c * w[:, None]).sum(0) / w.sum() if w.sum() > 0 else c.mean(0)
+    pts = tri[keep].reshape(-1, 3)
+    return StrayParts(stray, float(w.sum()), center, pts.min(0), pts.max(0))
+
+
+def drop_stray_parts(mesh: trimesh.Trimesh, gap: float = STRAY_GAP) -> trimesh.Trimesh:
+    """``mesh`` without its stray parts (``find_stray_parts``), with a SceneWarning naming what went."""
+    stray = find_stray_parts(mesh, gap)
+    if stray is None:
+        return mesh
+    name = Path(str(mesh.metadata.get("source", "mesh"))).name
+    warnings.warn(f"{name}: dropped stray geometry: {stray.describe()}", SceneWarning, stacklevel=2)
+    keep = np.ones(len(mesh.faces), bool)
+    keep[stray.faces] = False
+    out = mesh.submesh([np.flatnonzero(keep)], append=True, repair=False)
+    out.metadata.update(mesh.metadata)
+    return out
 
 
 def normal_shade(normals: np.ndarray) -> np.ndarray:

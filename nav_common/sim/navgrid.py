@@ -1,15 +1,20 @@
 """Top-down navigability grid for a cylinder agent, derived from a mesh (or a habitat navmesh).
 
 A cell is navigable when (a) a floor exists under it: an upward-facing surface with at least
-`agent_height` of clearance above it, (b) no geometry crosses the band (floor + max_climb,
+`agent_height` of clearance above it (a surface facing down seen from above is a ceiling's back, not
+a floor; a mesh wound inside out throughout is detected and read the other way round), (b) no geometry crosses the band (floor + max_climb,
 floor + agent_height) inside the cell, (c) no neighbouring floor differs by more than max_climb,
 and (d) it is farther than `agent_radius` from every non-navigable cell. Thin walls (single quads)
 are caught by slicing the mesh with horizontal planes, horizontal overhangs by vertical rays.
+Vertices are snapped to 10 µm and distances compared with a 1 µm margin, so the same geometry
+stored as float32 (.glb) or as decimal text (.obj) gives the same grid bit for bit.
 """
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -19,8 +24,18 @@ from embreex.mesh_construction import TriangleMesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from nav_common.errors import EpisodeError, SceneError
+from nav_common.errors import EpisodeError, SceneError, SceneWarning
 from nav_common.sim.grid import GridSpec
+
+# One tolerance for "this point is on the navigable area": the env's start snap, the goal snap of the
+# distance fields and `nav-dataset check` all use it; farther points are errors, never silent moves.
+SNAP_TOLERANCE = 0.15  # m
+# Grids above this many cells are refused (20 M cells at 5 cm is 224 m x 224 m; building one takes
+# several GB): a bigger extent is almost always a stray triangle far from the scene.
+MAX_GRID_CELLS = 20_000_000
+_COORD_DECIMALS = 5  # vertices snapped to 10 µm: float32 and decimal copies of a mesh become equal
+_DIST_EPS = 1e-6  # m: a cell must clear the radius (and a step the climb) by more than rounding noise
+_CHUNK_CELLS = 1 << 20  # vertical rays per Embree batch: bounds the hit buffers to ~130 MB
 
 
 @dataclass(frozen=True)
@@ -95,24 +110,29 @@ class NavGrid:
             return float(self.navigable.sum() * self.spec.cell**2)
         return float(self.island_area[island])
 
-    def snap(self, p: np.ndarray, max_dist: float = 0.5) -> np.ndarray:
-        """The navigable cell centre nearest to p (x, y, z); EpisodeError if none within max_dist."""
+    def snap(self, p: np.ndarray, max_dist: float = SNAP_TOLERANCE, what: str = "point") -> np.ndarray:
+        """The navigable cell centre nearest to p (x, y, z); EpisodeError naming `what`, p and its distance
+        to the navigable area when that is more than max_dist."""
         p = np.asarray(p, np.float64)
         i, j = self.spec.to_cell(p[0], p[2])
         if self.spec.inside(i, j) and self.navigable[i, j]:
             return np.array([p[0], self.height[i, j], p[2]])
-        r = int(np.ceil(max_dist / self.spec.cell)) + 1
+        reach = max(max_dist, 1.0)  # look farther than allowed so the error can say how far it is
+        r = int(np.ceil(reach / self.spec.cell)) + 1
         i0, i1 = max(0, i - r), min(self.spec.shape[0], i + r + 1)
         j0, j1 = max(0, j - r), min(self.spec.shape[1], j + r + 1)
-        sub = self.navigable[i0:i1, j0:j1]
-        if i0 >= i1 or j0 >= j1 or not sub.any():
-            raise EpisodeError(f"point ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) is not within {max_dist} m of the navigable area")
-        X, Z = self.spec.centers()
-        xs, zs = X[i0:i1, j0:j1][sub], Z[i0:i1, j0:j1][sub]
-        d2 = (xs - p[0]) ** 2 + (zs - p[2]) ** 2
-        k = int(np.argmin(d2))
-        if d2[k] > max_dist**2:
-            raise EpisodeError(f"point ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) is not within {max_dist} m of the navigable area")
+        sub = self.navigable[i0:i1, j0:j1] if i0 < i1 and j0 < j1 else np.zeros((0, 0), bool)
+        d2, k = math.inf, 0
+        if sub.any():
+            X, Z = self.spec.centers()
+            xs, zs = X[i0:i1, j0:j1][sub], Z[i0:i1, j0:j1][sub]
+            dd = (xs - p[0]) ** 2 + (zs - p[2]) ** 2
+            k = int(np.argmin(dd))
+            d2 = float(dd[k])
+        if d2 > max_dist**2:
+            far = f"{math.sqrt(d2):.2f} m" if d2 <= reach**2 else f"more than {reach:g} m"
+            raise EpisodeError(f"{what} ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) is {far} from the navigable area "
+                               f"(snap tolerance {max_dist:g} m): it lies inside a wall or off the floor; move it")
         ci, cj = self.spec.to_cell(xs[k], zs[k])
         return np.array([xs[k], self.height[ci, cj], zs[k]])
 
@@ -192,16 +212,12 @@ class NavGrid:
         return best
 
 
-def _cast_down(mesh: trimesh.Trimesh, spec: GridSpec, max_hits: int = 16):
-    """All surfaces crossed by a vertical ray through each cell centre: (heights, |normal_y|)."""
-    scene = rtcs.EmbreeScene()
-    TriangleMesh(scene, mesh.triangles.astype(np.float32))
-    X, Z = spec.centers()
+def _surface_hits(scene, normals_y: np.ndarray, X: np.ndarray, Z: np.ndarray, top: float, max_hits: int = 16):
+    """Every surface of `scene` crossed by a vertical ray down through each (X, Z): heights and signed
+    normal Y, (max_hits, n)."""
     n = X.size
-    top = float(mesh.bounds[1][1]) + 1.0
-    origins = np.stack([X.ravel(), np.full(n, top), Z.ravel()], 1).astype(np.float32)
+    origins = np.stack([X, np.full(n, top), Z], 1).astype(np.float32)
     dirs = np.tile(np.array([[0, -1, 0]], np.float32), (n, 1))
-    normals = mesh.face_normals
     hits_y = np.full((max_hits, n), np.nan, np.float32)
     hits_ny = np.zeros((max_hits, n), np.float32)
     alive = np.arange(n)
@@ -213,21 +229,117 @@ def _cast_down(mesh: trimesh.Trimesh, spec: GridSpec, max_hits: int = 16):
         hit = prim >= 0
         alive = alive[hit]
         y = origins[alive, 1] - res["tfar"][hit]
-        hits_y[k, alive] = y
-        hits_ny[k, alive] = np.abs(normals[prim[hit], 1])
+        # 0.1 mm steps: a ray through an edge may hit either triangle, one float32 ulp apart
+        hits_y[k, alive] = np.round(y.astype(np.float64), 4)
+        hits_ny[k, alive] = normals_y[prim[hit]]
         origins[alive, 1] = y - 1e-3  # step just past the surface to find the next one
     return hits_y, hits_ny
 
 
-def _floor_heights(hits_y, hits_ny, agent: AgentSpec) -> np.ndarray:
-    """Lowest upward-facing hit with agent_height of clearance to the surface above it."""
-    above = np.vstack([np.full((1, hits_y.shape[1]), np.inf, np.float32), hits_y[:-1]])
-    above = np.where(np.isnan(above), np.inf, above)
-    ok = (hits_ny > 0.7) & ~np.isnan(hits_y) & (above - hits_y >= agent.height)
+def _surface_scenes(mesh: trimesh.Trimesh) -> list:
+    """Embree scenes of the up-facing, down-facing and other faces, with their normals' Y. Apart, two
+    coincident faces of opposite facing (a box's bottom on the floor) are both seen, never one at random."""
+    ny = np.asarray(mesh.face_normals[:, 1], np.float32)
+    out = []
+    for part in (ny > 0.7, ny < -0.7, np.abs(ny) <= 0.7):
+        if part.any():
+            scene = rtcs.EmbreeScene()
+            TriangleMesh(scene, mesh.triangles[part].astype(np.float32))
+            out.append((scene, ny[part]))
+    return out
+
+
+def _ordered(hits_y, hits_ny, facing: int):
+    """Hits top-down per column; at one height the face pointing down in this reading comes first,
+    so a surface in contact with another (box on floor) never gets headroom through it."""
+    q = np.where(np.isnan(hits_y), np.inf, -hits_y)
+    order = np.lexsort((facing * hits_ny, q), axis=0)
+    return np.take_along_axis(hits_y, order, 0), np.take_along_axis(hits_ny, order, 0)
+
+
+def _above(a: np.ndarray, fill) -> np.ndarray:
+    """Row k holds row k-1 of a (the surface above along the ray), `fill` for the first."""
+    return np.vstack([np.full((1, a.shape[1]), fill, a.dtype), a[:-1]])
+
+
+def _floor_heights(hits_y, hits_ny, agent: AgentSpec, facing: int = 1, suspect: bool = False) -> np.ndarray:
+    """Lowest hit facing `facing` (+1 up, -1 down) with agent_height of clearance above it. With `suspect`,
+    the lowest hit facing the other way whose clearance is not closed by a surface facing `facing` (the
+    inside of a closed solid is): ceiling undersides, or floor patches with flipped faces."""
+    above = _above(hits_y, np.nan)
+    room = np.where(np.isnan(above), np.inf, above) - hits_y >= agent.height
+    ok = (facing * hits_ny > 0.7) & ~np.isnan(hits_y) & room
+    if suspect:
+        ok = (facing * hits_ny < -0.7) & ~np.isnan(hits_y) & room & ~(facing * _above(hits_ny, np.float32(0)) > 0.7)
     cand = np.where(ok, hits_y, np.inf)
     floor = cand.min(axis=0)
     floor[~np.isfinite(floor)] = np.nan
     return floor
+
+
+def _winding_votes(hits_y, hits_ny, agent: AgentSpec) -> tuple[int, int]:
+    """(agree, disagree): bounds of free space (>= agent_height between consecutive hits, or above the top
+    one) whose normals face into that space, as a well-wound mesh's do, and those facing away from it.
+    Each free gap gives its lower surface's vote and, when it has a ceiling, its upper surface's."""
+    above_y = _above(hits_y, np.nan)
+    free = ~np.isnan(hits_y) & ((above_y - hits_y >= agent.height) | np.isnan(above_y))
+    horiz = np.abs(hits_ny) > 0.7
+    lower = np.where(horiz, np.sign(hits_ny), 0.0)  # +1: faces up, into the gap
+    up_ny = _above(hits_ny, np.float32(0))
+    upper = np.where((np.abs(up_ny) > 0.7) & ~np.isnan(above_y), -np.sign(up_ny), 0.0)  # +1: faces down
+    votes = np.concatenate([lower[free], upper[free]])
+    return int((votes > 0).sum()), int((votes < 0).sum())
+
+
+def _floors(mesh: trimesh.Trimesh, spec: GridSpec, agent: AgentSpec, name: str) -> np.ndarray:
+    """Floor height per cell (NaN: none), reading the winding the way most free space says (a SceneWarning
+    when it is inside out) and warning about surfaces with headroom left out because they face down."""
+    scenes = _surface_scenes(mesh)
+    top = float(mesh.bounds[1][1]) + 1.0
+    X, Z = spec.centers()
+    X, Z = X.ravel(), Z.ravel()
+    up, down, sus_up, sus_down = (np.empty(X.size, np.float32) for _ in range(4))
+    agree = disagree = 0
+    for a in range(0, X.size, _CHUNK_CELLS):
+        sl = slice(a, a + _CHUNK_CELLS)
+        hits = [_surface_hits(sc, ny, X[sl], Z[sl], top) for sc, ny in scenes]
+        hy, hny = np.concatenate([h[0] for h in hits]), np.concatenate([h[1] for h in hits])
+        rows = ~np.isnan(hy).all(axis=1)
+        hy, hny = hy[rows], hny[rows]
+        for f, floor_f, sus_f in ((1, up, sus_up), (-1, down, sus_down)):
+            fy, fny = _ordered(hy, hny, f)
+            floor_f[sl], sus_f[sl] = _floor_heights(fy, fny, agent, f), _floor_heights(fy, fny, agent, f, True)
+        ag, dis = _winding_votes(*_ordered(hy, hny, 1), agent)
+        agree, disagree = agree + ag, disagree + dis
+    floor, suspect = up, sus_up
+    if disagree > agree:
+        warnings.warn(f"{name}: the mesh is wound inside out ({disagree / (agree + disagree):.0%} of the surfaces "
+                      "bounding free space face away from it): its floors are read as the faces pointing down",
+                      SceneWarning, stacklevel=3)
+        floor, suspect = down, sus_down
+    left_out = ~np.isnan(suspect) & ~(floor <= suspect)
+    if left_out.sum() * spec.cell**2 >= 1.0:
+        warnings.warn(f"{name}: {left_out.sum() * spec.cell**2:.1f} m² of surface with headroom faces down "
+                      "(ceiling undersides, or floor patches with flipped faces): not counted as floor",
+                      SceneWarning, stacklevel=3)
+    return floor.reshape(spec.shape)
+
+
+def _check_size(spec: GridSpec, lo, hi, max_cells: int, name: str, mesh: trimesh.Trimesh | None) -> None:
+    """SceneError naming the extent and the likely cause when the grid would exceed max_cells."""
+    n = spec.shape[0] * spec.shape[1]
+    if n <= max_cells:
+        return
+    what = (f"{name}: scene extent {hi[0] - lo[0]:.0f} × {hi[2] - lo[2]:.0f} m at {spec.cell * 100:g} cm cells is "
+            f"{n / 1e6:.0f} M cells (limit {max_cells / 1e6:g} M)")
+    stray = None
+    if mesh is not None:
+        from nav_common.sim.mesh_io import find_stray_parts
+        stray = find_stray_parts(mesh)
+    if stray is not None:
+        raise SceneError(f"{what}: {stray.describe()}; drop them with drop_stray=True (--drop-stray)")
+    raise SceneError(f"{what}: a stray triangle far from the rest? Crop the file, or raise max_cells "
+                     "(--max-grid-cells) if the scene is really this large")
 
 
 def _band_obstacle_points(mesh: trimesh.Trimesh, spec: GridSpec, floor: np.ndarray, agent: AgentSpec,
@@ -258,48 +370,63 @@ def _band_obstacle_points(mesh: trimesh.Trimesh, spec: GridSpec, floor: np.ndarr
     return np.unique(np.round(pts / (0.1 * spec.cell)), axis=0) * (0.1 * spec.cell)
 
 
-def build_navgrid(mesh: trimesh.Trimesh, cell: float = 0.05, agent: AgentSpec | None = None, navmesh=None) -> NavGrid:
-    """Navigability of `mesh` (Y up) for `agent`; a habitat NavMesh, when given, decides navigability."""
+def build_navgrid(mesh: trimesh.Trimesh, cell: float = 0.05, agent: AgentSpec | None = None, navmesh=None,
+                  max_cells: int = MAX_GRID_CELLS) -> NavGrid:
+    """Navigability of `mesh` (Y up) for `agent`; a habitat NavMesh, when given, decides navigability.
+    SceneError for non-finite vertices and for grids above max_cells (naming a stray part if there is one)."""
     agent = agent or AgentSpec()
     if navmesh is not None:
         lo, hi = navmesh.bounds()
         spec = GridSpec.covering(lo[0], lo[2], hi[0], hi[2], cell)
+        _check_size(spec, lo, hi, max_cells, Path(navmesh.source).name or "the navmesh", None)
         nav, floor = navmesh.rasterize(spec)
     else:
         if mesh is None or len(mesh.faces) == 0:
             raise SceneError("the mesh has no triangles: give a scene file with geometry")
+        from nav_common.sim.mesh_io import require_finite
+
+        name = Path(str(mesh.metadata.get("source", "mesh"))).name
+        require_finite(mesh.vertices, mesh.faces, name)
+        # Snapped float64 copy: the grid depends on the geometry, not on how the file stored its numbers.
+        mesh = trimesh.Trimesh(np.round(np.asarray(mesh.vertices, np.float64), _COORD_DECIMALS),
+                               np.asarray(mesh.faces), process=False)
         lo, hi = mesh.bounds
         spec = GridSpec.covering(lo[0], lo[2], hi[0], hi[2], cell)
-        hits_y, hits_ny = _cast_down(mesh, spec)
-        floor = _floor_heights(hits_y, hits_ny, agent).reshape(spec.shape)
+        _check_size(spec, lo, hi, max_cells, name, mesh)
+        floor = _floors(mesh, spec, agent, name)
         if np.isnan(floor).all():
-            raise SceneError("no floor found: the mesh needs an upward-facing surface with 1.5 m of headroom "
-                             "(check the up axis: pass up_axis='z' for Z-up files)")
+            raise SceneError(f"{name}: no floor found: the mesh needs an upward-facing surface with "
+                             f"{agent.height} m of headroom (check the up axis: up_axis='auto', 'y' or 'z')")
         has_floor = ~np.isnan(floor)
-        # A step higher than max_climb between neighbours is a cliff: neither side may cross it.
-        blocked = ~has_floor
+        # A step higher than max_climb between neighbours is a cliff: neither side may cross it, and the
+        # clearance counts from the cliff's edge (between the two centres), e.g. a wall whose top is a floor.
+        X, Z = spec.centers()
+        blocked, edges = ~has_floor, []
         for axis in (0, 1):
-            cliff = np.abs(np.diff(floor, axis=axis)) > agent.max_climb
+            cliff = np.abs(np.diff(floor, axis=axis)) > agent.max_climb + _DIST_EPS
             lo_side = [slice(None)] * 2
             hi_side = [slice(None)] * 2
             lo_side[axis], hi_side[axis] = slice(None, -1), slice(1, None)
-            blocked[tuple(lo_side)] |= cliff
-            blocked[tuple(hi_side)] |= cliff
+            lo_s, hi_s = tuple(lo_side), tuple(hi_side)
+            blocked[lo_s] |= cliff
+            blocked[hi_s] |= cliff
+            edges.append(np.stack([(X[lo_s] + X[hi_s])[cliff] / 2, (Z[lo_s] + Z[hi_s])[cliff] / 2], 1))
         # Clearance is measured to exact obstacle samples (not cell centres) so the radius is honoured
-        # to a fraction of a cell; blocked cells count through their centres.
-        X, Z = spec.centers()
-        obstacles = np.concatenate([_band_obstacle_points(mesh, spec, floor, agent),
-                                    np.stack([X[blocked], Z[blocked]], 1)])
+        # to a fraction of a cell; cells without a floor count through their centres.
+        obstacles = np.concatenate([_band_obstacle_points(mesh, spec, floor, agent), *edges,
+                                    np.stack([X[~has_floor], Z[~has_floor]], 1)])
         free = has_floor & ~blocked
         nav = np.zeros(spec.shape, bool)
         if len(obstacles):
-            d, _ = cKDTree(obstacles).query(np.stack([X[free], Z[free]], 1), distance_upper_bound=agent.radius + 1e-9)
-            nav[free] = d > agent.radius
+            # A centre exactly one radius from a wall is decided by the margin, not by float rounding.
+            r = agent.radius + _DIST_EPS
+            d, _ = cKDTree(obstacles).query(np.stack([X[free], Z[free]], 1), distance_upper_bound=r + _DIST_EPS)
+            nav[free] = d > r
         else:
             nav = free
     if not nav.any():
         raise SceneError("no navigable floor found: no floor cell is farther than the agent radius from obstacles "
-                         "(check the up axis: pass up_axis='z' for Z-up files)")
+                         "(check the up axis: up_axis='auto', 'y' or 'z')")
     islands, _ = ndimage.label(nav, structure=np.ones((3, 3), bool))
     return NavGrid(spec, nav, np.where(nav | ~np.isnan(floor), floor, np.nan).astype(np.float32),
                    islands.astype(np.int32), agent)

@@ -6,16 +6,22 @@ scene_id forms:
   path/to/scene.navmesh                              navmesh only: walls are extruded around it
 Relative paths resolve against `scene_dir` (habitat episode files store paths like
 "data/scene_datasets/gibson/Pablo.glb"; only the file name is tried as a fallback).
+
+Mesh files are read with `up_axis` ("auto" by default: mesh_io.detect_up_axis; procedural scenes and
+navmeshes are Y-up by construction and ignore it). Geometry far from the rest of a file (a stray
+triangle) gives a SceneWarning, or a SceneError when it makes the grid exceed `max_cells`;
+`drop_stray=True` removes it.
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import trimesh
 
-from nav_common.errors import SceneError
-from nav_common.sim.navgrid import AgentSpec, NavGrid, build_navgrid
+from nav_common.errors import SceneError, SceneWarning
+from nav_common.sim.navgrid import MAX_GRID_CELLS, AgentSpec, NavGrid, build_navgrid
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 
@@ -41,13 +47,14 @@ def _resolve(scene_id: str, scene_dir: str | Path | None) -> Path:
     raise SceneError(f"scene file {scene_id!r} not found{where}")
 
 
-def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str = "y", cell: float = 0.05,
-               agent: AgentSpec | None = None) -> SceneAsset:
+def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str = "auto", cell: float = 0.05,
+               agent: AgentSpec | None = None, drop_stray: bool = False,
+               max_cells: int = MAX_GRID_CELLS) -> SceneAsset:
     if scene_id.startswith("proc://"):
         from nav_common.sim.procgen import generate_scene, parse_scene_id
 
         mesh = generate_scene(parse_scene_id(scene_id))
-        return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent))
+        return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent, max_cells=max_cells))
     suffix = Path(scene_id).suffix.lower()
     if suffix not in MESH_SUFFIXES + (".navmesh",):
         raise SceneError(f"unknown scene id {scene_id!r}: expected proc://FAMILY/INDEX?seed=S or a "
@@ -57,26 +64,42 @@ def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str 
 
     if suffix == ".navmesh":
         nm = read_navmesh(path)
-        return SceneAsset(scene_id, nm.extrude_walls(), build_navgrid(None, cell, agent, navmesh=nm))
-    from nav_common.sim.mesh_io import load_mesh
+        return SceneAsset(scene_id, nm.extrude_walls(), build_navgrid(None, cell, agent, navmesh=nm,
+                                                                      max_cells=max_cells))
+    from nav_common.sim.mesh_io import drop_stray_parts, find_stray_parts, load_mesh
 
     mesh = load_mesh(path, up_axis=up_axis)
+    if drop_stray:
+        mesh = drop_stray_parts(mesh)
+    else:
+        stray = find_stray_parts(mesh)
+        if stray is not None and _cells(mesh, cell) <= max_cells:  # too many cells: build_navgrid says so
+            warnings.warn(f"{path.name}: {stray.describe()}; they widen the grid to "
+                          f"{mesh.extents[0]:.0f} × {mesh.extents[2]:.0f} m: drop them with drop_stray=True "
+                          "(--drop-stray)", SceneWarning, stacklevel=2)
     sidecar = path.with_suffix(".navmesh")
     nm = read_navmesh(sidecar) if sidecar.is_file() else None
-    return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent, navmesh=nm))
+    return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent, navmesh=nm, max_cells=max_cells))
+
+
+def _cells(mesh: trimesh.Trimesh, cell: float) -> float:
+    ext = mesh.extents
+    return (ext[0] / cell + 5) * (ext[2] / cell + 5)
 
 
 class SceneLibrary:
-    """Loads each scene once per process (grids take ~0.1-1 s to build)."""
+    """Loads each scene once per process (grids take ~0.1-1 s to build), all with the same loading options."""
 
-    def __init__(self, scene_dir: str | Path | None = None, up_axis: str = "y", cell: float = 0.05,
-                 agent: AgentSpec | None = None):
+    def __init__(self, scene_dir: str | Path | None = None, up_axis: str = "auto", cell: float = 0.05,
+                 agent: AgentSpec | None = None, drop_stray: bool = False, max_cells: int = MAX_GRID_CELLS):
         self.scene_dir, self.up_axis, self.cell, self.agent = scene_dir, up_axis, cell, agent
+        self.drop_stray, self.max_cells = drop_stray, max_cells
         self._assets: dict[str, SceneAsset] = {}
 
     def get(self, scene_id: str) -> SceneAsset:
         if scene_id not in self._assets:
-            self._assets[scene_id] = load_scene(scene_id, self.scene_dir, self.up_axis, self.cell, self.agent)
+            self._assets[scene_id] = load_scene(scene_id, self.scene_dir, self.up_axis, self.cell, self.agent,
+                                                self.drop_stray, self.max_cells)
         return self._assets[scene_id]
 
     def add(self, asset: SceneAsset) -> None:
