@@ -2,7 +2,8 @@
 
   nav-dataset build --out DIR [--preset paper|small] [--seed N] [--num-train-scenes K] [--train N ...]
   nav-dataset show DIR --out PNGDIR [--split S] [--episodes N]      (or --scene ID instead of DIR)
-  nav-dataset check DIR|FILE [--scene-dir D]
+  nav-dataset check DIR|FILE [--scene-dir D] [--snap M]
+  show and check read scenes with [--up-axis y|z|auto] [--drop-stray] [--max-grid-cells N] (cli/scene_args.py)
 
 Errors are one line on stderr with exit code 2; `check` exits 1 when it finds problems.
 """
@@ -23,6 +24,8 @@ from nav_common.data.dataset import (_atomic_write, attach_shortest_paths, read_
 from nav_common.sim.episode import EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError, SceneError
 from nav_common.data.splits import PRESETS, SPLITS, check_episodes, check_splits
+from nav_common.cli.scene_args import add_scene_args, scene_library
+from nav_common.sim.navgrid import SNAP_TOLERANCE
 
 MANIFEST = "dataset.json"
 FORMAT = "navfleet-pointnav-v1"
@@ -157,12 +160,11 @@ def _find_splits(path: Path) -> tuple[dict[str, Path], dict | None]:
 
 def cmd_check(a) -> int:
     from nav_common.sim.geodesic import FieldCache
-    from nav_common.sim.scenes import SceneLibrary
 
     files, manifest = _find_splits(Path(a.path))
     splits = {s: read_split(p) for s, p in files.items()}  # DatasetError on any corrupt file
     rules = EpisodeRules(**manifest["rules"]) if manifest and isinstance(manifest.get("rules"), dict) else EpisodeRules()
-    lib, cache = SceneLibrary(a.scene_dir), FieldCache()
+    lib, cache = scene_library(a, "nav-dataset"), FieldCache()
     problems = check_splits(splits)
     with _progress() as prog:
         task = prog.add_task("checking episodes", total=sum(len(v) for v in splits.values()))
@@ -206,11 +208,10 @@ def cmd_show(a) -> int:
     from nav_common.sim.expert import demonstrate
     from nav_common.sim.geodesic import DistanceField
     from nav_common.sim.render import CameraSpec
-    from nav_common.sim.scenes import SceneLibrary
 
     if (a.path is None) == (a.scene is None):
         raise DatasetError("show needs a dataset folder or --scene ID (one of them)")
-    lib = SceneLibrary(a.scene_dir)
+    lib = scene_library(a, "nav-dataset")
     if a.scene is not None:
         grid = lib.get(a.scene).grid
         rng = np.random.default_rng(a.seed)
@@ -288,10 +289,13 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--resolution", type=int, default=128, help="camera resolution of the start frames")
     s.add_argument("--rgb", action="store_true")
     s.add_argument("--scene-dir", help="folder holding scene files named by relative scene ids")
+    add_scene_args(s)
     c = sub.add_parser("check", help="validate schema, splits and geometry; exit 1 on problems")
     c.add_argument("path", help="dataset folder or one episode file")
     c.add_argument("--scene-dir", help="folder holding scene files named by relative scene ids")
-    c.add_argument("--snap", type=float, default=0.15, help="start/goal distance to the navigable area allowed (m)")
+    add_scene_args(c)
+    c.add_argument("--snap", type=float, default=SNAP_TOLERANCE,
+                   help=f"start/goal distance to the navigable area allowed (m; default the env's {SNAP_TOLERANCE})")
     c.add_argument("--sample", type=int, default=0,
                    help="recompute geometry for at most N episodes per split (0: all; ~7 ms each)")
     return ap

@@ -2,6 +2,7 @@
 a random agent drive the same episodes, and writes what they saw plus top-down maps as PNGs.
 
     nav-demo --out out/demo [--scene proc://train/0?seed=0] [--episodes 3] [--seed 0] [--res 128]
+             [--up-axis y|z|auto] [--drop-stray] [--max-grid-cells N] [--export-glb FILE.glb]
 """
 from __future__ import annotations
 
@@ -23,7 +24,9 @@ from nav_common.errors import DatasetError, EpisodeError, SceneError
 from nav_common.sim.expert import demonstrate
 from nav_common.sim.geodesic import DistanceField
 from nav_common.sim.render import CameraSpec
+from nav_common.sim.mesh_io import export_glb
 from nav_common.sim.scenes import SceneLibrary
+from nav_common.cli.scene_args import add_scene_args, scene_library
 
 RANDOM_PATH = (40, 40, 200)
 
@@ -45,10 +48,12 @@ def run(args) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     console = Console()
-    scenes = SceneLibrary(args.scene_dir, args.up_axis)
+    scenes = scene_library(args, "nav-demo")
     cfg = EnvConfig(camera=CameraSpec(args.res, args.res, rgb=True))
     with console.status(f"building {args.scene} (mesh, navigability grid)"):
         asset = scenes.get(args.scene)
+    if args.export_glb:  # the scene as the simulator sees it: Y-up, per-face colours
+        console.print(f"wrote {export_glb(asset.mesh, args.export_glb)}")
     grid = asset.grid
     rng = np.random.default_rng(args.seed)
     episodes = [sample_episode(grid, args.scene, rng, str(i), island=grid.largest_island()) for i in range(args.episodes)]
@@ -90,7 +95,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="out/demo", help="folder for the PNGs and summary.json")
     ap.add_argument("--scene", default="proc://train/0?seed=0", help="a scene id (procedural or a mesh file)")
     ap.add_argument("--scene-dir", default=None, help="folder that mesh-file scene ids are relative to")
-    ap.add_argument("--up-axis", default="y", choices=("y", "z"), help="up axis of mesh files")
+    add_scene_args(ap)
+    ap.add_argument("--export-glb", metavar="FILE.glb", help="also write the scene mesh (Y-up, coloured) as binary glTF")
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--res", type=int, default=128, help="camera resolution (square)")
     ap.add_argument("--seed", type=int, default=0)
