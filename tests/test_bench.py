@@ -1,19 +1,31 @@
-"""The benchmarks keep running and keep printing their JSON (numbers are read by people, not asserted)."""
+"""The benchmarks keep running and keep printing their JSON (speeds are read by people, not asserted;
+their consistency is)."""
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_sim_bench_prints_json_last_line():
     out = subprocess.run([sys.executable, str(ROOT / "bench" / "sim.py"), "--envs", "2", "--steps", "20", "--episodes", "4",
-                          "--res", "16"], capture_output=True, text=True, timeout=300, check=True).stdout
+                          "--res", "16", "--cold-goals", "4", "--cold-scenes", "2", "--cold-steps", "20"],
+                         capture_output=True, text=True, timeout=300, check=True).stdout
     row = json.loads(out.strip().splitlines()[-1])
-    assert {"sim_steps_per_s", "embree_frames_per_s", "ratio"} <= set(row)
-    assert row["sim_steps_per_s"] > 0 and row["embree_frames_per_s"] > 0
-    assert abs(row["ratio"] - row["sim_steps_per_s"] / row["embree_frames_per_s"]) < 2e-3
+    rates = ("sim_steps_per_s", "embree_frames_per_s", "sim_steps_per_s_32", "embree_frames_per_s_32", "cold_steps_per_s")
+    for k in rates + ("ratio", "ratio_32", "cold_ratio"):
+        assert isinstance(row[k], float) and math.isfinite(row[k]) and row[k] > 0, (k, row.get(k))
+    # Each ratio is the quotient of the reported rates (to their rounding), not a number of its own.
+    assert row["ratio"] == pytest.approx(row["sim_steps_per_s"] / row["embree_frames_per_s"], abs=1.5e-3)
+    assert row["ratio_32"] == pytest.approx(row["sim_steps_per_s_32"] / row["embree_frames_per_s_32"], abs=1.5e-3)
+    assert row["cold_ratio"] == pytest.approx(row["cold_steps_per_s"] / row["sim_steps_per_s"], abs=1.5e-3)
+    # The cold run drew from the split it built: its goals, its scenes, every field from the store.
+    assert row["cold_goals"] == 4 and row["cold_scenes"] == 2 and row["cold_fields_computed"] == 0
+    assert row["cold_episodes_finished"] > 0 and row["cold_store_mib"] > 0
 
 
 def test_expert_bench_prints_json_last_line():

@@ -143,15 +143,21 @@ def test_spl_and_softspl_hand_computed(room):
     assert m["path_length"] == pytest.approx(4.0, abs=1e-6)
     assert m["success"] == 1.0 and m["spl"] == pytest.approx(l / 4.0)
     assert m["steps"] == len(plan) and m["collisions"] == 0
-    # As in habitat-lab, SPL's l is the episode's recorded geodesic_distance when it has one.
+    # SPL's l: by default the simulator's geodesic at reset (current habitat-lab's SPL reads DistanceToGoal
+    # then), even when the episode records another value; spl_distance="episode" takes the recorded one.
     ep = Episode("e1", "room", [0, 0, 1.5], yaw_to_quat(0.0), [0, 0, -1.5], geodesic_distance=3.125)
-    env = PointNavBatchEnv(EnvConfig(), 1, lambda b: ep, room, auto_reset=False)
-    env.reset()
-    for _ in range(12):
-        env.step([MOVE_FORWARD])
-    _, _, _, _, infos = env.step([STOP])
-    assert infos[0]["metrics"]["geodesic_distance"] == 3.125
-    assert infos[0]["metrics"]["spl"] == pytest.approx(3.125 / max(3.0, 3.125))
+    for mode, l in (("sim", None), ("episode", 3.125)):
+        env = PointNavBatchEnv(EnvConfig(spl_distance=mode), 1, lambda b: ep, room, auto_reset=False)
+        env.reset()
+        l = env.distance[0] if l is None else l
+        for _ in range(12):
+            env.step([MOVE_FORWARD])
+        _, _, _, _, infos = env.step([STOP])
+        m = infos[0]["metrics"]
+        assert m["geodesic_distance"] == l and m["success"] == 1.0
+        assert m["spl"] == pytest.approx(l / max(3.0, l))
+        assert m["geodesic_distance"] == (pytest.approx(3.0, abs=0.02) if mode == "sim" else 3.125)
+    assert EnvConfig().spl_distance == "sim"
 
 
 def test_depth_matches_analytic_wall_distance(room):

@@ -68,10 +68,14 @@ def cmd_build(a) -> int:
     scene_set = default_scene_set(a.scene_set_seed)
     rules = EpisodeRules()
     out = Path(a.out)
+    from nav_common.data.fields import FIELDS_DIR
+    for old in (out / FIELDS_DIR).glob("*") if (out / FIELDS_DIR).is_dir() else ():
+        if old.suffix in (".u16", ".npz"):  # an earlier build's store: stale for these episodes
+            old.unlink()
     t0 = time.perf_counter()
     with _progress() as prog:
-        task = prog.add_task("sampling episodes", total=None)
-        splits = build_splits(scene_set, sizes, a.seed, rules, workers=a.jobs,
+        task = prog.add_task("sampling episodes" + (" and storing their fields" if a.fields else ""), total=None)
+        splits = build_splits(scene_set, sizes, a.seed, rules, workers=a.jobs, fields_dir=out if a.fields else None,
                               progress=lambda done, total: prog.update(task, completed=done, total=total))
         if a.with_shortest_paths:
             from nav_common.sim.env import EnvConfig
@@ -92,6 +96,9 @@ def cmd_build(a) -> int:
                                                                                          "val": val_ids},
                 "sizes": dataclasses.asdict(sizes), "rules": dataclasses.asdict(rules), "per_scene": a.per_scene,
                 "with_shortest_paths": a.with_shortest_paths, "splits": {}}
+    if a.fields:
+        files = sorted((out / FIELDS_DIR).glob("*.u16"))
+        manifest["fields"] = {"path": FIELDS_DIR, "scenes": len(files), "bytes": sum(f.stat().st_size for f in files)}
     for s in SPLITS:
         p = write_split(out, s, splits[s], per_scene=a.per_scene)
         manifest["splits"][s] = {"path": str(p.relative_to(out)), "episodes": len(splits[s])}
@@ -104,7 +111,9 @@ def cmd_build(a) -> int:
     # No timestamps: the same arguments must give the same bytes.
     _atomic_write(out / MANIFEST, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
     _table("dataset " + str(out), splits, {}, extra_col=("bytes", lambda s: _size(out / s)))
-    _console().print(f"built in {elapsed:.1f} s: {len(train_ids)} training and {len(val_ids)} validation scenes")
+    _console().print(f"built in {elapsed:.1f} s: {len(train_ids)} training and {len(val_ids)} validation scenes"
+                     + (f"; goal fields {manifest['fields']['bytes'] / 2**20:.1f} MiB in {out / FIELDS_DIR}"
+                        if a.fields else ""))
     return 0
 
 
@@ -277,6 +286,8 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--with-shortest-paths", action="store_true", help="store the expert's actions (shortest_paths)")
     b.add_argument("--export-glb", action="store_true", help="also write each scene mesh to DIR/scenes/*.glb")
     b.add_argument("--jobs", type=int, default=1, help="worker processes (one scene each at a time)")
+    b.add_argument("--no-fields", dest="fields", action="store_false",
+                   help="do not store the goals' geodesic fields in DIR/fields (the env then computes them)")
     s = sub.add_parser("show", help="draw top-down maps, episodes and start frames as PNGs")
     s.add_argument("path", nargs="?", help="dataset folder or episode file")
     s.add_argument("--scene", help="draw freshly sampled episodes of this scene id instead")

@@ -11,6 +11,8 @@ size, adding scenes or building with fewer scenes does not shift the episodes of
 later split of a scene skips candidates that near-duplicate an earlier split's pairs; train is drawn first and
 never depends on the others.) Episodes follow habitat's generator: one episode per sampled goal, so ~25-40 ms
 of fast marching each; with workers > 1 whole scenes are built in parallel processes, with identical output.
+With `fields_dir`, each episode's goal field (the one its geodesic was measured on) is also kept, as a GoalField,
+in the dataset's field store (nav_common.data.fields): the env then runs no fast marching on these goals.
 """
 from __future__ import annotations
 
@@ -26,7 +28,7 @@ import numpy as np
 from nav_common.data.dataset import round_episode
 from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
 from nav_common.errors import EpisodeError, SceneError
-from nav_common.sim.geodesic import FieldCache
+from nav_common.sim.geodesic import DistanceField, FieldCache, GoalField
 
 SPLITS = ("train", "seen_pairs", "unseen_pairs", "train_aug", "unseen_scenes")
 DISJOINT = ("train", "unseen_pairs", "train_aug")  # seen_pairs is a subset of train, unseen_scenes other scenes
@@ -93,48 +95,76 @@ class PairIndex:
         self._cells.setdefault(self._key(scene, s), []).append((s, np.asarray(goal, np.float64), tag))
 
 
-def _sample(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIndex, tick) -> list[Episode]:
+class _LastField:
+    """A FieldCache stand-in for sample_episode that computes every field afresh (goals never repeat) and
+    remembers the last one: the field of the goal the accepted episode was measured on."""
+
+    last = None
+
+    def get(self, key, grid, goal):
+        self.last = DistanceField(grid, goal)
+        return self.last
+
+
+def _sample(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIndex, tick,
+            writer=None) -> list[Episode]:
     out, rejected = [], 0
+    probe = _LastField()
     while len(out) < n:
-        ep = round_episode(sample_episode(grid, scene_id, rng, "", rules))  # no FieldCache: goals never repeat
+        ep = round_episode(sample_episode(grid, scene_id, rng, "", rules, cache=probe))
         if index.find(scene_id, ep.start_position, ep.goal_position) is not None:
             rejected += 1
             if rejected > 100 + n:
                 raise EpisodeError(f"{scene_id}: cannot find {n} distinct pairs (too small a navigable area)")
             continue
         index.add(scene_id, ep.start_position, ep.goal_position)
+        if writer is not None:
+            writer.add(ep.goal_position, GoalField.from_distance_field(probe.last))
         out.append(ep)
         tick(1)
     return out
 
 
 def scene_splits(scene_id: str, role: str, counts: dict[str, int], seed: int, rules: EpisodeRules,
-                 scene_dir=None, tick: Callable[[int], None] = lambda n: None, grid=None) -> dict:
-    """All splits of one scene (role 'train' or 'val'); seen_pairs are returned as indices into train."""
+                 scene_dir=None, tick: Callable[[int], None] = lambda n: None, grid=None, fields_dir=None) -> dict:
+    """All splits of one scene (role 'train' or 'val'); seen_pairs are returned as indices into train.
+    With fields_dir (a dataset folder), the goals' fields go to its field store as they are computed."""
+    from nav_common.data.fields import SceneFieldWriter
     from nav_common.sim.scenes import load_scene
 
     grid = grid if grid is not None else load_scene(scene_id, scene_dir).grid
     index = PairIndex()
-    if role == "val":
-        return {"unseen_scenes": _sample(grid, scene_id, counts["unseen_scenes"],
-                                         split_rng(seed, scene_id, "unseen_scenes"), rules, index, tick)}
-    # Order matters only for the rare rejected near-duplicate: later splits avoid earlier ones.
-    out = {s: _sample(grid, scene_id, counts[s], split_rng(seed, scene_id, s), rules, index, tick) for s in DISJOINT}
-    seen = split_rng(seed, scene_id, "seen_pairs").choice(counts["train"], counts["seen_pairs"], replace=False)
-    out["seen_pairs"] = sorted(int(i) for i in seen)
+    writer = SceneFieldWriter(fields_dir, scene_id, grid) if fields_dir is not None else None
+    try:
+        if role == "val":
+            out = {"unseen_scenes": _sample(grid, scene_id, counts["unseen_scenes"],
+                                            split_rng(seed, scene_id, "unseen_scenes"), rules, index, tick, writer)}
+        else:
+            # Order matters only for the rare rejected near-duplicate: later splits avoid earlier ones.
+            out = {s: _sample(grid, scene_id, counts[s], split_rng(seed, scene_id, s), rules, index, tick, writer)
+                   for s in DISJOINT}
+            seen = split_rng(seed, scene_id, "seen_pairs").choice(counts["train"], counts["seen_pairs"], replace=False)
+            out["seen_pairs"] = sorted(int(i) for i in seen)
+    except BaseException:
+        if writer is not None:
+            writer.abort()
+        raise
+    if writer is not None:
+        writer.close()
     return out
 
 
 def _job(args) -> dict:
-    return scene_splits(*args)
+    return scene_splits(*args[:6], fields_dir=args[6])
 
 
 def build_splits(scene_set, sizes: SplitSizes = SplitSizes(), seed: int = 0, rules: EpisodeRules = EpisodeRules(),
                  progress: Callable[[int, int], None] | None = None, scene_dir=None, workers: int = 1,
-                 scenes=None) -> dict[str, list[Episode]]:
+                 scenes=None, fields_dir=None) -> dict[str, list[Episode]]:
     """{split: [Episode]} for the first `num_train_scenes` training and `num_val_scenes` validation scenes.
     Episode ids are str(k) per split in scene order; a seen pair keeps its train episode's id. `scenes` (a
-    SceneLibrary) lends already loaded grids in serial mode; worker processes load their own."""
+    SceneLibrary) lends already loaded grids in serial mode; worker processes load their own. With
+    `fields_dir`, every goal's field is written to that dataset folder's field store (fields/{scene}.*)."""
     sizes.validate()
     train_ids = scene_set.scene_ids("train")[: sizes.num_train_scenes]
     val_ids = scene_set.scene_ids("val")[: sizes.num_val_scenes]
@@ -146,9 +176,11 @@ def build_splits(scene_set, sizes: SplitSizes = SplitSizes(), seed: int = 0, rul
         raise SceneError(f"{sizes.unseen_scenes} unseen_scenes episodes asked but no validation scene: "
                          "set num_val_scenes >= 1 or unseen_scenes = 0")
     per = {s: getattr(sizes, s) for s in SPLITS}
+    fd = None if fields_dir is None else str(fields_dir)
     jobs = [(sid, "train", per, seed, rules, scene_dir) for sid in train_ids]
     jobs += [(sid, "val", {"unseen_scenes": c}, seed, rules, scene_dir)
              for sid, c in zip(val_ids, spread(sizes.unseen_scenes, len(val_ids)))]
+    jobs = [j + (fd,) for j in jobs]
     total = sum(sizes.train + sizes.unseen_pairs + sizes.train_aug for _ in train_ids) + sizes.unseen_scenes * bool(val_ids)
     done = [0]
 
@@ -166,7 +198,8 @@ def build_splits(scene_set, sizes: SplitSizes = SplitSizes(), seed: int = 0, rul
                 results.append(f.result())
                 tick(sum(len(v) for k, v in results[-1].items() if k != "seen_pairs"))
     else:
-        results = [scene_splits(*j, tick=tick, grid=None if scenes is None else scenes.get(j[0]).grid) for j in jobs]
+        results = [scene_splits(*j[:6], tick=tick, grid=None if scenes is None else scenes.get(j[0]).grid,
+                                fields_dir=fd) for j in jobs]
     out: dict[str, list[Episode]] = {s: [] for s in SPLITS}
     for res in results:
         for s in ("train", "unseen_pairs", "train_aug", "unseen_scenes"):

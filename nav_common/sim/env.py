@@ -3,20 +3,28 @@
 Semantics are the paper's, habitat-lab's where the paper is silent: STOP / MOVE_FORWARD 0.25 m /
 TURN_LEFT 10 deg / TURN_RIGHT 10 deg; sliding along walls; a step collided when the realised move is
 shorter than the intended one; the episode ends at STOP, after 500 steps or at 200 collision steps;
-success = STOP with geodesic distance < 0.2 m; reward = (d_prev - d) + slack (+ success_reward).
+success = STOP with geodesic distance < 0.2 m; reward = (d_prev - d) + slack (+ success_reward);
+SPL's l is the geodesic at reset (habitat-lab's SPL reads DistanceToGoal then; `spl_distance`).
 Envs auto-reset: the observation returned for a finished env is the first of its next episode.
+
+Geodesics come from GoalFields (F=2 fast marching on the NavGrid's cells, the recorded geodesics'
+accuracy): from the dataset's memory-mapped field store when one is given (`fields=`), else computed
+once per goal into an LRU. A step is array code over all envs: turns, moves (motion.try_step, one
+call per scene), rewards, terminations and the goal vector; only the field lookups of moved agents
+and the bookkeeping of finished episodes run per env.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Literal
 
 import numpy as np
 
 from nav_common.sim.episode import Episode
 from nav_common.errors import EpisodeError
-from nav_common.sim.geodesic import FieldCache
+from nav_common.sim import motion
+from nav_common.sim.geodesic import GoalFieldCache
 from nav_common.sim.metrics import soft_spl, spl
 from nav_common.sim.render import CameraSpec, Renderer, heading_vectors
 from nav_common.sim.scenes import SceneLibrary
@@ -38,19 +46,26 @@ class EnvConfig:
     success_reward: float = 2.5
     slack_reward: float = -1e-4
     start_snap: float = 0.15  # a start this close to the navigable area is snapped onto it
-    field_cache_mb: int = 256
+    field_cache_mb: int = 256  # LRU of computed fields, for goals the field store does not hold
+    # SPL's l. "sim" (default, habitat-lab's SPL): the simulator's geodesic start-goal distance at reset;
+    # "episode": the episode's recorded info.geodesic_distance (older habitat-lab), "sim" when it has none.
+    spl_distance: Literal["sim", "episode"] = "sim"
 
 
 EpisodeSource = Callable[[int], "Episode | None"]  # env index -> next episode (None: this env is finished)
 
 
 class PointNavBatchEnv:
+    """`fields`: a field store (nav_common.data.fields.open_field_store(dataset_dir)) or anything with
+    get(scene_id, grid, goal) -> GoalField | None; goals it lacks are computed (F=2 FMM) into an LRU."""
+
     def __init__(self, cfg: EnvConfig, num_envs: int, source: EpisodeSource, scenes: SceneLibrary | None = None,
-                 auto_reset: bool = True):
+                 auto_reset: bool = True, fields=None):
+        if cfg.spl_distance not in ("sim", "episode"):
+            raise ValueError(f"env.spl_distance must be 'sim' or 'episode', got {cfg.spl_distance!r}")
         self.cfg, self.num_envs, self.source, self.auto_reset = cfg, num_envs, source, auto_reset
         self.scenes = scenes or SceneLibrary()
-        # Fast (F=1) fields: they shape the per-step reward; SPL's l comes from the episode (habitat does the same).
-        self.fields = FieldCache(cfg.field_cache_mb << 20, upsample=1)
+        self.fields = GoalFieldCache(cfg.field_cache_mb << 20, store=fields)
         self._slots: dict[str, int] = {}
         self.renderer: Renderer | None = None
         b = num_envs
@@ -63,6 +78,7 @@ class PointNavBatchEnv:
         self.distance = np.zeros(b)
         self.active = np.zeros(b, bool)
         self.slot = np.zeros(b, np.int64)
+        self.goal = np.zeros((b, 3))
         self.episodes: list[Episode | None] = [None] * b
         self._field = [None] * b
         self._grid = [None] * b
@@ -106,7 +122,9 @@ class PointNavBatchEnv:
         self.steps[b] = self.collisions[b] = 0
         self.path_length[b] = 0.0
         self.distance[b] = d
-        self.start_distance[b] = ep.geodesic_distance if ep.geodesic_distance is not None else d
+        recorded = self.cfg.spl_distance == "episode" and ep.geodesic_distance is not None
+        self.start_distance[b] = ep.geodesic_distance if recorded else d
+        self.goal[b] = ep.goal_position
         self._field[b], self._grid[b] = fld, grid
         self.active[b] = True
 
@@ -116,7 +134,7 @@ class PointNavBatchEnv:
         return self._grid[b]
 
     def goal_field(self, b: int):
-        """The geodesic DistanceField to env b's current goal (None before its first episode)."""
+        """The geodesic GoalField to env b's current goal (None before its first episode)."""
         return self._field[b]
 
     def expert_action(self, b: int) -> int:
@@ -142,8 +160,7 @@ class PointNavBatchEnv:
         slots = np.concatenate([self.slot[rows], [f[3] for f in final]]).astype(np.int64) if k else self.slot[rows]
         if self.renderer is not None and n + k:
             self.renderer.render(slots, pos, yaw, self._depth[: n + k], None if self._rgb is None else self._rgb[: n + k])
-        goals = np.array([self.episodes[b].goal_position if self.episodes[b] is not None else self.pos[b] for b in rows]
-                         + [f[4] for f in final]).reshape(-1, 3)
+        goals = np.concatenate([self.goal[rows]] + [f[4][None] for f in final]) if k else self.goal[rows]
         pg = self._pointgoal(pos, yaw, goals) if n + k else np.zeros((0, 2), np.float32)
         inactive = np.array([self.episodes[b] is None for b in rows], bool)
         obs = {"depth": self._depth[:n].copy(), "pointgoal_with_gps_compass": pg[:n].copy()}
@@ -161,59 +178,62 @@ class PointNavBatchEnv:
         return self._observe(np.arange(self.num_envs), [])[0]
 
     # -- dynamics --------------------------------------------------------------------------------
-    def _move(self, b: int, action: int) -> bool:
-        """Apply one action to env b; returns the collision flag."""
+    def _move_forward(self, rows: np.ndarray) -> np.ndarray:
+        """MOVE_FORWARD for env rows (one try_step call per scene); updates pose, path length and the
+        goal distance, returns the collision flags."""
         cfg = self.cfg
-        if action in (TURN_LEFT, TURN_RIGHT):
-            self.yaw[b] += np.radians(cfg.turn_angle) * (1 if action == TURN_LEFT else -1)
-            return False
-        if action != MOVE_FORWARD:
-            return False
-        grid = self._grid[b]
-        x, y, z = self.pos[b]
-        yaw = self.yaw[b]
-        d = np.array([-cfg.forward_step * math.sin(yaw), -cfg.forward_step * math.cos(yaw)])
-        q = grid.try_step(np.array([x, z]), d, cfg.sliding)
-        nx, nz = float(q[0]), float(q[1])
-        ny = grid.floor_xz(nx, nz)
-        if math.isnan(ny) or not math.isfinite(self._field[b].distance_xz(nx, nz)):
-            nx, ny, nz = x, y, z  # never leave the goal's island
-        self.path_length[b] += math.sqrt((nx - x) ** 2 + (ny - y) ** 2 + (nz - z) ** 2)
-        self.pos[b] = nx, ny, nz
-        return math.hypot(nx - x, nz - z) < cfg.forward_step - _EPS
+        step = cfg.forward_step
+        yaws = self.yaw[rows].tolist()  # math.sin/cos: the same floats for any batch size
+        d = np.array([[-step * math.sin(y), -step * math.cos(y)] for y in yaws]).reshape(-1, 2)
+        old = self.pos[rows]
+        q = np.empty((len(rows), 2))
+        grids = [self._grid[b] for b in rows]
+        for g in {id(g): g for g in grids}.values():
+            sel = np.array([gg is g for gg in grids])
+            q[sel] = motion.try_step(g, old[sel][:, [0, 2]], d[sel], cfg.sliding)
+        new = np.empty_like(old)
+        new[:, 0], new[:, 2] = q[:, 0], q[:, 1]
+        for k, b in enumerate(rows.tolist()):
+            nx, nz = float(q[k, 0]), float(q[k, 1])
+            ny = grids[k].floor_xz(nx, nz)
+            dist = self._field[b].distance_xz(nx, nz)
+            if math.isnan(ny) or not math.isfinite(dist):  # never leave the goal's island
+                new[k] = old[k]
+            else:
+                new[k, 1] = ny
+                self.distance[b] = dist
+        delta = new - old
+        self.path_length[rows] += np.sqrt(delta[:, 0] ** 2 + delta[:, 1] ** 2 + delta[:, 2] ** 2)
+        self.pos[rows] = new
+        return np.hypot(delta[:, 0], delta[:, 2]) < step - _EPS
 
     def step(self, actions) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """-> obs, rewards [B], terminated [B], truncated [B], infos (one dict per env; a finished
         episode's dict has "metrics", and "final_observation" when truncated by the step cap)."""
         cfg, b_all = self.cfg, self.num_envs
         actions = np.asarray(actions, np.int64).reshape(b_all)
-        rewards = np.zeros(b_all, np.float32)
-        terminated = np.zeros(b_all, bool)
-        truncated = np.zeros(b_all, bool)
-        infos: list[dict] = [{} for _ in range(b_all)]
-        finals = []
-        ended: list[int] = []
-        for b in range(b_all):
-            if not self.active[b]:
-                continue
-            a = int(actions[b])
-            collided = self._move(b, a)
-            self.steps[b] += 1
-            self.collisions[b] += collided
-            d = self._field[b].distance_xz(float(self.pos[b, 0]), float(self.pos[b, 2]))
-            success = a == STOP and d < cfg.success_distance
-            rewards[b] = (self.distance[b] - d) + cfg.slack_reward + (cfg.success_reward if success else 0.0)
-            self.distance[b] = d
-            infos[b]["collided"] = bool(collided)
-            if a == STOP or self.collisions[b] >= cfg.max_collisions:
-                terminated[b] = True
-            elif self.steps[b] >= cfg.max_steps:
-                truncated[b] = True
-                finals.append((b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]),
-                               np.asarray(self.episodes[b].goal_position, np.float64)))
-            if terminated[b] or truncated[b]:
-                infos[b]["metrics"] = self.episode_metrics(b, success)
-                ended.append(b)
+        act = self.active.copy()
+        turn = np.radians(cfg.turn_angle)
+        self.yaw[act & (actions == TURN_LEFT)] += turn
+        self.yaw[act & (actions == TURN_RIGHT)] -= turn
+        d_prev = self.distance.copy()
+        collided = np.zeros(b_all, bool)
+        fwd = np.flatnonzero(act & (actions == MOVE_FORWARD))
+        if len(fwd):
+            collided[fwd] = self._move_forward(fwd)
+        self.steps[act] += 1
+        self.collisions[act] += collided[act]
+        success = act & (actions == STOP) & (self.distance < cfg.success_distance)
+        rewards = np.where(act, (d_prev - self.distance) + cfg.slack_reward
+                           + np.where(success, cfg.success_reward, 0.0), 0.0).astype(np.float32)
+        terminated = act & ((actions == STOP) | (self.collisions >= cfg.max_collisions))
+        truncated = act & ~terminated & (self.steps >= cfg.max_steps)
+        infos: list[dict] = [{"collided": bool(c)} if a else {} for a, c in zip(act.tolist(), collided.tolist())]
+        ended = np.flatnonzero(terminated | truncated).tolist()
+        finals = [(b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]), self.goal[b].copy())
+                  for b in ended if truncated[b]]
+        for b in ended:
+            infos[b]["metrics"] = self.episode_metrics(b, bool(success[b]))
         for b in ended:
             if self.auto_reset:
                 self._begin(b, self.source(b))

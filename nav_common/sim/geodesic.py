@@ -2,7 +2,14 @@
 
 Unreachable is +inf, never a large number. The goal is seeded with exact Euclidean distances in a
 small disc around it so the field is accurate from the first cell; queries at continuous positions
-interpolate bilinearly over the navigable corners only.
+interpolate bilinearly over the navigable corners only, and never return less than the straight-line
+(x, z) distance to the goal: a geodesic is at least the Euclidean distance, FMM's small undershoots aside.
+
+Two forms: DistanceField (float64 on the F-times finer grid; shortest paths need it) and GoalField,
+what the env reads every step: the F=2 field averaged back onto the NavGrid's own cells, cropped to
+the goal island's bounding box and stored as uint16 millimetres. Averaging 2x2 fine cells loses
+nothing measurable (same 0.3-0.6 % median, 2.5-3.0 % max error against the exact oracle as F=2 itself)
+and is 4x smaller; the 1 mm quantum is far below the 5 cm grid.
 """
 from __future__ import annotations
 
@@ -75,7 +82,9 @@ class DistanceField:
             if v != math.inf:
                 total += w * v
                 weight += w
-        return total / weight if weight > 1e-9 else math.inf
+        if weight <= 1e-9:
+            return math.inf
+        return max(total / weight, math.hypot(x - self.goal[0], z - self.goal[2]))
 
     def distance(self, p: np.ndarray) -> float:
         return self.distance_xz(float(p[0]), float(p[2]))
@@ -128,6 +137,108 @@ class DistanceField:
         ys = grid.floor_at(pts[:, 0], pts[:, 1])
         ys = np.where(np.isnan(ys), self.goal[1], ys)
         return np.stack([pts[:, 0], ys, pts[:, 1]], 1)
+
+
+UNREACHABLE = 65535  # the uint16 code for +inf
+STEP_M = 1e-3  # quantum of stored distances (a larger one only for fields longer than 65.5 m)
+
+
+class GoalField:
+    """A goal's geodesic distance at NavGrid resolution, cropped to its island's box, uint16 quanta.
+
+    `raw` is an (h, w) uint16 view (into a memory-mapped store file, or owned) whose cell (0, 0) is the
+    NavGrid cell (i0, j0); UNREACHABLE marks cells off the goal's island. Same queries as DistanceField."""
+
+    __slots__ = ("grid", "goal", "island", "raw", "i0", "j0", "step")
+
+    def __init__(self, grid: NavGrid, goal: np.ndarray, island: int, raw: np.ndarray, i0: int, j0: int, step: float):
+        self.grid, self.goal, self.island = grid, np.asarray(goal, np.float64), int(island)
+        self.raw, self.i0, self.j0, self.step = raw, int(i0), int(j0), float(step)
+
+    @classmethod
+    def from_distance_field(cls, df: DistanceField) -> "GoalField":
+        grid, f = df.grid, df.upsample
+        rows, cols = grid.spec.shape
+        fine = df.field
+        # A NavGrid cell is on the island iff all its f x f fine cells are (the mask was repeated), so the
+        # block mean is finite exactly on the island: it is the field at the cell centre, to second order.
+        coarse = fine.reshape(rows, f, cols, f).mean(axis=(1, 3)) if f > 1 else fine
+        ii, jj = np.nonzero(grid.islands == df.island)
+        i0, i1, j0, j1 = int(ii.min()), int(ii.max()) + 1, int(jj.min()), int(jj.max()) + 1
+        crop = coarse[i0:i1, j0:j1]
+        finite = np.isfinite(crop)
+        top = float(crop[finite].max()) if finite.any() else 0.0
+        step = max(STEP_M, top / (UNREACHABLE - 1))
+        raw = np.full(crop.shape, UNREACHABLE, np.uint16)
+        raw[finite] = np.minimum(np.rint(crop[finite] / step), UNREACHABLE - 1).astype(np.uint16)
+        return cls(grid, df.goal, df.island, raw, i0, j0, step)
+
+    @property
+    def nbytes(self) -> int:
+        return self.raw.nbytes
+
+    def distance_xz(self, x: float, z: float) -> float:
+        """Distance at a continuous position, bilinear over the finite corners, >= the straight line;
+        inf off the goal's island. Plain floats: it runs per agent per step."""
+        spec = self.grid.spec
+        rows, cols = spec.shape
+        ci, cj = math.floor((z - spec.z0) / spec.cell), math.floor((x - spec.x0) / spec.cell)
+        if not (0 <= ci < rows and 0 <= cj < cols) or self.grid.islands.item(ci, cj) != self.island:
+            return math.inf
+        fi, fj = (z - spec.z0) / spec.cell - 0.5, (x - spec.x0) / spec.cell - 0.5
+        i0, j0 = math.floor(fi), math.floor(fj)
+        wi, wj = fi - i0, fj - j0
+        raw, h, w = self.raw, self.raw.shape[0], self.raw.shape[1]
+        total = weight = 0.0
+        for di, dj, wt in ((0, 0, (1 - wi) * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 0, wi * (1 - wj)), (1, 1, wi * wj)):
+            ii = min(max(i0 + di, 0), rows - 1) - self.i0
+            jj = min(max(j0 + dj, 0), cols - 1) - self.j0
+            if 0 <= ii < h and 0 <= jj < w:
+                v = raw.item(ii, jj)
+                if v != UNREACHABLE:
+                    total += wt * v
+                    weight += wt
+        if weight <= 1e-9:
+            return math.inf
+        return max(total * self.step / weight, math.hypot(x - self.goal[0], z - self.goal[2]))
+
+    def distance(self, p: np.ndarray) -> float:
+        return self.distance_xz(float(p[0]), float(p[2]))
+
+
+def goal_key(scene_id: str, goal) -> tuple:
+    """Dictionary key of a (scene, goal): positions as stored in episode files (6 decimals)."""
+    return (scene_id, *(round(float(v), 6) for v in np.asarray(goal, np.float64).reshape(3)))
+
+
+class GoalFieldCache:
+    """LRU of GoalFields computed on demand (F=2 fast marching, ~30-90 ms a goal): the env's fallback
+    for goals that no dataset field store holds (quick-start sampling, foreign episodes)."""
+
+    def __init__(self, max_bytes: int = 256 << 20, store=None):
+        self.max_bytes, self.store = max_bytes, store
+        self._items: OrderedDict[tuple, GoalField] = OrderedDict()
+        self._bytes = 0
+        self.computed = 0  # fields computed here (not found in the store): fast marching on the hot path
+
+    def get(self, key: str, grid: NavGrid, goal: np.ndarray) -> GoalField:
+        if self.store is not None:
+            hit = self.store.get(key, grid, goal)
+            if hit is not None:
+                return hit
+        k = goal_key(key, goal)
+        hit = self._items.get(k)
+        if hit is not None:
+            self._items.move_to_end(k)
+            return hit
+        f = GoalField.from_distance_field(DistanceField(grid, goal, 2))
+        self.computed += 1
+        self._items[k] = f
+        self._bytes += f.nbytes
+        while self._bytes > self.max_bytes and len(self._items) > 1:
+            _, old = self._items.popitem(last=False)
+            self._bytes -= old.nbytes
+        return f
 
 
 class FieldCache:

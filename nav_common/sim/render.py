@@ -3,11 +3,15 @@
 Several scenes share one Embree scene: scene k is shifted by k * spacing along X, farther apart
 than the depth range, so a batch whose envs sit in different scenes still costs a single call.
 Depth is habitat's: planar (z-buffer) depth from a pinhole camera 1.25 m above the agent's floor,
-clipped to [min_depth, max_depth] and scaled to [0, 1]; a ray that hits nothing reads max_depth.
+clipped to [min_depth, max_depth] and scaled to [0, 1]. A ray that hits nothing reads 0 by default, as in
+habitat-sim (its depth unprojection turns far-plane pixels into 0 m on purpose, gfx_batch/DepthUnprojection.cpp,
+which habitat-lab then clips to min_depth); `depth_miss="max"` reads them as max_depth instead. Without RGB
+only distances are asked of Embree (its DISTANCE query), which skips the hit records.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import trimesh
@@ -24,6 +28,7 @@ class CameraSpec:
     min_depth: float = 0.0
     max_depth: float = 10.0
     rgb: bool = False
+    depth_miss: Literal["zero", "max"] = "zero"  # depth of rays that hit nothing: habitat-sim's 0, or max_depth
 
     def ray_directions(self) -> np.ndarray:
         """(H*W, 3) camera-frame directions (right, up, forward=1): tfar along them is planar depth."""
@@ -43,8 +48,13 @@ def heading_vectors(yaw: np.ndarray):
     return forward, right
 
 
+_MISS = 1e36  # Embree leaves tfar at its initial 1e37 for a ray that hits nothing
+
+
 class Renderer:
     def __init__(self, camera: CameraSpec, meshes: list[trimesh.Trimesh], max_batch: int):
+        if camera.depth_miss not in ("zero", "max"):
+            raise ValueError(f"camera.depth_miss must be 'zero' or 'max', got {camera.depth_miss!r}")
         self.camera = camera
         self.max_batch = max_batch
         self.cam_dirs = camera.ray_directions().astype(np.float32)
@@ -65,9 +75,12 @@ class Renderer:
         self._origins = np.empty((n, 3), np.float32)
         self._dirs = np.empty((n, 3), np.float32)
 
-    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict:
-        """Raw Embree intersection of world rays (the benchmark's baseline uses this same call)."""
-        return self._scene.run(origins, dirs, output=1)
+    def cast(self, origins: np.ndarray, dirs: np.ndarray):
+        """The raw Embree query render() makes for these rays: full hit records with RGB, distances only
+        without (the benchmark's baseline is this same call)."""
+        if self.camera.rgb:
+            return self._scene.run(origins, dirs, output=1)
+        return self._scene.run(origins, dirs, query="DISTANCE")
 
     def render(self, slots: np.ndarray, positions: np.ndarray, yaws: np.ndarray,
                depth_out: np.ndarray, rgb_out: np.ndarray | None = None) -> None:
@@ -80,18 +93,24 @@ class Renderer:
         eye = np.asarray(positions, np.float32) + self.offsets[slots]
         eye[:, 1] += cam.sensor_height
         o = self._origins[:n].reshape(b, hw, 3)
-        o[:] = eye[:, None, :]
+        for k in range(3):  # per coordinate: ~4x faster than one broadcast assignment into the 3-wide rows
+            o[:, :, k] = eye[:, k, None]
         # world dir = camera dir (x right, y up, z forward) @ rows [right; up; forward]: one batched matmul
         basis = np.empty((b, 3, 3), np.float32)
         basis[:, 0], basis[:, 1], basis[:, 2] = right, (0.0, 1.0, 0.0), fwd
         np.matmul(self.cam_dirs[None], basis, out=self._dirs[:n].reshape(b, hw, 3))
-        res = self._scene.run(self._origins[:n], self._dirs[:n], output=1)
+        res = self.cast(self._origins[:n], self._dirs[:n])
+        tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
         depth = depth_out.reshape(b, hw)
-        np.clip(res["tfar"].reshape(b, hw), cam.min_depth, cam.max_depth, out=depth)
+        np.clip(tfar, cam.min_depth, cam.max_depth, out=depth)
+        if cam.depth_miss == "zero":
+            np.copyto(depth, cam.min_depth, where=tfar > _MISS)  # 0 m, clipped to min_depth as habitat-lab does
         if cam.min_depth:
             depth -= cam.min_depth
         depth *= 1.0 / (cam.max_depth - cam.min_depth)
         if rgb_out is not None:
+            if not cam.rgb:
+                raise ValueError("render() got an rgb buffer but the camera has rgb=False")
             prim = res["primID"]
             prim = np.where(prim < 0, len(self.face_colors) - 1, prim)
             rgb_out.reshape(n, 3)[:] = self.face_colors[prim]
