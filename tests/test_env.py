@@ -216,3 +216,21 @@ def test_batched_env_matches_single_envs(room):
         for i, s in enumerate(singles):
             o, r, *_ = s.step(a[i:i + 1])
             assert np.array_equal(o["depth"][0], ob["depth"][i]) and r[0] == rb[i]
+
+
+def test_depth_of_rays_that_hit_nothing():
+    import trimesh
+
+    # A floor and no ceiling: the upper half of the view hits nothing, the lower half the floor.
+    floor = trimesh.creation.box((8.0, 0.1, 8.0), trimesh.transformations.translation_matrix([0, -0.05, 0]))
+    lib = _library(floor, "open")
+    readings = {}
+    for miss in ("zero", "max"):
+        cam = CameraSpec(16, 16, depth_miss=miss)
+        _, obs = _env(lib, (0, 0, 0), 0.0, (1.0, 0, 1.0), EnvConfig(camera=cam), scene="open")
+        readings[miss] = obs["depth"][0, :, :, 0]
+    assert CameraSpec().depth_miss == "zero"  # habitat-sim: 0 for no hit
+    hit = readings["max"] < 1.0  # the floor (4 m to its edge, 1.25 m below the camera); the rest is sky
+    assert not hit[:8].any() and hit[12:].all()
+    assert np.array_equal(readings["zero"][hit], readings["max"][hit])
+    assert np.all(readings["zero"][~hit] == 0.0) and np.all(readings["max"][~hit] == 1.0)

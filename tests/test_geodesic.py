@@ -6,8 +6,12 @@ import trimesh
 from shapely.geometry import LineString, Point, Polygon, box
 from shapely.ops import unary_union
 
-from nav_common.sim.geodesic import DistanceField, geodesic_distance
+from nav_common.sim.env import EnvConfig, PointNavBatchEnv
+from nav_common.sim.episode import Episode, yaw_to_quat
+from nav_common.sim.geodesic import DistanceField, GoalField, geodesic_distance
 from nav_common.sim.navgrid import AgentSpec, build_navgrid
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneAsset, SceneLibrary
 
 RADIUS = AgentSpec().radius
 
@@ -74,6 +78,8 @@ class Oracle:
 def test_fmm_matches_visibility_graph_oracle(kind):
     room, obstacles = _layout(kind)
     grid = build_navgrid(_scene(room, obstacles))
+    lib = SceneLibrary()
+    lib.add(SceneAsset("layout", None, grid))
     oracle = Oracle(room, obstacles)
     rng = np.random.default_rng(kind)
     inner = oracle.free.buffer(-0.05)  # keep samples off the exact boundary, where the grid is ambiguous
@@ -82,20 +88,37 @@ def test_fmm_matches_visibility_graph_oracle(kind):
         p = rng.uniform([0, 0], [10, 8])
         if inner.contains(Point(p)) and grid.is_navigable(p[0], p[1]):
             pts.append(p)
-    accurate, fast = [], []
+    current = [None, None]
+
+    class Given:  # a field store holding the field the env would compute: GoalField of the same F=2 field
+        def get(self, scene_id, grid, goal):
+            return GoalField.from_distance_field(current[1])
+
+    env = PointNavBatchEnv(EnvConfig(camera=CameraSpec(1, 1)), 1, lambda b: current[0], lib, auto_reset=False,
+                           fields=Given())
+    env._slot_of = lambda scene_id: 0  # geometry only: this scene has no mesh to render
+    recorded, used, below = [], [], 0
     for a, b in zip(pts[::2], pts[1::2]):
         exact = oracle.distance(tuple(a), tuple(b))
+        goal, start = np.array([b[0], 0.0, b[1]]), np.array([a[0], 0.0, a[1]])
+        df = current[1] = DistanceField(grid, goal)
+        current[0] = Episode("e", "layout", start.tolist(), yaw_to_quat(0.0), goal.tolist())
+        env._begin(0, current[0])
+        # What the env uses: distance_to_goal / reward / success and SPL's l (spl_distance="sim") at the start.
+        d_env, l_env = float(env.distance[0]), float(env.start_distance[0])
+        assert d_env == l_env == env.goal_field(0).distance(start)
+        euclid = float(np.hypot(*(a - b)))
+        below += (df.distance(start) < euclid) + (d_env < euclid)
         if exact < 1.0:
             continue
-        goal, start = np.array([b[0], 0.0, b[1]]), np.array([a[0], 0.0, a[1]])
-        accurate.append(abs(DistanceField(grid, goal).distance(start) - exact) / exact)
-        fast.append(abs(DistanceField(grid, goal, upsample=1).distance(start) - exact) / exact)
-    accurate, fast = np.array(accurate), np.array(fast)
-    assert len(accurate) >= 60
-    # The bar, for the distances that are recorded (episodes, SPL's l, dataset checks).
-    assert np.median(accurate) <= 0.01 and accurate.max() <= 0.03, (np.median(accurate), accurate.max())
-    # The env's fast reward-shaping field: same median bar, a looser tail behind corners.
-    assert np.median(fast) <= 0.01 and fast.max() <= 0.05, (np.median(fast), fast.max())
+        recorded.append(abs(df.distance(start) - exact) / exact)
+        used.append(abs(d_env - exact) / exact)
+    recorded, used = np.array(recorded), np.array(used)
+    assert len(recorded) >= 60
+    assert below == 0  # geodesic >= Euclidean, always
+    # The bar, for the distances that are recorded (episodes, checks) and for those the env uses.
+    for err in (recorded, used):
+        assert np.median(err) <= 0.01 and err.max() <= 0.03, (np.median(err), err.max())
 
 
 def test_unreachable_is_infinite():
