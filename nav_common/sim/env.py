@@ -26,7 +26,7 @@ from nav_common.errors import EpisodeError
 from nav_common.sim import motion
 from nav_common.sim.geodesic import GoalFieldCache
 from nav_common.sim.metrics import soft_spl, spl
-from nav_common.sim.render import CameraSpec, Renderer, heading_vectors
+from nav_common.sim.render import CameraSpec, Renderer
 from nav_common.sim.scenes import SceneLibrary
 
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
@@ -146,11 +146,13 @@ class PointNavBatchEnv:
     # -- observations ----------------------------------------------------------------------------
     def _pointgoal(self, pos: np.ndarray, yaw: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward."""
-        fwd, right = heading_vectors(yaw)
-        v = goals - pos
-        f = (v * fwd).sum(-1)
-        r = (v * right).sum(-1)
-        return np.stack([np.hypot(f, r), -np.arctan2(r, f)], -1).astype(np.float32)
+        s, c = np.sin(yaw), np.cos(yaw)
+        vx, vz = goals[:, 0] - pos[:, 0], goals[:, 2] - pos[:, 2]
+        f = -s * vx - c * vz  # along forward (-sin, 0, -cos)
+        r = c * vx - s * vz  # along right (cos, 0, -sin)
+        out = np.empty((len(yaw), 2), np.float32)
+        out[:, 0], out[:, 1] = np.hypot(f, r), -np.arctan2(r, f)
+        return out
 
     def _observe(self, rows: np.ndarray, final: list[tuple]):
         """Render the current state of `rows` plus (env, pos, yaw, slot, goal) final states in one call."""
@@ -188,9 +190,12 @@ class PointNavBatchEnv:
         old = self.pos[rows]
         q = np.empty((len(rows), 2))
         grids = [self._grid[b] for b in rows]
-        for g in {id(g): g for g in grids}.values():
-            sel = np.array([gg is g for gg in grids])
-            q[sel] = motion.try_step(g, old[sel][:, [0, 2]], d[sel], cfg.sliding)
+        if all(g is grids[0] for g in grids):  # the usual case: one scene per process, or per step
+            q[:] = motion.try_step(grids[0], old[:, [0, 2]], d, cfg.sliding)
+        else:
+            for g in {id(g): g for g in grids}.values():
+                sel = np.array([gg is g for gg in grids])
+                q[sel] = motion.try_step(g, old[sel][:, [0, 2]], d[sel], cfg.sliding)
         new = np.empty_like(old)
         new[:, 0], new[:, 2] = q[:, 0], q[:, 1]
         for k, b in enumerate(rows.tolist()):

@@ -8,22 +8,44 @@ test compares the two on thousands of moves near walls.
 from __future__ import annotations
 
 import math
+import weakref
 
 import numpy as np
 
 from nav_common.sim.navgrid import NavGrid
 
 
+_PAD = 1  # a border of non-navigable cells: indices outside the grid are clipped onto it
+
+
+def _padded(grid: NavGrid) -> tuple[np.ndarray, int]:
+    """grid.navigable padded with _PAD non-navigable cells, flattened (one gather per lookup, no bounds masks)."""
+    cached = _PADDED.get(id(grid))
+    if cached is None or cached[0]() is not grid:
+        nav = np.pad(grid.navigable, _PAD).ravel()
+        cached = _PADDED[id(grid)] = (weakref.ref(grid), nav, grid.spec.shape[1] + 2 * _PAD)
+    return cached[1], cached[2]
+
+
+_PADDED: dict[int, tuple] = {}
+
+
+def _lookup(grid: NavGrid, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """navigable[i, j], False outside the grid (indices beyond the padding are clipped onto it)."""
+    nav, width = _padded(grid)
+    rows, cols = grid.spec.shape
+    # ufuncs, not np.clip: its Python wrapper costs more than the clipping at these sizes
+    i = np.minimum(np.maximum(i, -_PAD, out=i), rows + _PAD - 1, out=i)
+    j = np.minimum(np.maximum(j, -_PAD, out=j), cols + _PAD - 1, out=j)
+    return nav[(i + _PAD) * width + (j + _PAD)]
+
+
 def _nav(grid: NavGrid, x: np.ndarray, z: np.ndarray) -> np.ndarray:
     """NavGrid._nav_xz over arrays (it divides by the cell; free_fraction multiplies by its inverse)."""
     spec = grid.spec
-    rows, cols = spec.shape
     i = np.floor((z - spec.z0) / spec.cell).astype(np.int64)
     j = np.floor((x - spec.x0) / spec.cell).astype(np.int64)
-    ok = (i >= 0) & (i < rows) & (j >= 0) & (j < cols)
-    out = np.zeros(x.shape, bool)
-    out[ok] = grid.navigable[i[ok], j[ok]]
-    return out
+    return _lookup(grid, i, j)
 
 
 def free_fraction(grid: NavGrid, p: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -33,7 +55,6 @@ def free_fraction(grid: NavGrid, p: np.ndarray, d: np.ndarray) -> np.ndarray:
     if k == 0:
         return np.zeros(0)
     spec = grid.spec
-    rows, cols = spec.shape
     quarter = 0.25 * spec.cell
     # The scalar code's sample count. np.hypot may differ from its math.hypot in the last ulp, which can only
     # matter next to an integer (a full forward step is exactly 20 quarter cells): redo those with math.hypot.
@@ -46,10 +67,7 @@ def free_fraction(grid: NavGrid, p: np.ndarray, d: np.ndarray) -> np.ndarray:
     inv = 1.0 / spec.cell
     i = np.floor((p[:, 1:2] + t * d[:, 1:2] - spec.z0) * inv).astype(np.int64)
     j = np.floor((p[:, 0:1] + t * d[:, 0:1] - spec.x0) * inv).astype(np.int64)
-    inside = (i >= 0) & (i < rows) & (j >= 0) & (j < cols)
-    ok = np.zeros(i.shape, bool)
-    ok[inside] = grid.navigable[i[inside], j[inside]]
-    blocked = ~ok & (ks[None, :] < n[:, None])
+    blocked = ~_lookup(grid, i, j) & (ks[None, :] < n[:, None])
     first = blocked.argmax(1)
     prev = t[np.arange(k), np.maximum(first - 1, 0)]
     return np.where(blocked.any(1), np.where(first == 0, 0.0, prev), 1.0)
@@ -61,8 +79,8 @@ def wall_normal(grid: NavGrid, c: np.ndarray) -> np.ndarray:
     rows, cols = spec.shape
     fi = (c[:, 1] - spec.z0) / spec.cell - 0.5
     fj = (c[:, 0] - spec.x0) / spec.cell - 0.5
-    i = np.clip(np.rint(fi).astype(np.int64), 0, rows - 1)  # rint and round() both round half to even
-    j = np.clip(np.rint(fj).astype(np.int64), 0, cols - 1)
+    i = np.minimum(np.maximum(np.rint(fi).astype(np.int64), 0), rows - 1)  # rint, round(): half to even
+    j = np.minimum(np.maximum(np.rint(fj).astype(np.int64), 0), cols - 1)
     cl = grid.clearance
     gx = cl[i, np.minimum(j + 1, cols - 1)] - cl[i, np.maximum(j - 1, 0)]
     gz = cl[np.minimum(i + 1, rows - 1), j] - cl[np.maximum(i - 1, 0), j]
@@ -97,8 +115,10 @@ def try_step(grid: NavGrid, p: np.ndarray, d: np.ndarray, sliding: bool = True) 
     allowed = [np.ones(len(hit), bool), np.ones(len(hit), bool), into < 0]
     v = np.concatenate(cands)
     cc = np.concatenate([c, c, c])
+    dd = np.concatenate([d, d, d])
     q = cc + free_fraction(grid, cc, v)[:, None] * v
-    gain = (q[:, 0] - cc[:, 0]) * np.tile(d[:, 0], 3) + (q[:, 1] - cc[:, 1]) * np.tile(d[:, 1], 3)
+    moved = q - cc
+    gain = moved[:, 0] * dd[:, 0] + moved[:, 1] * dd[:, 1]
     valid = _nav(grid, q[:, 0], q[:, 1])
     m = len(hit)
     best, best_gain = c.copy(), np.full(m, 1e-9)

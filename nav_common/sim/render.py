@@ -89,15 +89,16 @@ class Renderer:
         b = len(slots)
         hw = len(self.cam_dirs)
         n = b * hw
-        fwd, right = heading_vectors(np.asarray(yaws, np.float64))
+        yaws = np.asarray(yaws, np.float64)
+        s, c = np.sin(yaws), np.cos(yaws)
         eye = np.asarray(positions, np.float32) + self.offsets[slots]
         eye[:, 1] += cam.sensor_height
         o = self._origins[:n].reshape(b, hw, 3)
         for k in range(3):  # per coordinate: ~4x faster than one broadcast assignment into the 3-wide rows
             o[:, :, k] = eye[:, k, None]
         # world dir = camera dir (x right, y up, z forward) @ rows [right; up; forward]: one batched matmul
-        basis = np.empty((b, 3, 3), np.float32)
-        basis[:, 0], basis[:, 1], basis[:, 2] = right, (0.0, 1.0, 0.0), fwd
+        basis = np.zeros((b, 3, 3), np.float32)  # heading_vectors' right (c, 0, -s) and forward (-s, 0, -c)
+        basis[:, 0, 0], basis[:, 0, 2], basis[:, 1, 1], basis[:, 2, 0], basis[:, 2, 2] = c, -s, 1.0, -s, -c
         np.matmul(self.cam_dirs[None], basis, out=self._dirs[:n].reshape(b, hw, 3))
         res = self.cast(self._origins[:n], self._dirs[:n])
         tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
