@@ -143,15 +143,21 @@ def test_spl_and_softspl_hand_computed(room):
     assert m["path_length"] == pytest.approx(4.0, abs=1e-6)
     assert m["success"] == 1.0 and m["spl"] == pytest.approx(l / 4.0)
     assert m["steps"] == len(plan) and m["collisions"] == 0
-    # As in habitat-lab, SPL's l is the episode's recorded geodesic_distance when it has one.
+    # SPL's l: by default the simulator's geodesic at reset (current habitat-lab's SPL reads DistanceToGoal
+    # then), even when the episode records another value; spl_distance="episode" takes the recorded one.
     ep = Episode("e1", "room", [0, 0, 1.5], yaw_to_quat(0.0), [0, 0, -1.5], geodesic_distance=3.125)
-    env = PointNavBatchEnv(EnvConfig(), 1, lambda b: ep, room, auto_reset=False)
-    env.reset()
-    for _ in range(12):
-        env.step([MOVE_FORWARD])
-    _, _, _, _, infos = env.step([STOP])
-    assert infos[0]["metrics"]["geodesic_distance"] == 3.125
-    assert infos[0]["metrics"]["spl"] == pytest.approx(3.125 / max(3.0, 3.125))
+    for mode, l in (("sim", None), ("episode", 3.125)):
+        env = PointNavBatchEnv(EnvConfig(spl_distance=mode), 1, lambda b: ep, room, auto_reset=False)
+        env.reset()
+        l = env.distance[0] if l is None else l
+        for _ in range(12):
+            env.step([MOVE_FORWARD])
+        _, _, _, _, infos = env.step([STOP])
+        m = infos[0]["metrics"]
+        assert m["geodesic_distance"] == l and m["success"] == 1.0
+        assert m["spl"] == pytest.approx(l / max(3.0, l))
+        assert m["geodesic_distance"] == (pytest.approx(3.0, abs=0.02) if mode == "sim" else 3.125)
+    assert EnvConfig().spl_distance == "sim"
 
 
 def test_depth_matches_analytic_wall_distance(room):
@@ -210,3 +216,21 @@ def test_batched_env_matches_single_envs(room):
         for i, s in enumerate(singles):
             o, r, *_ = s.step(a[i:i + 1])
             assert np.array_equal(o["depth"][0], ob["depth"][i]) and r[0] == rb[i]
+
+
+def test_depth_of_rays_that_hit_nothing():
+    import trimesh
+
+    # A floor and no ceiling: the upper half of the view hits nothing, the lower half the floor.
+    floor = trimesh.creation.box((8.0, 0.1, 8.0), trimesh.transformations.translation_matrix([0, -0.05, 0]))
+    lib = _library(floor, "open")
+    readings = {}
+    for miss in ("zero", "max"):
+        cam = CameraSpec(16, 16, depth_miss=miss)
+        _, obs = _env(lib, (0, 0, 0), 0.0, (1.0, 0, 1.0), EnvConfig(camera=cam), scene="open")
+        readings[miss] = obs["depth"][0, :, :, 0]
+    assert CameraSpec().depth_miss == "zero"  # habitat-sim: 0 for no hit
+    hit = readings["max"] < 1.0  # the floor (4 m to its edge, 1.25 m below the camera); the rest is sky
+    assert not hit[:8].any() and hit[12:].all()
+    assert np.array_equal(readings["zero"][hit], readings["max"][hit])
+    assert np.all(readings["zero"][~hit] == 0.0) and np.all(readings["max"][~hit] == 1.0)
