@@ -8,3 +8,11 @@ class EpisodeError(ValueError):
 
 class DatasetError(ValueError):
     """An episode dataset file is unreadable or not in habitat's schema; the message names the file and the problem."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, truncated, corrupt, or of another architecture/camera than expected."""
+
+
+class EvalError(ValueError):
+    """Bad evaluator input (unknown split, a dataset without that split, ...); the message says how to fix it."""
