@@ -1,0 +1,252 @@
+"""nav-eval: the paper's metrics on the paper's splits, for one checkpoint, every checkpoint of a run, or the expert.
+
+  nav-eval --dataset D --split unseen_scenes --checkpoint RUN/checkpoints/ckpt-000100.pt [--workers 2]
+  nav-eval --dataset D --split all --watch RUN [--exit-when-idle 600]
+  nav-eval --dataset D --split seen_pairs --expert --out DIR        (the shortest-path expert, same code path)
+
+Actions are sampled (the paper's protocol) unless --greedy. The checkpoint's own env config is used; --env.*
+flags override it, and a camera that differs from the one the checkpoint was trained for is an error, as is
+any --policy.* setting the checkpoint's architecture does not have. Outputs go to the run folder (or --out):
+eval/{ckpt}-{split}.json (per-episode rows + aggregate), a line per (checkpoint, split) in eval.jsonl, and
+with --viz K, eval/viz/{ckpt}/{split}-NNNN.png. Bad input: one line on stderr, exit 2.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from nav_common.errors import CheckpointError, DatasetError, EpisodeError, EvalError, SceneError
+
+EVAL_SPLITS = ("seen_pairs", "unseen_pairs", "unseen_scenes")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse prints usage + message; the CLI promises one line
+        raise EvalError(f"{message} (see {self.prog} --help)")
+
+
+def parser() -> argparse.ArgumentParser:
+    from nav_common.agent.policy import PolicyConfig
+    from nav_common.config import add_dataclass_args
+    from nav_common.sim.env import EnvConfig
+
+    ap = _Parser(prog="nav-eval", description="Evaluate PointNav checkpoints on the paper's splits.")
+    ap.add_argument("--dataset", required=True, help="a `nav-dataset build` folder")
+    ap.add_argument("--split", action="append", required=True,
+                    help=f"{', '.join(EVAL_SPLITS)} or all; repeat or comma-separate for several")
+    what = ap.add_mutually_exclusive_group(required=True)
+    what.add_argument("--checkpoint", help="one checkpoint file")
+    what.add_argument("--watch", metavar="RUN", help="a run folder: evaluate each of its checkpoints once, in order")
+    what.add_argument("--expert", action="store_true", help="evaluate the shortest-path expert")
+    ap.add_argument("--out", help="output folder (default: the run folder of the checkpoint)")
+    ap.add_argument("--workers", type=int, default=1, help="spawned worker processes (1 torch thread each)")
+    ap.add_argument("--num-envs", type=int, default=8, help="envs stepped together in a worker")
+    ap.add_argument("--chunk", type=int, default=32, help="episodes per work unit (results depend on it, not on --workers)")
+    ap.add_argument("--seed", type=int, default=0, help="seeds action sampling and the bootstrap")
+    ap.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
+    ap.add_argument("--episodes", type=int, default=0, help="only the first N episodes of each split (0: all)")
+    ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs")
+    ap.add_argument("--viz", type=int, default=0, metavar="K", help="top-down PNGs of the first K episodes per split")
+    ap.add_argument("--scene-dir", help="folder that relative scene paths resolve against")
+    ap.add_argument("--poll", type=float, default=2.0, help="--watch: seconds between folder scans")
+    ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
+                    help="--watch: stop after S seconds without a new checkpoint (default: watch forever)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_dataclass_args(ap, EnvConfig, prefix="env.")
+    add_dataclass_args(ap, PolicyConfig, prefix="policy.")
+    return ap
+
+
+def parse_splits(values: list[str]) -> list[str]:
+    names = [s.strip() for v in values for s in v.split(",") if s.strip()]
+    out = []
+    for s in names:
+        if s == "all":
+            out += [x for x in EVAL_SPLITS if x not in out]
+        elif s not in EVAL_SPLITS:
+            raise EvalError(f"unknown split {s!r}: use {', '.join(EVAL_SPLITS)} or all")
+        elif s not in out:
+            out.append(s)
+    return out
+
+
+def load_splits(dataset: str | Path, splits: list[str], limit: int = 0) -> dict:
+    from nav_common.data.dataset import read_split, split_path
+
+    root = Path(dataset)
+    if not root.is_dir():
+        raise EvalError(f"dataset {root}: no such folder (build one with nav-dataset build --out {root})")
+    have = [s for s in EVAL_SPLITS if split_path(root, s).is_file()]
+    out = {}
+    for s in splits:
+        if not split_path(root, s).is_file():
+            raise EvalError(f"dataset {root} has no split {s!r} (it has: {', '.join(have) or 'none'})")
+        eps = read_split(root, s)
+        if not eps:
+            raise EvalError(f"dataset {root}: split {s!r} has no episodes")
+        out[s] = eps[:limit] if limit > 0 else eps
+    return out
+
+
+def _flags(args, prefix: str) -> dict:
+    """The --prefix.* flags actually typed, as a nested dict (argparse leaves the others out)."""
+    out: dict = {}
+    for dest, v in vars(args).items():
+        if dest.startswith(prefix):
+            if isinstance(v, list) and len(v) == 1 and isinstance(v[0], str):
+                v = v[0]  # one token "64,64": coerce() reads it
+            *sections, leaf = dest[len(prefix):].split(".")
+            node = out
+            for s in sections:
+                node = node.setdefault(s, {})
+            node[leaf] = v
+    return out
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out.get(k, {}), v) if isinstance(v, dict) else v
+    return out
+
+
+class Evaluator:
+    """Everything one nav-eval invocation shares: splits, settings, outputs. `evaluate(path)` does one checkpoint
+    (or the expert with path None) on every split; `on_line` sees every eval.jsonl record (the zenoh publisher
+    hooks in there)."""
+
+    def __init__(self, args, splits: dict, on_line=None):
+        from rich.console import Console
+
+        self.a, self.splits, self.on_line = args, splits, on_line
+        self.env_flags, self.policy_flags = _flags(args, "env."), _flags(args, "policy.")
+        width = max(130, int(os.environ.get("COLUMNS", "0") or 0))
+        self.console = Console(stderr=True, width=width)  # progress and notes; the table goes to stdout
+        self.out_console = Console(width=width)
+        self.lines: list[dict] = []
+        self.settings = {"dataset": str(Path(args.dataset).resolve()), "splits": list(splits),
+                         "episodes": args.episodes, "seed": args.seed, "greedy": args.greedy,
+                         "num_envs": args.num_envs, "chunk": args.chunk, "bootstrap": args.bootstrap,
+                         "env": self.env_flags, "policy": self.policy_flags}
+        self.tag = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode()).hexdigest()[:8]
+
+    def env_config(self, base: dict):
+        from nav_common.config import from_dict
+        from nav_common.sim.env import EnvConfig
+
+        try:
+            return from_dict(EnvConfig, _merge(base, self.env_flags))
+        except ValueError as e:
+            raise EvalError(f"env config: {e}") from None
+
+    def evaluate(self, path: Path | None, out_dir: Path) -> list[dict]:
+        from nav_common.agent.checkpoint import load_checkpoint, policy_from_checkpoint
+        from nav_common.evaluation import output
+        from nav_common.evaluation.runner import ActorSpec
+        from nav_common.evaluation.stats import aggregate
+        from nav_common.sim.scenes import SceneLibrary
+
+        a = self.a
+        if path is None:
+            env_cfg, spec, name = self.env_config({}), ActorSpec("expert"), "expert"
+            header = {"checkpoint": "expert", "step": 0, "env_steps": 0, "algo": "expert"}
+        else:
+            ckpt = load_checkpoint(path)
+            env_cfg = self.env_config(ckpt.env_config)
+            policy_from_checkpoint(ckpt, camera=env_cfg.camera, policy=self.policy_flags)  # checks, one line
+            spec, name = ActorSpec("checkpoint", str(Path(path).resolve()), a.greedy, a.seed), Path(path).stem
+            header = {"checkpoint": str(Path(path).resolve()), "step": ckpt.update, "env_steps": ckpt.env_steps, "algo": ckpt.algo}
+        header.update(tag=self.tag, settings=self.settings)
+        lines = []
+        for split, eps in self.splits.items():
+            t0 = time.perf_counter()
+            rows = self._run(spec, eps, env_cfg, f"{name} {split}")
+            agg = aggregate(rows, a.seed, a.bootstrap)
+            agg["wall_s"] = round(time.perf_counter() - t0, 3)
+            res = output.write_result(out_dir, name, split, header, rows, agg)
+            line = output.jsonl_line(header, split, agg, res)
+            output.append_jsonl(out_dir / "eval.jsonl", line)
+            if a.viz:
+                output.draw_rows(rows, eps, SceneLibrary(a.scene_dir), out_dir / "eval" / "viz" / name, split)
+            if self.on_line is not None:
+                self.on_line(line)
+            self.console.print(f"{name} {split}: success {agg['success']:.3f} spl {agg['spl']:.3f} "
+                               f"({agg['episodes']} episodes, {agg['wall_s']:.1f} s)")
+            lines.append(line)
+        self.lines += lines
+        return lines
+
+    def _run(self, spec, eps, env_cfg, label: str) -> list[dict]:
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from nav_common.evaluation.runner import evaluate_episodes
+
+        a = self.a
+        kw = dict(scene_dir=a.scene_dir, workers=a.workers, num_envs=a.num_envs, chunk=a.chunk,
+                  record=set(range(a.viz)))
+        if a.no_progress:
+            return evaluate_episodes(spec, eps, env_cfg, **kw)
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      console=self.console) as prog:
+            task = prog.add_task(label, total=len(eps))
+            return evaluate_episodes(spec, eps, env_cfg, progress=lambda n: prog.advance(task, n), **kw)
+
+
+def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=None) -> int:
+    """The CLI as a function. `announcements`: a queue of (update, path) items for --watch (the zenoh subscriber
+    feeds it); `on_line`: called with every eval.jsonl record; `stop`: a threading.Event ending --watch."""
+    from nav_common.evaluation import output
+    from nav_common.evaluation.watch import watch
+
+    a = parser().parse_args(argv)
+    splits = load_splits(a.dataset, parse_splits(a.split), a.episodes)
+    ev = Evaluator(a, splits, on_line)
+    if a.expert:
+        if not a.out:
+            raise EvalError("--expert needs --out DIR (there is no run folder to write into)")
+        ev.evaluate(None, Path(a.out))
+    elif a.checkpoint:
+        p = Path(a.checkpoint)
+        out = Path(a.out) if a.out else (p.parent.parent if p.parent.name == "checkpoints" else p.parent)
+        ev.evaluate(p, out)
+    else:
+        run_dir = Path(a.watch)
+        if not run_dir.is_dir():
+            raise EvalError(f"--watch {run_dir}: no such run folder")
+        out = Path(a.out) if a.out else run_dir
+        ev.console.print(f"watching {run_dir / 'checkpoints'} (state eval/state-{ev.tag}.json)")
+        watch(run_dir, lambda step, path: ev.evaluate(path, out), state_path=out / "eval" / f"state-{ev.tag}.json",
+              announcements=announcements, poll_s=a.poll, stop=stop, idle_exit_s=a.exit_when_idle,
+              report=lambda msg: print(f"nav-eval: {msg}", file=sys.stderr), settings=ev.settings)
+    if ev.lines:
+        output.table(ev.lines, ev.out_console)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        return run(argv)
+    except (CheckpointError, EvalError, DatasetError, SceneError, EpisodeError, OSError) as e:
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        print(f"nav-eval: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nav-eval: interrupted", file=sys.stderr)
+        return 130
+    except SystemExit as e:  # --help exits 0 through argparse
+        return int(e.code or 0)
+    except Exception as e:  # a bug: still one line, the traceback on request
+        if os.environ.get("NAVFLEET_DEBUG"):
+            raise
+        print(f"nav-eval: internal error: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''} "
+              "(set NAVFLEET_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
