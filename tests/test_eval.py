@@ -1,0 +1,148 @@
+"""nav-eval end to end on a tiny real dataset: the expert through the evaluation path, sampling vs greedy,
+determinism across worker counts, bootstrap CIs, outputs, and one-line errors (exit 2) for bad input."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from nav_common.agent.checkpoint import checkpoint_path, save_checkpoint
+from nav_common.agent.policy import Policy, PolicyConfig
+from nav_common.config import to_dict
+from nav_common.data.dataset import write_split
+from nav_common.evaluation.cli import load_splits, run
+from nav_common.evaluation.runner import ActorSpec, evaluate_episodes
+from nav_common.evaluation.stats import aggregate, bootstrap_ci
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
+from nav_common.sim.render import CameraSpec
+from nav_common.sim.scenes import SceneLibrary
+
+ROOM, OTHER = "proc://room/0?w=4&d=4", "proc://room/1?w=5&d=3"
+CAM = CameraSpec(40, 40)
+ENV = EnvConfig(camera=CAM, max_steps=30)
+PCFG = PolicyConfig(depth=(40, 40), hidden=32)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _episodes(scene, n, seed, prefix):
+    grid, rng = SceneLibrary().get(scene).grid, np.random.default_rng(seed)
+    return [sample_episode(grid, scene, rng, f"{prefix}-{i}", EpisodeRules(max_geodesic=4.0)) for i in range(n)]
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    write_split(root, "seen_pairs", _episodes(ROOM, 10, 0, "seen"))
+    write_split(root, "unseen_pairs", _episodes(ROOM, 6, 1, "unseen"))
+    write_split(root, "unseen_scenes", _episodes(OTHER, 6, 2, "val"))
+    return root
+
+
+def make_checkpoint(run_dir, update=0, cfg=PCFG, cam=CAM):
+    torch.manual_seed(update)
+    return save_checkpoint(checkpoint_path(run_dir, update), policy_state=Policy(cfg).state_dict(),
+                           policy_config=to_dict(cfg), env_config=to_dict(EnvConfig(camera=cam, max_steps=30)),
+                           algo="ppo", update=update, env_steps=100 * update)
+
+
+# ---- statistics --------------------------------------------------------------------------------------------------
+def test_bootstrap_ci_contains_the_mean_shrinks_with_more_episodes_and_is_seeded():
+    rng = np.random.default_rng(0)
+    small, large = rng.random(40) < 0.3, rng.random(1000) < 0.3
+    lo_s, hi_s = bootstrap_ci(small)
+    lo_l, hi_l = bootstrap_ci(large)
+    assert lo_s <= small.mean() <= hi_s and lo_l <= large.mean() <= hi_l
+    assert hi_l - lo_l < 0.5 * (hi_s - lo_s)  # width ~ 1/sqrt(n): 5x narrower expected
+    x = rng.random(40)  # continuous values: another seed moves the bounds
+    assert bootstrap_ci(x, seed=3) == bootstrap_ci(x, seed=3) != bootstrap_ci(x, seed=4)
+    assert bootstrap_ci([1.0] * 5) == (1.0, 1.0)
+    agg = aggregate([{"success": 1.0, "spl": 0.5, "soft_spl": 0.5, "distance_to_goal": 0.1, "path_length": 2.0,
+                      "collisions": 0, "steps": 10}] * 3)
+    assert agg["episodes"] == 3 and agg["spl"] == 0.5 and agg["spl_ci"] == [0.5, 0.5]
+
+
+# ---- the evaluation path -------------------------------------------------------------------------------------------
+def test_expert_through_the_cli_path_succeeds_with_spl_and_writes_outputs(dataset, tmp_path):
+    lines = []
+    assert run(["--dataset", str(dataset), "--split", "seen_pairs,unseen_scenes", "--expert", "--out",
+                str(tmp_path), "--viz", "1", "--no-progress", "--env.camera.width", "40", "--env.camera.height",
+                "40"], on_line=lines.append) == 0
+    for split, line in zip(("seen_pairs", "unseen_scenes"), lines):
+        assert line["split"] == split and line["success"] == 1.0 and line["spl"] >= 0.98
+        assert line["spl_ci"][0] <= line["spl"] <= line["spl_ci"][1]
+        body = json.loads(Path(line["result"]).read_text())
+        assert [r["index"] for r in body["episodes"]] == list(range(line["episodes"]))
+        assert body["aggregate"]["success"] == 1.0
+        assert (tmp_path / "eval" / "viz" / "expert" / f"{split}-0000.png").stat().st_size > 1000
+    assert [json.loads(t)["split"] for t in (tmp_path / "eval.jsonl").read_text().splitlines()] == \
+        ["seen_pairs", "unseen_scenes"]
+
+
+def test_sampled_and_greedy_differ_and_seeds_reproduce(dataset, tmp_path):
+    ckpt = make_checkpoint(tmp_path)
+    eps = load_splits(dataset, ["seen_pairs"])["seen_pairs"]
+    rows = lambda **kw: evaluate_episodes(ActorSpec("checkpoint", str(ckpt), **kw), eps, ENV, num_envs=3,  # noqa
+                                          chunk=5)
+    sampled = rows(seed=0)
+    assert rows(seed=0) == sampled
+    assert rows(seed=1) != sampled
+    greedy = rows(greedy=True)
+    assert greedy != sampled and rows(greedy=True, seed=1) == greedy  # argmax ignores the seed
+
+
+def test_same_rows_whatever_the_worker_count(dataset, tmp_path):
+    ckpt = make_checkpoint(tmp_path)
+    eps = load_splits(dataset, ["seen_pairs"])["seen_pairs"]
+    spec, kw = ActorSpec("checkpoint", str(ckpt), seed=5), dict(num_envs=2, chunk=3, record={0, 4})
+    one = evaluate_episodes(spec, eps, ENV, workers=1, **kw)
+    two = evaluate_episodes(spec, eps, ENV, workers=2, **kw)
+    assert one == two
+    assert [r["index"] for r in one] == list(range(len(eps))) and [r["episode_id"] for r in one] == \
+        [e.episode_id for e in eps]
+    assert [i for i, r in enumerate(one) if "path" in r] == [0, 4]
+    assert len({r["steps"] for r in one}) > 1  # episodes ended at different times: rows really refilled
+
+
+# ---- bad input: one line on stderr, exit 2 --------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def bad_inputs(dataset, tmp_path_factory):
+    d = tmp_path_factory.mktemp("bad")
+    good = make_checkpoint(d / "run")
+    (d / "corrupt.pt").write_bytes(good.read_bytes()[:5000])
+    write_split(d / "noscene", "seen_pairs", [Episode("x-0", "scenes/absent.glb", [0.0, 0.0, 0.0],
+                                                      [0.0, 0.0, 0.0, 1.0], [1.0, 0.0, 1.0])])
+    return d, good
+
+
+@pytest.mark.parametrize("case, words", [
+    ("missing", ["absent.pt", "no such file"]),
+    ("corrupt", ["corrupt.pt", "unreadable"]),
+    ("architecture", ["policy.rnn", "'lstm'"]),
+    ("camera", ["env.camera.width", "64"]),
+    ("split", ["unknown split", "'val'"]),
+    ("nosplit", ["has no split", "'unseen_pairs'"]),
+    ("scene", ["absent.glb", "not found"]),
+])
+def test_bad_input_is_one_line_and_exit_2(dataset, bad_inputs, case, words):
+    d, good = bad_inputs
+    args = {"missing": ["--checkpoint", str(d / "absent.pt")],
+            "corrupt": ["--checkpoint", str(d / "corrupt.pt")],
+            "architecture": ["--checkpoint", str(good), "--policy.rnn", "lstm"],
+            "camera": ["--checkpoint", str(good), "--env.camera.width", "64"],
+            "split": ["--checkpoint", str(good), "--split", "val"],
+            "nosplit": ["--checkpoint", str(good), "--dataset", str(d / "noscene"), "--split", "unseen_pairs"],
+            "scene": ["--checkpoint", str(good), "--dataset", str(d / "noscene")]}[case]
+    base = ["--dataset", str(dataset), "--split", "seen_pairs", "--no-progress", "--out", str(d / "out")]
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    p = subprocess.run([sys.executable, "-m", "nav_common.evaluation.cli", *base, *args], capture_output=True,
+                       text=True, env=env, timeout=120)
+    assert p.returncode == 2, p.stderr
+    err = p.stderr.strip()
+    assert err.startswith("nav-eval: error:") and "\n" not in err and "Traceback" not in err, err
+    for w in words:
+        assert w in err, err
