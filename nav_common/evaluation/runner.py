@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Callable
 
@@ -128,9 +130,19 @@ def evaluate_episodes(spec: ActorSpec, episodes, env_cfg, *, scene_dir: str | No
         saved = {k: os.environ.get(k) for k in env}
         os.environ.update(env)  # read by the children's torch at import
         try:
-            with mp.get_context("spawn").Pool(workers, initializer=_init, initargs=init) as pool:
-                for r in pool.imap_unordered(_run_chunk, tasks):
-                    take(r)  # an EvalError leaves the with-block, which terminates the pool
+            # ProcessPoolExecutor, not Pool: a worker that dies raises BrokenProcessPool instead of a silent wait.
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init,
+                                     initargs=init) as pool:
+                futures = [pool.submit(_run_chunk, t) for t in tasks]
+                try:
+                    for f in as_completed(futures):
+                        take(f.result())
+                except BaseException:
+                    for f in futures:
+                        f.cancel()  # an error or ^C: drop the chunks not started yet
+                    raise
+        except BrokenProcessPool:
+            raise EvalError("an evaluation worker process died (out of memory?); try fewer --workers") from None
         finally:
             for k, v in saved.items():
                 os.environ.pop(k) if v is None else os.environ.__setitem__(k, v)
