@@ -12,3 +12,11 @@ class DatasetError(ValueError):
 
 class SceneWarning(UserWarning):
     """A scene loaded, but something about it looks wrong (up axis, winding, stray parts); the message says what."""
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file is missing, truncated, corrupt, or of another architecture/camera than expected."""
+
+
+class EvalError(ValueError):
+    """Bad evaluator input (unknown split, a dataset without that split, ...); the message says how to fix it."""

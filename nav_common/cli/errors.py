@@ -11,7 +11,7 @@ Exit codes (what the console scripts return):
     0    success (`_main` returned None, 0 or any non-int value such as a result dict)
     1    an internal error: an exception the command did not expect, i.e. a bug; the line says so
     2    bad input: unknown flag, bad value, refused config combination, missing / unreadable / corrupt file, bad
-         scene or episode (UsageError, argparse errors, SceneError, EpisodeError, DatasetError, OSError)
+         scene or episode (UsageError, argparse errors, SceneError, EpisodeError, DatasetError, CheckpointError, EvalError, OSError)
     130  interrupted (Ctrl-C)
 
 An int returned by `_main` is passed through (nav-dataset check returns 1 when it finds problems). `--debug`
@@ -27,7 +27,7 @@ import sys
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
-from nav_common.errors import DatasetError, EpisodeError, SceneError
+from nav_common.errors import CheckpointError, DatasetError, EpisodeError, EvalError, SceneError
 
 DEBUG_FLAG = "--debug"
 DEBUG_ENV = "NAVFLEET_DEBUG"
@@ -40,7 +40,7 @@ class UsageError(Exception):
 
 # What the user can fix: reported as plain errors with exit 2. Everything else is a bug (exit 1).
 INPUT_ERRORS: tuple[type[BaseException], ...] = (UsageError, argparse.ArgumentError, SceneError, EpisodeError,
-                                                 DatasetError, OSError)
+                                                 DatasetError, CheckpointError, EvalError, OSError)
 
 
 def one_line(e: BaseException) -> str:
