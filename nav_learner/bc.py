@@ -42,6 +42,20 @@ class BCBatch:
                        self.lengths.to(device))
 
 
+def padded_batch(obs: dict[str, np.ndarray], actions: np.ndarray, lengths: np.ndarray) -> BCBatch:
+    """A BCBatch from already padded time-major arrays: obs {key: [T, N, ...]}, actions [T, N], lengths [N]."""
+    lengths = np.asarray(lengths, np.int64)
+    T = actions.shape[0]
+    prev_actions = np.zeros_like(actions)
+    prev_actions[1:] = actions[:-1]  # teacher forcing: the expert's previous action
+    masks = np.ones(actions.shape, dtype=np.float32)
+    masks[0] = 0.0
+    valid = np.arange(T)[:, None] < lengths[None, :]
+    return BCBatch({k: torch.from_numpy(v) for k, v in obs.items()}, torch.from_numpy(actions),
+                   torch.from_numpy(prev_actions), torch.from_numpy(masks), torch.from_numpy(valid),
+                   torch.from_numpy(lengths))
+
+
 def pad_trajectories(trajectories: list[dict]) -> BCBatch:
     """Stack trajectories of lengths L_i into a right-padded time-major batch [max L_i, N, ...]."""
     if not trajectories:
@@ -60,24 +74,23 @@ def pad_trajectories(trajectories: list[dict]) -> BCBatch:
                 raise ValueError(f"pad_trajectories: obs[{key!r}] of trajectory {n} has {x.shape[0]} steps, "
                                  f"actions have {lengths[n]}")
             buf[: lengths[n], n] = x
-        obs[key] = torch.from_numpy(buf)
+        obs[key] = buf
     actions = np.zeros((T, N), dtype=np.int64)
     for n, tr in enumerate(trajectories):
         actions[: lengths[n], n] = np.asarray(tr["actions"])
-    prev_actions = np.zeros_like(actions)
-    prev_actions[1:] = actions[:-1]  # teacher forcing: the expert's previous action
-    masks = np.ones((T, N), dtype=np.float32)
-    masks[0] = 0.0
-    valid = np.arange(T)[:, None] < lengths[None, :]
-    return BCBatch(obs, torch.from_numpy(actions), torch.from_numpy(prev_actions), torch.from_numpy(masks),
-                   torch.from_numpy(valid), torch.from_numpy(lengths))
+    return padded_batch(obs, actions, lengths)
 
 
-def iterate_minibatches(trajectories: list[dict], batch_size: int, rng: np.random.Generator):
-    """One epoch: yields padded BCBatches of `batch_size` trajectories in a fresh random order each call."""
+def iterate_minibatches(trajectories, batch_size: int, rng: np.random.Generator):
+    """One epoch: yields padded BCBatches of `batch_size` trajectories in a fresh random order each call.
+    `trajectories` is a list of {"obs", "actions"} dicts, or an on-demand source with
+    `padded(indices) -> (obs [T, N, ...], actions [T, N], lengths [N])` (nav_common.data.demos.DemoObservations:
+    it renders a whole minibatch at once, so the observations of the whole set are never all in memory)."""
     order = rng.permutation(len(trajectories))
+    padded = getattr(trajectories, "padded", None)
     for s in range(0, len(order), batch_size):
-        yield pad_trajectories([trajectories[i] for i in order[s: s + batch_size]])
+        idx = order[s: s + batch_size]
+        yield padded_batch(*padded(idx)) if padded is not None else pad_trajectories([trajectories[i] for i in idx])
 
 
 def bc_loss(policy: nn.Module, batch: BCBatch):

@@ -11,9 +11,8 @@ import pytest
 from scipy import ndimage
 
 from nav_common.cli.dataset import main
-from nav_common.data.dataset import (attach_shortest_paths, build_demonstrations, dumps, episode_from_json, read_split,
-                                round_episode,
-                                scene_name, write_split)
+from nav_common.data.dataset import dumps, episode_from_json, read_split, round_episode, scene_name, write_split
+from nav_common.data.demos import attach_shortest_paths, build_demonstrations
 from nav_common.sim.env import EnvConfig
 from nav_common.sim.episode import Episode, EpisodeRules
 from nav_common.errors import DatasetError, SceneError
@@ -235,11 +234,11 @@ def test_demonstrations_cached_and_shortest_paths(splits, lib, tmp_path, monkeyp
         raise AssertionError("the cache should have answered")
 
     monkeypatch.setattr("nav_common.sim.expert.demonstrate", no_expert)
-    for render in (True, False):  # a rendered cache also serves an actions-only request
+    for render in (True, False):  # the cache holds trajectories; observations are rendered from them
         again = build_demonstrations(eps, lib, cfg, out_dir=tmp_path, render=render)
         for a, b in zip(demos, again):
             assert np.array_equal(a["actions"], b["actions"]) and np.array_equal(a["positions"], b["positions"])
-            assert np.array_equal(a["obs"]["depth"], b["obs"]["depth"])
+            assert np.array_equal(a["obs"]["depth"], b["obs"]["depth"]) if render else b["obs"] == {}
     monkeypatch.undo()
     with_sp = attach_shortest_paths(eps[:1], lib, cfg)
     pts = with_sp[0].extra["shortest_paths"][0]

@@ -1,4 +1,4 @@
-"""PointNav episode files in habitat's exact schema, and cached expert demonstrations.
+"""PointNav episode files in habitat's exact schema (expert demonstrations: nav_common.data.demos).
 
 Layout (habitat's): `{root}/{split}/{split}.json.gz` = {"episodes": [...]}; with per-scene content the top file
 holds {"episodes": []} and `{root}/{split}/content/{scene}.json.gz` hold the episodes. Each episode has exactly
@@ -14,18 +14,16 @@ from __future__ import annotations
 
 import dataclasses
 import gzip
-import hashlib
 import io
 import json
 import os
 import re
 import zlib
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Iterable
 
-import numpy as np
 
-from nav_common.sim.episode import Episode, yaw_to_quat
+from nav_common.sim.episode import Episode
 from nav_common.errors import DatasetError
 
 DECIMALS = 6
@@ -238,100 +236,13 @@ def read_split(path_or_root: str | Path, split: str | None = None) -> list[Episo
     return read_episodes_file(p)
 
 
-# -- demonstrations -------------------------------------------------------------------------------------
-def shortest_path_points(ep: Episode, actions: np.ndarray, positions: np.ndarray, turn_deg: float) -> list[dict]:
-    """habitat's ShortestPathPoint list: the state before each expert action, and the action (STOP last)."""
-    yaw, pts = ep.start_yaw, []
-    for a, p in zip(actions.tolist(), positions):
-        pts.append({"action": int(a), "position": _rvec(p), "rotation": _rvec(yaw_to_quat(yaw))})
-        yaw += np.radians(turn_deg) * (1 if a == 2 else -1 if a == 3 else 0)  # TURN_LEFT=2, TURN_RIGHT=3
-    return pts
+# -- demonstrations: moved to nav_common.data.demos (trajectories, observations rendered on demand) -----------
+_MOVED = ("build_demonstrations", "attach_shortest_paths", "shortest_path_points")
 
 
-def _cache_key(episodes: list[Episode], env_cfg) -> str:
-    h = hashlib.sha256(dumps(episodes))
-    h.update(json.dumps(dataclasses.asdict(env_cfg), sort_keys=True, default=str).encode())
-    return h.hexdigest()
+def __getattr__(name: str):  # old imports from this module keep working (demos imports this module: no cycle)
+    if name in _MOVED:
+        from nav_common.data import demos
 
-
-def _save_demos(path: Path, key: str, demos: list[dict], rendered: bool) -> None:
-    """Arrays only (no pickle): episodes concatenated along time, `offsets` marks their boundaries."""
-    lengths = np.array([len(d["actions"]) for d in demos], np.int64)
-    arrays = {"key": np.array(key), "rendered": np.array(rendered),
-              "episode_ids": np.array([d["episode_id"] for d in demos], dtype=str),
-              "offsets": np.concatenate([[0], np.cumsum(lengths)]),
-              "actions": np.concatenate([d["actions"] for d in demos]).astype(np.int64),
-              "positions": np.concatenate([d["positions"] for d in demos]).astype(np.float64)}  # L+1 rows each
-    for k in sorted(demos[0]["obs"]):
-        arrays[f"obs_{k}"] = np.concatenate([d["obs"][k] for d in demos])
-    for k in sorted(demos[0]["metrics"]):
-        if all(isinstance(d["metrics"].get(k), (int, float, np.number)) for d in demos):
-            arrays[f"metric_{k}"] = np.array([float(d["metrics"][k]) for d in demos])
-    buf = io.BytesIO()
-    np.savez(buf, **arrays)
-    _atomic_write(path, buf.getvalue())
-
-
-def _load_demos(path: Path, key: str, render: bool, scene_id: str) -> list[dict] | None:
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if str(z["key"]) != key or (render and not bool(z["rendered"])):
-                return None
-            off, ids = z["offsets"], z["episode_ids"]
-            obs = {k[4:]: z[k] for k in z.files if k.startswith("obs_")}
-            met = {k[7:]: z[k] for k in z.files if k.startswith("metric_")}
-            acts, pos = z["actions"], z["positions"]
-    except (OSError, KeyError, ValueError, zlib.error):
-        return None  # unreadable or older cache: rebuild it
-    return [{"episode_id": str(ids[i]), "scene_id": scene_id, "actions": acts[off[i]:off[i + 1]],
-             "positions": pos[off[i] + i:off[i + 1] + i + 1], "obs": {k: v[off[i]:off[i + 1]] for k, v in obs.items()},
-             "metrics": {k: float(v[i]) for k, v in met.items()}} for i in range(len(ids))]
-
-
-def build_demonstrations(episodes: list[Episode], scenes, env_cfg, out_dir: str | Path | None = None,
-                         render: bool = True, progress: Callable[[int, int], None] | None = None) -> list[dict]:
-    """Run the shortest-path expert on each episode -> [{episode_id, scene_id, obs, actions, positions,
-    metrics}] in input order (obs = {} unless render). With out_dir, each scene's demonstrations are cached
-    in `{out_dir}/{scene}.npz`, keyed by the episodes and env config, and reused when they match."""
-    from nav_common.sim.expert import demonstrate  # imported late: the expert needs the env, the I/O does not
-
-    by_scene: dict[str, list[int]] = {}
-    for i, ep in enumerate(episodes):
-        by_scene.setdefault(ep.scene_id, []).append(i)
-    out: list[dict | None] = [None] * len(episodes)
-    done = 0
-    for sid, idx in by_scene.items():
-        eps = [episodes[i] for i in idx]
-        path = Path(out_dir) / f"{scene_name(sid)}.npz" if out_dir is not None else None
-        key = _cache_key(eps, env_cfg)
-        demos = _load_demos(path, key, render, sid) if path is not None and path.is_file() else None
-        if demos is None:
-            demos = []
-            for ep in eps:
-                d = demonstrate(ep, scenes, env_cfg, render=render)
-                demos.append({"episode_id": ep.episode_id, "scene_id": sid, "actions": np.asarray(d.actions, np.int64),
-                              "positions": np.asarray(d.positions, np.float64), "obs": dict(d.obs) if render else {},
-                              "metrics": dict(d.metrics)})
-                done += 1
-                if progress:
-                    progress(done, len(episodes))
-            if path is not None and demos:
-                _save_demos(path, key, demos, render)
-        else:
-            done += len(eps)
-            if progress:
-                progress(done, len(episodes))
-        for i, d in zip(idx, demos):
-            out[i] = d
-    return out  # type: ignore[return-value]
-
-
-def attach_shortest_paths(episodes: list[Episode], scenes, env_cfg, progress=None) -> list[Episode]:
-    """Episodes with habitat's `shortest_paths` (the expert's actions and states) filled in."""
-    demos = build_demonstrations(episodes, scenes, env_cfg, render=False, progress=progress)
-    out = []
-    for ep, d in zip(episodes, demos):
-        pts = shortest_path_points(ep, d["actions"], d["positions"], env_cfg.turn_angle)
-        out.append(dataclasses.replace(ep, shortest_path=[p["position"] for p in pts],
-                                       extra={**ep.extra, "shortest_paths": [pts]}))
-    return out
+        return getattr(demos, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -85,6 +85,7 @@ class Demo:
     obs: dict = field(default_factory=dict)  # [L, ...] arrays: the observation each action was taken on
     positions: np.ndarray | None = None  # [L + 1, 3]
     metrics: dict = field(default_factory=dict)
+    yaws: np.ndarray | None = None  # [L + 1]: the env's own yaw values, so observations re-render bit for bit
 
 
 def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, render: bool = True) -> Demo:
@@ -96,7 +97,7 @@ def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, rend
     obs = env.reset()
     grid, fld = env.navgrid(0), env.goal_field(0)
     frames: list[dict] = []
-    actions, positions = [], [env.pos[0].copy()]
+    actions, positions, yaws = [], [env.pos[0].copy()], [float(env.yaw[0])]
     metrics: dict = {}
     while True:
         a = expert_action(grid, fld, env.pos[0], float(env.yaw[0]), cfg)
@@ -105,8 +106,9 @@ def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, rend
         actions.append(a)
         obs, _, te, tr, infos = env.step([a])
         positions.append(env.pos[0].copy())
+        yaws.append(float(env.yaw[0]))
         if te[0] or tr[0]:
             metrics = infos[0]["metrics"]
             break
     stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]} if frames else {}
-    return Demo(episode, np.asarray(actions, np.int64), stacked, np.asarray(positions), metrics)
+    return Demo(episode, np.asarray(actions, np.int64), stacked, np.asarray(positions), metrics, np.asarray(yaws))
