@@ -24,7 +24,10 @@ from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError, SceneError
 from nav_common.sim.geodesic import FieldCache
+from nav_common.data.splits import PairIndex
 from nav_common.sim.metrics import summarize
+from nav_common.data.dataset import read_episodes_file, read_split, split_path
+from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
 from nav_common.agent.policy import Policy, export_weights
 from nav_common.sim.scenes import SceneLibrary
 from nav_learner.bc import bc_update, iterate_minibatches
@@ -36,13 +39,26 @@ from nav_learner.train_config import TrainConfig
 
 # ---- episodes ----------------------------------------------------------------------------------------------------
 def sample_episodes(scenes: SceneLibrary, scene_ids: list[str], n_per_scene: int, seed: int,
-                    rules: EpisodeRules = EpisodeRules(), prefix: str = "ep") -> list[Episode]:
-    """n_per_scene (s0, g) pairs per scene by habitat's rules, reproducible from `seed`."""
+                    rules: EpisodeRules = EpisodeRules(), prefix: str = "ep", avoid: PairIndex | None = None) -> list[Episode]:
+    """n_per_scene (s0, g) pairs per scene by habitat's rules, reproducible from `seed`, no two the same pair
+    (starts and goals both within 0.1 m, nav_common.data.splits' rule) nor a pair already in `avoid`; the
+    accepted pairs are added to `avoid`, so a later call with it draws pairs disjoint from these."""
+    index = avoid if avoid is not None else PairIndex()
     out = []
     for k, sid in enumerate(scene_ids):
         rng = np.random.default_rng([seed, k])
         grid, cache = scenes.get(sid).grid, FieldCache(64 << 20)
-        out += [sample_episode(grid, sid, rng, f"{prefix}-{k}-{i}", rules, cache) for i in range(n_per_scene)]
+        kept, rejected = [], 0
+        while len(kept) < n_per_scene:
+            ep = sample_episode(grid, sid, rng, f"{prefix}-{k}-{len(kept)}", rules, cache)
+            if index.find(sid, ep.start_position, ep.goal_position) is not None:
+                rejected += 1
+                if rejected > 100 + n_per_scene:
+                    raise EpisodeError(f"{sid}: cannot find {n_per_scene} distinct pairs (too small a navigable area)")
+                continue
+            index.add(sid, ep.start_position, ep.goal_position)
+            kept.append(ep)
+        out += kept
     return out
 
 
@@ -124,16 +140,19 @@ def make_policy(cfg: TrainConfig, critic: bool) -> Policy:
 # ---- PPO ---------------------------------------------------------------------------------------------------------
 def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
               on_update: Callable[[int, dict, Policy], None] | None = None,
-              eval_episodes: list[Episode] | None = None) -> tuple[Policy, list[dict]]:
+              eval_episodes: list[Episode] | None = None, fields=None) -> tuple[Policy, list[dict]]:
     """cfg.updates() synchronous PPO updates on B = cfg.num_envs envs fed uniformly from `episodes`.
-    Returns the policy and one metrics dict per update (PPO losses, episodes ended in that rollout, SPS)."""
+    Returns the policy and one metrics dict per update (PPO losses, episodes ended in that rollout, SPS).
+    `fields`: a dataset's goal-field store for the env (see _field_store), None: the env's own cache."""
     cfg.check()
     torch.set_num_threads(cfg.torch_threads)
     policy = make_policy(cfg, critic=True)
     optimizer = make_optimizer(policy, cfg.ppo.lr, cfg.ppo.adam_eps)
     act_gen = torch.Generator().manual_seed(cfg.seed)
     mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
-    env = PointNavBatchEnv(cfg.env, cfg.num_envs, uniform_source(episodes, np.random.default_rng(cfg.seed)), scenes)
+    store = {} if fields is None else {"fields": fields}  # MERGE: PointNavBatchEnv(..., fields=) comes with "speed"
+    env = PointNavBatchEnv(cfg.env, cfg.num_envs, uniform_source(episodes, np.random.default_rng(cfg.seed)), scenes,
+                           **store)
     state = ActorState.initial(policy, env.reset())
     storage = RolloutStorage.like(cfg.ppo.rollout_steps, state.obs, state.hidden)
 
@@ -170,21 +189,36 @@ def demo_to_trajectory(demo) -> dict:
     return {"obs": demo.obs, "actions": np.asarray(demo.actions, np.int64)}
 
 
-def collect_demos(episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig) -> list[dict]:
-    """Expert (shortest-path follower) trajectories for `episodes`, rendered with the training camera."""
-    from nav_common.sim.expert import demonstrate
+def collect_demos(episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig,
+                  cache_dir: str | Path | None = None) -> DemoObservations:
+    """Expert (shortest-path follower) trajectories for `episodes`, stored as poses; their observations (the
+    training camera's) are rendered on demand, so the paper's 8,000-16,000 fit in memory. Indexing or
+    iterating gives {"obs", "actions"} dicts; train_bc renders a minibatch at a time."""
+    return DemoObservations(build_trajectories(episodes, scenes, env_cfg, cache_dir), scenes, env_cfg)
 
-    return [demo_to_trajectory(demonstrate(ep, scenes, env_cfg)) for ep in episodes]
+
+def bc_data(demos, scenes: SceneLibrary | None, env_cfg: EnvConfig):
+    """What train_bc iterates over: DemoObservations (rendered per minibatch) or a list of trajectory dicts."""
+    if isinstance(demos, Trajectories):
+        if scenes is None:
+            raise ValueError("train_bc: Trajectories need `scenes` to render their observations")
+        return DemoObservations(demos, scenes, env_cfg)
+    if isinstance(demos, DemoObservations):
+        if demos.camera != env_cfg.camera:
+            raise ValueError(f"train_bc: the demonstrations render with {demos.camera}, cfg.env.camera is {env_cfg.camera}")
+        return demos
+    return [demo_to_trajectory(d) for d in demos]
 
 
 def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
              on_epoch: Callable[[int, dict, Policy], None] | None = None,
              eval_episodes: list[Episode] | None = None) -> tuple[Policy, list[dict]]:
     """cfg.bc.epochs passes over the FIXED set of expert trajectories (the paper's BC), cfg.bc.batch_size
-    trajectories per gradient step. Returns the policy (no critic) and one metrics dict per epoch."""
+    trajectories per gradient step. `demos`: collect_demos' DemoObservations, Trajectories (+ scenes), or a list
+    of trajectory dicts / Demos. Returns the policy (no critic) and one metrics dict per epoch."""
     cfg.check()
     torch.set_num_threads(cfg.torch_threads)
-    trajectories = [demo_to_trajectory(d) for d in demos]
+    trajectories = bc_data(demos, scenes, cfg.env)
     policy = make_policy(cfg, critic=False)
     optimizer = make_optimizer(policy, cfg.bc.lr, cfg.bc.adam_eps)
     rng = np.random.default_rng(cfg.seed)
@@ -212,8 +246,9 @@ def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
 
 # ---- command line ------------------------------------------------------------------------------------------------
 def main(argv: list[str] | None = None) -> dict:
-    """python -m nav_learner.local_trainer [--config run.toml] [--algo bc] [--ppo.lr 1e-3] ...
-    Trains on cfg.scenes, evaluates seen and unseen pairs, writes config.json + weights.npz to cfg.log_dir."""
+    """python -m nav_learner.local_trainer [--dataset DIR] [--config run.toml] [--algo bc] [--ppo.lr 1e-3] ...
+    Trains on the dataset's train splits (or, without one, cfg.scenes' own pairs), evaluates each eval split,
+    prints one line per split and writes config.json, weights.npz and eval.json to cfg.log_dir."""
     import argparse
 
     from nav_common.config import add_dataclass_args, config_from_args
@@ -231,29 +266,88 @@ def main(argv: list[str] | None = None) -> dict:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
 
 
-def _run(cfg: TrainConfig) -> dict:
-    scenes = SceneLibrary(cfg.scene_dir)
-    if cfg.episode_file:
-        from nav_common.data.dataset import read_episodes_file
+# ---- the protocol: what to train on, what to evaluate ------------------------------------------------------------
+def _field_store(dataset_dir: str | None):
+    """MERGE HOOK (helper "speed"): return nav_common.data.fields.open_field_store(dataset_dir), the dataset's
+    precomputed goal fields, so that no fast marching runs on the env's hot path. None until that module lands."""
+    return None
 
+
+def read_protocol(dataset: str | Path, train_splits: list[str], eval_splits: list[str]) -> tuple[dict, dict]:
+    """The paper's protocol from a `nav-dataset build` folder: ({split: episodes} to train on, {split: episodes}
+    to evaluate). A missing folder or split file is a one-line DatasetError; an empty eval split (built with
+    size 0) is left out."""
+    root = Path(dataset)
+    if not root.is_dir():
+        raise DatasetError(f"dataset {root}: no such folder (make one with: nav-dataset build --out {root})")
+
+    def read(split: str) -> list[Episode]:
+        path = split_path(root, split)
+        if not path.is_file():
+            raise DatasetError(f"dataset {root}: split {split!r} is missing ({path} not found; "
+                               "is this a nav-dataset build folder?)")
+        return read_split(path)
+
+    train = {s: read(s) for s in train_splits}
+    if not any(train.values()):
+        raise DatasetError(f"dataset {root}: no training episodes in {', '.join(train_splits)}")
+    evals = {s: eps for s in eval_splits if (eps := read(s))}
+    return train, evals
+
+
+def quick_start_protocol(cfg: TrainConfig, scenes: SceneLibrary) -> tuple[dict, dict]:
+    """Without a dataset: cfg.scenes' own pairs (or cfg.episode_file); seen pairs = the first cfg.eval.pairs
+    training pairs per scene, unseen pairs drawn apart from every training pair (0.1 m, as the datasets)."""
+    index = PairIndex()
+    if cfg.episode_file:
         episodes = read_episodes_file(cfg.episode_file)
+        for ep in episodes:
+            index.add(ep.scene_id, ep.start_position, ep.goal_position)
     else:
-        episodes = sample_episodes(scenes, cfg.scenes, cfg.episodes_per_scene, cfg.seed, cfg.rules, "train")
+        episodes = sample_episodes(scenes, cfg.scenes, cfg.episodes_per_scene, cfg.seed, cfg.rules, "train", index)
     by_scene: dict[str, list[Episode]] = {}
     for ep in episodes:
         by_scene.setdefault(ep.scene_id, []).append(ep)
     seen = [ep for eps in by_scene.values() for ep in eps[: cfg.eval.pairs]]
-    # Unseen pairs come from another seed stream; distinct from the training pairs with probability 1.
-    unseen = sample_episodes(scenes, list(by_scene), cfg.eval.pairs, cfg.seed + 1_000_003, cfg.rules, "unseen")
-    if cfg.algo == "ppo":
-        policy, _ = train_ppo(cfg, episodes, scenes, eval_episodes=seen)
+    unseen = sample_episodes(scenes, list(by_scene), cfg.eval.pairs, cfg.seed + 1_000_003, cfg.rules, "unseen", index)
+    return {"train": episodes}, {"seen_pairs": seen, "unseen_pairs": unseen}
+
+
+def spread_subset(episodes: list[Episode], n: int) -> list[Episode]:
+    """At most n episodes evenly spread over the list (every scene of a split keeps its share); n = 0: all."""
+    if n <= 0 or n >= len(episodes):
+        return episodes
+    return [episodes[i] for i in np.linspace(0, len(episodes) - 1, n).round().astype(int)]
+
+
+def bc_trajectories(cfg: TrainConfig, train: dict[str, list[Episode]], scenes: SceneLibrary) -> Trajectories:
+    """Expert trajectories of every training split, each split cached in its own folder (train and train_aug
+    caches stay valid whichever combination a run asks for)."""
+    cache = cfg.demo_cache or (str(Path(cfg.dataset) / "demos") if cfg.dataset else None)
+    return Trajectories.concat([build_trajectories(eps, scenes, cfg.env, None if cache is None else Path(cache) / split)
+                                for split, eps in train.items()])
+
+
+def _run(cfg: TrainConfig) -> dict:
+    scenes = SceneLibrary(cfg.scene_dir)
+    if cfg.dataset:
+        train, evals = read_protocol(cfg.dataset, cfg.train_splits, cfg.eval_splits)
     else:
-        policy, _ = train_bc(cfg, collect_demos(episodes, scenes, cfg.env), scenes, eval_episodes=seen)
-    result = {name: evaluate(policy, eps, scenes, cfg.env, cfg.eval.deterministic, cfg.eval.seed, cfg.eval.num_envs)
-              for name, eps in (("seen", seen), ("unseen", unseen))}
-    for name, summary in result.items():
-        print(f"{name:>6}: success {summary['success']:.3f}  spl {summary['spl']:.3f}  ({summary['episodes']} episodes)")
+        train, evals = quick_start_protocol(cfg, scenes)
+    evals = {name: spread_subset(eps, cfg.eval.max_episodes) for name, eps in evals.items()}
+    during = evals.get("seen_pairs")  # periodic evaluation while training (cfg.eval.every_updates)
+    if cfg.algo == "ppo":
+        episodes = [ep for eps in train.values() for ep in eps]
+        policy, _ = train_ppo(cfg, episodes, scenes, eval_episodes=during, fields=_field_store(cfg.dataset))
+    else:
+        policy, _ = train_bc(cfg, bc_trajectories(cfg, train, scenes), scenes, eval_episodes=during)
+    result = {}
+    for name, eps in evals.items():
+        result[name] = evaluate(policy, eps, scenes, cfg.env, cfg.eval.deterministic, cfg.eval.seed, cfg.eval.num_envs)
+        s = result[name]
+        print(f"{name:>13}: success {s['success']:.3f}  spl {s['spl']:.3f}  ({s['episodes']} episodes)", flush=True)
     if cfg.log_dir:
+        Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
         np.savez(Path(cfg.log_dir) / "weights.npz", **export_weights(policy))
         (Path(cfg.log_dir) / "eval.json").write_text(json.dumps(result, indent=2))
     return result
