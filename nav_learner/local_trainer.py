@@ -39,7 +39,8 @@ from nav_learner.train_config import TrainConfig
 
 # ---- episodes ----------------------------------------------------------------------------------------------------
 def sample_episodes(scenes: SceneLibrary, scene_ids: list[str], n_per_scene: int, seed: int,
-                    rules: EpisodeRules = EpisodeRules(), prefix: str = "ep", avoid: PairIndex | None = None) -> list[Episode]:
+                    rules: EpisodeRules = EpisodeRules(), prefix: str = "ep",
+                    avoid: PairIndex | None = None) -> list[Episode]:
     """n_per_scene (s0, g) pairs per scene by habitat's rules, reproducible from `seed`, no two the same pair
     (starts and goals both within 0.1 m, nav_common.data.splits' rule) nor a pair already in `avoid`; the
     accepted pairs are added to `avoid`, so a later call with it draws pairs disjoint from these."""
@@ -205,7 +206,8 @@ def bc_data(demos, scenes: SceneLibrary | None, env_cfg: EnvConfig):
         return DemoObservations(demos, scenes, env_cfg)
     if isinstance(demos, DemoObservations):
         if demos.camera != env_cfg.camera:
-            raise ValueError(f"train_bc: the demonstrations render with {demos.camera}, cfg.env.camera is {env_cfg.camera}")
+            raise ValueError(f"train_bc: the demonstrations render with {demos.camera}, "
+                             f"cfg.env.camera is {env_cfg.camera}")
         return demos
     return [demo_to_trajectory(d) for d in demos]
 
