@@ -3,9 +3,9 @@
     python bench/bc_memory.py --dataset DIR [--splits train,train_aug] [--cache DIR] [--max-batches 0]
 
 Builds (or reads from the cache) the expert trajectories of the splits, then runs one BC epoch with the
-trainer's default config (64x64 depth, batch 16): first the minibatch of the 16 longest trajectories (the
-worst case), the same padded to the env's 500-step cap (a bound for any minibatch of any dataset), then the
-epoch in its seeded order (--max-batches > 0 stops early). Last line: JSON with the
+trainer's default config (64x64 depth, batch 16): the epoch in its seeded order (--max-batches > 0 stops
+early), then the minibatch of the 16 longest trajectories (the worst case), then the same padded to the env's
+500-step cap (a bound for any minibatch of any dataset); ru_maxrss is read after each. Last line: JSON with the
 trajectory store's RAM and disk bytes, what rendering up front would hold (float32 obs), and peak RSS.
 """
 from __future__ import annotations
@@ -63,6 +63,15 @@ def main() -> None:
     opt = make_optimizer(policy, cfg.bc.lr, cfg.bc.adam_eps)
     worst = np.argsort(tr.lengths())[-cfg.bc.batch_size:]
     t1 = time.perf_counter()
+    n, rss_trace = 0, []
+    for batch in iterate_minibatches(data, cfg.bc.batch_size, np.random.default_rng(cfg.seed)):
+        bc_update(policy, opt, batch, cfg.bc)
+        n += 1
+        if n % 25 == 0:
+            rss_trace.append(round(rss_mb()))
+        if args.max_batches and n >= args.max_batches:
+            break
+    epoch_s, epoch_peak = time.perf_counter() - t1, peak_mb()
     bc_update(policy, opt, padded_batch(*data.padded(worst)), cfg.bc)
     worst_peak = peak_mb()
     # The bound for ANY minibatch: the same 16, padded to the env's step cap (no episode is longer).
@@ -72,14 +81,6 @@ def main() -> None:
     bc_update(policy, opt, padded_batch({k: grow(v) for k, v in obs.items()}, grow(actions), lengths), cfg.bc)
     del obs, actions
     bound_peak = peak_mb()
-    n, rss_trace = 0, []
-    for batch in iterate_minibatches(data, cfg.bc.batch_size, np.random.default_rng(cfg.seed)):
-        bc_update(policy, opt, batch, cfg.bc)
-        n += 1
-        if n % 50 == 0:
-            rss_trace.append(round(rss_mb()))
-        if args.max_batches and n >= args.max_batches:
-            break
     print(json.dumps({
         "trajectories": len(tr), "steps": steps, "mean_len": round(steps / len(tr), 1),
         "max_len": int(tr.lengths().max()), "store_ram_mb": round(tr.nbytes() / 2**20, 2),
@@ -88,8 +89,8 @@ def main() -> None:
         "rss_after_load_mb": round(rss_data), "peak_rss_worst_batch_mb": round(worst_peak),
         "worst_batch_steps": int(tr.lengths()[worst].max()), "peak_rss_any_batch_bound_mb": round(bound_peak),
         "bound_batch_steps": cfg.env.max_steps, "batches": n,
-        "epoch_batches": -(-len(tr) // cfg.bc.batch_size), "epoch_s": round(time.perf_counter() - t1, 1),
-        "rss_trace_mb": rss_trace, "peak_rss_mb": round(peak_mb())}))
+        "epoch_batches": -(-len(tr) // cfg.bc.batch_size), "epoch_s": round(epoch_s, 1),
+        "rss_trace_mb": rss_trace, "peak_rss_epoch_mb": round(epoch_peak)}))
 
 
 if __name__ == "__main__":
