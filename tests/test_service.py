@@ -199,7 +199,7 @@ def test_learner_kill9_then_resume_continues_counters(tmp_path):
         procs[0].wait(10)
         ckpt = checkpoint.load(checkpoint.latest(out / "checkpoints"))  # readable: written atomically
         k, steps = int(ckpt["update"]), int(ckpt["env_steps"])
-        assert k >= 3 and steps == k * T * B
+        assert k >= 2 and steps == k * T * B  # the checkpoint follows its log row: at least rows - 1
         n_rows = len(rows())
         procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, k + 2, "--service.resume"),
                                       stdout=subprocess.DEVNULL))

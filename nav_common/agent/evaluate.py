@@ -78,10 +78,11 @@ class ExpertActor:
 
 
 def run_episodes(actor, episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig, num_envs: int = 8,
-                 indices: list[int] | None = None, record: set[int] = frozenset()) -> list[dict]:
+                 indices: list[int] | None = None, record: set[int] = frozenset(), fields=None) -> list[dict]:
     """Run every episode exactly once (rows refill from the list and go idle when it is used up); returns one
     metrics row per episode, in episode order, with "index" = its entry of `indices` (default 0..n-1).
-    Rows of the indices in `record` also get "path": the agent's positions, start first."""
+    Rows of the indices in `record` also get "path": the agent's positions, start first. `fields`: a dataset's
+    goal-field store (nav_common.data.fields.open_field_store), so no fast marching runs per episode."""
     if not episodes:
         raise ValueError("evaluate: no episodes")
     indices = list(range(len(episodes))) if indices is None else list(indices)
@@ -101,7 +102,7 @@ def run_episodes(actor, episodes: list[Episode], scenes: SceneLibrary, env_cfg: 
                 paths[k] = []
         return None if k is None else episodes[k]
 
-    env = PointNavBatchEnv(env_cfg, n, source, scenes)
+    env = PointNavBatchEnv(env_cfg, n, source, scenes, fields=fields)
     actor.reset(n)
     obs = env.reset()
     rows: dict[int, dict] = {}
@@ -129,10 +130,10 @@ def _dedup(path: list) -> list:
 
 def evaluate(policy: Policy, episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig,
              deterministic: bool = False, seed: int = 0, num_envs: int = 8,
-             return_episodes: bool = False):
+             return_episodes: bool = False, fields=None):
     """Run every episode of `episodes` exactly once and summarise (habitat metrics: success, spl, soft_spl, ...).
     Actions are sampled unless `deterministic`. With return_episodes, returns (summary, per-episode metrics
     in episode order)."""
-    rows = run_episodes(PolicyActor(policy, deterministic, seed), episodes, scenes, env_cfg, num_envs)
+    rows = run_episodes(PolicyActor(policy, deterministic, seed), episodes, scenes, env_cfg, num_envs, fields=fields)
     summary = summarize(rows)
     return (summary, rows) if return_episodes else summary

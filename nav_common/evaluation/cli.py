@@ -188,7 +188,7 @@ class Evaluator:
         from nav_common.evaluation.runner import evaluate_episodes
 
         a = self.a
-        kw = dict(scene_dir=a.scene_dir, workers=a.workers, num_envs=a.num_envs, chunk=a.chunk,
+        kw = dict(scene_dir=a.scene_dir, dataset=a.dataset, workers=a.workers, num_envs=a.num_envs, chunk=a.chunk,
                   record=set(range(a.viz)))
         if a.no_progress:
             return evaluate_episodes(spec, eps, env_cfg, **kw)

@@ -45,10 +45,11 @@ def _make_actor(spec: ActorSpec):
     return PolicyActor(policy_from_checkpoint(load_checkpoint(spec.checkpoint)), spec.greedy, spec.seed)
 
 
-def _init(spec_json: str, env_json: str, scene_dir: str | None, threads: int = 1) -> None:
+def _init(spec_json: str, env_json: str, scene_dir: str | None, dataset: str | None = None, threads: int = 1) -> None:
     import torch
 
     from nav_common.config import from_dict
+    from nav_common.data.fields import open_field_store
     from nav_common.sim.env import EnvConfig
     from nav_common.sim.scenes import SceneLibrary
 
@@ -56,7 +57,8 @@ def _init(spec_json: str, env_json: str, scene_dir: str | None, threads: int = 1
     _W.clear()
     try:
         _W.update(scenes=SceneLibrary(scene_dir), env=from_dict(EnvConfig, json.loads(env_json)),
-                  actor=_make_actor(ActorSpec(**json.loads(spec_json))))
+                  actor=_make_actor(ActorSpec(**json.loads(spec_json))),
+                  fields=open_field_store(dataset) if dataset else None)  # memory-mapped: shared by workers
     except ValueError as e:  # raising in a Pool initializer would respawn the worker forever: report per chunk
         _W["error"] = f"{type(e).__name__}: {str(e).splitlines()[0]}"
 
@@ -72,7 +74,7 @@ def _run_chunk(task_json: str) -> str:
     try:
         eps = [episode_from_json(d, f"episode #{i}") for d, i in zip(task["episodes"], task["indices"])]
         rows = run_episodes(_W["actor"], eps, _W["scenes"], _W["env"], task["num_envs"], task["indices"],
-                            set(task["record"]))
+                            set(task["record"]), fields=_W["fields"])
         return json.dumps({"chunk": task["chunk"], "rows": rows})
     except ValueError as e:  # SceneError, EpisodeError, CheckpointError, ...: bad input, not a bug
         return json.dumps({"chunk": task["chunk"], "error": f"{type(e).__name__}: {str(e).splitlines()[0]}"})
@@ -89,7 +91,8 @@ def chunk_tasks(episodes, num_envs: int, chunk: int, record: set[int]) -> list[s
     return tasks
 
 
-def evaluate_episodes(spec: ActorSpec, episodes, env_cfg, *, scene_dir: str | None = None, workers: int = 1,
+def evaluate_episodes(spec: ActorSpec, episodes, env_cfg, *, scene_dir: str | None = None,
+                      dataset: str | None = None, workers: int = 1,
                       num_envs: int = 8, chunk: int = 32, record: set[int] = frozenset(),
                       progress: Callable[[int], None] | None = None) -> list[dict]:
     """Rows (habitat metrics + "index", and "path" for `record`) of every episode, in episode order.
@@ -101,7 +104,8 @@ def evaluate_episodes(spec: ActorSpec, episodes, env_cfg, *, scene_dir: str | No
     if chunk < 1 or num_envs < 1 or workers < 1:
         raise EvalError(f"--chunk, --num-envs and --workers must be >= 1 (got {chunk}, {num_envs}, {workers})")
     tasks = chunk_tasks(episodes, num_envs, chunk, set(record))
-    init = (spec.to_json(), json.dumps(to_dict(env_cfg)), None if scene_dir is None else str(scene_dir))
+    init = (spec.to_json(), json.dumps(to_dict(env_cfg)), None if scene_dir is None else str(scene_dir),
+            None if dataset is None else str(dataset))
     by_chunk: dict[int, list] = {}
 
     def take(result_json: str) -> None:
