@@ -57,6 +57,7 @@ class Worker:
         self.weights_sub = bus.ring(keys.weights(args.run))
         self.control_sub = bus.fifo(keys.control(args.run), 256)
         self.pub = bus.publisher(keys.chunk(args.run, args.worker_id))
+        self.metrics_pub = bus.publisher(keys.metrics(args.run, args.worker_id), drop=True)
         self.incarnation = None
         self.spec, self.episodes = self._fetch_spec()
         torch.manual_seed(self.spec.seed)
@@ -152,12 +153,27 @@ class Worker:
             state, bootstrap, ended, returns = collect_rollout(self.policy, env, storage, state, gen, should_stop)
             if self.stop:
                 raise _Stop
-            meta = {"steps": storage.step, "episodes": [plain_metrics(m) for m in ended], "returns": returns,
-                    "collect_s": time.perf_counter() - t0, "rejected": dict(self.rejections)}
+            collect_s = time.perf_counter() - t0
+            ended = [plain_metrics(m) for m in ended]
+            meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
+                    "rejected": dict(self.rejections), "sent_at": time.time()}  # sent_at: the chunk-path clock
             self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
                                 storage_arrays(storage, bootstrap), meta))
             self.seq += 1
             rollouts += 1
+            self.publish_metrics(ended, returns, storage.step * spec.num_envs, collect_s)
+
+    def publish_metrics(self, ended: list[dict], returns: list[float], steps: int, collect_s: float) -> None:
+        """This worker's rollout on nav/<run>/metrics/<worker>: ended episodes' SR/SPL/return, its SPS."""
+        row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
+               "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
+               "rejected": sum(self.rejections.values())}
+        if ended:
+            row.update(success=float(np.mean([e.get("success", 0.0) for e in ended])),
+                       spl=float(np.mean([e.get("spl", 0.0) for e in ended])),
+                       episode_return=float(np.mean(returns)))
+        self.metrics_pub.put(encode("metrics", self.args.run, self.args.worker_id, self.version, self.seq,
+                                    meta=row))
 
     # ---- BC ----------------------------------------------------------------------------------------------
     def run_bc(self) -> None:

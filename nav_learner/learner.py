@@ -19,7 +19,7 @@ import signal
 import time
 import uuid
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +57,11 @@ class ServiceConfig:
     minutes: float = 0.0  # stop after this wall time (0 = no limit)
     min_workers: int = 1  # a version starts once this many actors are live
     stop_actors: bool = True  # tell the actors to exit at the end
+    eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
+    eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
+    eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless
+    #                      --eval.deterministic, seed --eval.seed, --eval.num_envs envs
+    eval_episodes: int = 0  # the first n episodes of each split (0 = all)
 
 
 class Learner:
@@ -72,6 +77,8 @@ class Learner:
         self.mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.update = self.env_steps = 0
         self.rejected, self.dropped = Rejections(), Counter()
+        self.chunk_path_s = 0.0  # encode + transport + decode seconds of the chunks of the current update
+        self.t_cycle = time.perf_counter()
         cam = cfg.env.camera
         self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb)
         self.spec = RunSpec(svc.run, cfg.algo, cfg.seed, cfg.num_envs, cfg.ppo.rollout_steps, cfg.scene_dir,
@@ -87,6 +94,7 @@ class Learner:
         b.serve_latest(keys.weights(r), lambda: self.weights_msg)
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
+        self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
         self.chunks = b.fifo(keys.chunks(r), capacity=16)
         self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
         b.token(keys.alive(r, "learner", "0"))
@@ -94,6 +102,13 @@ class Learner:
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
         self.seq = 0
         self.history: list[dict] = []  # one row per update / epoch, as logged
+        self.evaluator = None
+        if svc.eval_every and svc.eval_data:
+            from nav_learner.periodic_eval import PeriodicEval, load_eval_splits
+            self.evaluator = PeriodicEval(load_eval_splits(svc.eval_data, svc.eval_splits, svc.eval_episodes),
+                                          cfg.env, cfg.scene_dir, self.out, cfg.eval.num_envs, cfg.eval.seed,
+                                          cfg.eval.deterministic)
+        self.eval_history: list[dict] = []
 
     # ---- checkpoints ---------------------------------------------------------------------------------------
     def _state(self) -> dict:
@@ -131,6 +146,12 @@ class Learner:
         self.seq += 1
         self.control_pub.put(encode("control", self.svc.run, "learner", version, self.seq, meta=meta))
 
+    def publish_metrics(self, row: dict, what: str) -> None:
+        meta = {k: v for k, v in row.items() if isinstance(v, (int, float, str)) and not isinstance(v, bool)}
+        self.seq += 1
+        self.metrics_pub.put(encode("metrics", self.svc.run, "learner", self.update, self.seq,
+                                    meta={"row": what, **meta}))
+
     def _recv(self):
         """(worker, Message) for the next valid message, None when none waits; malformed ones are counted."""
         s = self.chunks.try_recv()
@@ -141,7 +162,11 @@ class Learner:
         except ValueError:
             self.rejected["key"] += 1
             return False
+        t0 = time.perf_counter()
         msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        if msg is not None and msg.kind == "chunk":  # the chunk path: worker put -> here, plus decoding
+            self.chunk_path_s += time.time() - float(msg.meta.get("sent_at", time.time()))
+            self.chunk_path_s += time.perf_counter() - t0
         return (worker, msg) if msg is not None else False
 
     def _out_of_budget(self, t_start: float) -> bool:
@@ -177,29 +202,38 @@ class Learner:
                 self.control(g.version, cmd="preempt", min_steps=g.min_steps)
         return g
 
-    def step_ppo(self, log: Logger) -> dict:
+    def step_ppo(self) -> dict:
+        """Gather version k, update, publish weights(k + 1) at once (workers start collecting k + 1 while this
+        process logs, checkpoints and evaluates), return the update's row."""
         t0 = time.perf_counter()
-        self.publish_weights()
+        self.chunk_path_s = 0.0
         g = self.gather()
         if self.stopping:
             return {}
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
         batch = assemble(chunks, self.cfg.ppo.rollout_steps)
-        if self.cfg.anneal_lr and self.cfg.num_updates:
+        if self.cfg.anneal_lr:
             for grp in self.optimizer.param_groups:
-                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.num_updates)
+                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
         metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        lag = float(np.mean([self.update - m.version for m in chunks]))  # 0 by construction: k's chunks only
+        self.update += 1
+        self.publish_weights()
         t2 = time.perf_counter()
         steps = int(batch.valid_mask().sum())
-        self.update += 1
         self.env_steps += steps
+        cycle, self.t_cycle = t2 - self.t_cycle, t2
         ended = [e for m in chunks for e in m.meta.get("episodes", [])]
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
+        collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
-                "sps": steps / (t2 - t0), "gather_s": t1 - t0, "update_s": t2 - t1,
-                "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members), "preempted": int(g.preempted),
+                "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
+                "collect_s": float(np.mean(collect)), "chunk_path_s": self.chunk_path_s / len(chunks),
+                "policy_lag": lag, "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
+                "live_workers": len(self.live.members), "preempted": int(g.preempted),
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
+                "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
 
@@ -266,20 +300,43 @@ class Learner:
             self.save()
         return row
 
+    def evaluate(self, log: Logger) -> None:
+        """The periodic evaluation: eval.jsonl, TensorBoard eval_<split>/*, and the metrics key."""
+        if self.evaluator is None:
+            return
+        self.policy.eval()
+        for row in self.evaluator.run(self.policy, self.update, self.env_steps):
+            log.log(self.env_steps, {k: v for k, v in row.items() if k != "split"}, prefix=f"eval_{row['split']}")
+            self.publish_metrics(row, "eval")
+            self.eval_history.append(row)
+        self.policy.train()
+        self.last_eval = self.update
+
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps({"train": to_dict(self.cfg), "service": to_dict(self.svc)},
                                                          indent=2))
         total = self.cfg.updates() if self.cfg.algo == "ppo" else self.cfg.bc.epochs
         log = Logger(TrainConfig(**{**self.cfg.__dict__, "log_dir": str(self.out / "tb")}), total, self.cfg.algo)
-        t_start, history = time.monotonic(), []
+        t_start, history, self.last_eval = time.monotonic(), [], -1
         try:
             if self.cfg.algo == "bc":
                 history = self.train_bc(log, t_start)
+            else:
+                self.publish_weights()  # version k = self.update (0, or the resumed update)
+                self.t_cycle = time.perf_counter()
+                self.evaluate(log)  # the starting point of the curve; workers collect meanwhile
             while self.cfg.algo == "ppo" and not self._out_of_budget(t_start):
-                row = self.step_ppo(log)
+                row = self.step_ppo()
                 if row:
                     history.append(self._log(log, row))
+                    self.publish_metrics(row, "train")
+                    if self.svc.eval_every and self.update % self.svc.eval_every == 0:
+                        self.evaluate(log)
+            if self.svc.stop_actors:  # the budget is spent: free the CPU for the final evaluation
+                self.control(self.update, cmd="stop")
+            if not self.stopping and self.last_eval != self.update:
+                self.evaluate(log)
         finally:
             log.close()
             try:
@@ -298,23 +355,40 @@ def main(argv: list[str] | None = None) -> int:
     return run_cli(_main, argv, prog="nav-learner")
 
 
-def _main(argv: list[str] | None = None) -> int:
-    """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
+def parser():
     import argparse
 
-    from nav_common.config import add_dataclass_args, config_from_args
-    from nav_learner.local_trainer import sample_episodes
-    from nav_common.sim.scenes import SceneLibrary
+    from nav_common.config import add_dataclass_args
 
     p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
     p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
     add_dataclass_args(p, TrainConfig)
     add_dataclass_args(p, ServiceConfig, prefix="service.")
-    args = p.parse_args(argv)
+    return p
+
+
+def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
+    """The learner's configs from its command line; ValueError (one line) for any bad value or combination."""
+    from nav_common.config import config_from_args
+
+    args = parser().parse_args(argv)
+    cfg = config_from_args(TrainConfig, args).check()
+    svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
+    keys.check_id(svc.run, "--service.run")
+    if svc.eval_every < 0 or svc.eval_episodes < 0:
+        raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")
+    if svc.eval_every and not svc.eval_data:
+        raise ValueError("--service.eval_every needs --service.eval_data (a dataset folder with the eval splits)")
+    return cfg, svc
+
+
+def _main(argv: list[str] | None = None) -> int:
+    """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
+    from nav_learner.local_trainer import sample_episodes
+    from nav_common.sim.scenes import SceneLibrary
+
     try:
-        cfg = config_from_args(TrainConfig, args).check()
-        svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
-        keys.check_id(svc.run, "--service.run")
+        cfg, svc = parse_args(argv)
         scenes = SceneLibrary(cfg.scene_dir)
         if cfg.episode_file:
             from nav_common.data.dataset import read_episodes_file

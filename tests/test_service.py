@@ -141,7 +141,8 @@ def test_preemption_partial_chunks_worker_killed_and_joiner(cluster_factory):
     h = c.learner.history
     c.wait(lambda: len(h) >= 2, what="2 updates")
     pre = h[:2]
-    assert all(r["preempted"] == 1 and r["partial_chunks"] == 1 and r["workers"] == 2 for r in pre)
+    assert all(r["preempted"] == 1 and r["partial_chunks"] == 1 and r["workers"] == 2 for r in pre), \
+        [(r["preempted"], r["partial_chunks"], r["worker_ids"], r["collect_s"]) for r in pre]
     # The straggler stopped after >= 25 % of T: between ceil(0.25 T) and T - 1 of its steps are valid.
     assert all(T * B + 4 * B <= r["num_valid"] < 2 * T * B for r in pre)
     assert all(r["first_ratio_max_abs_dev"] == 0.0 for r in pre)  # padding does not touch valid steps

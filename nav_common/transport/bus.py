@@ -117,10 +117,12 @@ class Bus:
         return obj
 
     # ---- declarations -------------------------------------------------------------------------------------
-    def publisher(self, key: str) -> zenoh.Publisher:
-        """BLOCK + RELIABLE: nothing is dropped; a full queue waits (up to wait_before_close)."""
-        return self._keep(self.session.declare_publisher(
-            key, congestion_control=zenoh.CongestionControl.BLOCK, reliability=zenoh.Reliability.RELIABLE))
+    def publisher(self, key: str, drop: bool = False) -> zenoh.Publisher:
+        """BLOCK + RELIABLE: nothing is dropped; a full queue waits (up to wait_before_close). drop=True for
+        best-effort streams (metrics): a slow subscriber loses samples instead of stalling the sender."""
+        cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
+        return self._keep(self.session.declare_publisher(key, congestion_control=cc,
+                                                         reliability=zenoh.Reliability.RELIABLE))
 
     def fifo(self, key: str, capacity: int = 8) -> zenoh.Subscriber:
         """A bounded FIFO subscriber: the sender blocks when `capacity` samples wait unread."""

@@ -1,0 +1,142 @@
+"""nav-train's live dashboard: a zenoh client reading nav/<run>/metrics/* (learner rows: train and eval;
+actor rows: one per rollout), rendered as a rich table; plain lines when the output is not a terminal."""
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from nav_common.transport import keys
+from nav_common.transport.bus import Bus, BusError, zenoh_config
+from nav_common.transport.wire import Expect, Rejections
+
+
+def _f(v, fmt=".3g") -> str:
+    return "-" if v is None else (format(v, fmt) if isinstance(v, (int, float)) else str(v))
+
+
+class Dashboard:
+    def __init__(self, run: str, endpoint: str, out: Path, args, live: bool = True):
+        from rich.console import Console
+
+        self.run, self.out, self.args = run, Path(out), args
+        self.console = Console()
+        self.train: dict = {}
+        self.workers: dict[str, dict] = {}
+        self.evals: list[dict] = []
+        self.notes: list[str] = []
+        self.rejected = Rejections()
+        self.expect = Expect(run, {"metrics": None})
+        self.t0 = time.monotonic()
+        self.last_line = 0.0
+        self.bus = self.sub = None
+        try:
+            self.bus = Bus.open(zenoh_config("client", endpoint), retry_s=60)
+            self.sub = self.bus.fifo(keys.all_metrics(run), capacity=256)
+        except BusError as e:  # the run goes on; only the dashboard is blind
+            self.note(f"dashboard: {e}")
+        self.live = None
+        if live and self.console.is_terminal:
+            from rich.live import Live
+
+            self.live = Live(self.render(), console=self.console, refresh_per_second=2, transient=False)
+            self.live.start()
+
+    def note(self, text: str) -> None:
+        self.notes.append(text)
+        if self.live is None:
+            self.console.print(f"nav-train: {text}", highlight=False, markup=False, soft_wrap=True)
+
+    def poll(self, until: float) -> None:
+        while True:
+            s = self.sub.try_recv() if self.sub is not None else None
+            if s is None:
+                if time.monotonic() >= until:
+                    break
+                time.sleep(0.02)
+                continue
+            msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+            if msg is None:
+                continue
+            m, what = msg.meta, msg.meta.get("row")
+            if what == "train":
+                self.train = m
+            elif what == "eval":
+                self.evals.append(m)
+                if self.live is None:
+                    self.console.print(f"eval {m['split']:<13} update {m['update']:>4} step {m['step']:>8}: "
+                                       f"success {m['success']:.3f} spl {m['spl']:.3f} ({m['episodes']} episodes)",
+                                       highlight=False, markup=False, soft_wrap=True)
+            elif what == "actor":
+                self.workers[str(m.get("worker"))] = m
+        if self.live is not None:
+            self.live.update(self.render())
+        elif self.train and time.monotonic() - self.last_line > 15:
+            self.last_line = time.monotonic()
+            t = self.train
+            self.console.print(f"update {t.get('update')} steps {t.get('env_steps')} sps {_f(t.get('sps'))} "
+                               f"workers {t.get('live_workers')} train SR {_f(t.get('success'))}",
+                               highlight=False, markup=False, soft_wrap=True)
+
+    def _eval_cell(self, split: str) -> str:
+        rows = [e for e in self.evals if e.get("split") == split]
+        if not rows:
+            return "-"
+        first, last = rows[0], rows[-1]
+        best = max(r["success"] for r in rows)
+        return f"{last['success']:.2f} (SPL {last['spl']:.2f}; first {first['success']:.2f}, best {best:.2f})"
+
+    def render(self):
+        from rich.table import Table
+
+        t, a = self.train, self.args
+        elapsed = time.monotonic() - self.t0
+        budget = []
+        if a.minutes:
+            budget.append(f"{elapsed / 60:.1f} / {a.minutes:g} min")
+        if a.steps:
+            budget.append(f"{t.get('env_steps', 0)} / {a.steps} steps")
+        tab = Table(title=f"nav-train {self.out}  [{', '.join(budget)}]", show_header=False, expand=False)
+        tab.add_column(style="bold")
+        tab.add_column()
+        drops = {k[8:]: v for k, v in t.items() if k.startswith("dropped_")}
+        rejs = {k[9:]: v for k, v in t.items() if k.startswith("rejected_")}
+        rows = [
+            ("update / env steps", f"{_f(t.get('update'))} / {_f(t.get('env_steps'), 'd')}"),
+            ("SPS (cycle: gather + update)", f"{_f(t.get('sps'), '.0f')}  ({_f(t.get('gather_s'))} s + "
+                                             f"{_f(t.get('update_s'))} s)"),
+            ("live workers / in update", f"{_f(t.get('live_workers'))} / {_f(t.get('workers'))}"),
+            ("policy lag (versions)", _f(t.get("policy_lag"))),
+            ("chunks dropped", ", ".join(f"{k} {v}" for k, v in drops.items()) or "0"),
+            ("messages rejected", ", ".join(f"{k} {v}" for k, v in rejs.items()) or "0"),
+            ("losses (policy / value / entropy)", f"{_f(t.get('policy_loss'))} / {_f(t.get('value_loss'))} / "
+                                                  f"{_f(t.get('entropy'))}"),
+            ("train episodes: SR / SPL / return", f"{_f(t.get('success'))} / {_f(t.get('spl'))} / "
+                                                  f"{_f(t.get('episode_return'))}  ({_f(t.get('episodes'))} ended)"),
+            ("eval SR held-out (unseen_pairs)", self._eval_cell("unseen_pairs")),
+            ("eval SR seen pairs", self._eval_cell("seen_pairs")),
+        ]
+        for w, m in sorted(self.workers.items()):
+            rows.append((f"  actor {w}", f"v{m.get('version')}  {_f(m.get('sps'), '.0f')} steps/s  "
+                                         f"SR {_f(m.get('success'))}"))
+        for k, v in rows + [("note", n) for n in self.notes[-3:]]:
+            tab.add_row(k, v)
+        return tab
+
+    def summary(self) -> None:
+        """The learning curve from eval.jsonl, and where things are."""
+        path = self.out / "eval.jsonl"
+        rows = [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+        held = [r for r in rows if r["split"] == "unseen_pairs"]
+        curve = "  ".join(f"{r['step']}:{r['success']:.2f}" for r in held)
+        self.console.print(f"held-out success by env step: {curve or '(no evaluation)'}", highlight=False, soft_wrap=True,
+                           markup=False)
+        self.console.print(f"run folder {self.out}: log.jsonl, eval.jsonl, tb/, checkpoints/, learner.log, "
+                           f"actors.log", highlight=False, markup=False, soft_wrap=True)
+
+    def close(self) -> None:
+        if self.live is not None:
+            self.live.update(self.render())
+            self.live.stop()
+        if self.bus is not None:
+            self.bus.close()

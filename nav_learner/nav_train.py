@@ -1,0 +1,207 @@
+"""nav-train: the whole service on one machine, one command.
+
+    nav-train --out runs/demo [--minutes 10] [--steps N] [--workers 2] [nav-learner flags ...]
+
+Builds the default benchmark's dataset when absent (nav_learner.benchmark), then starts as child processes,
+each in its own process group, on a free loopback port:
+    nav-learner  (the zenoh router; PPO; checkpoints; its own periodic evaluation on held-out pairs)
+    nav-actor --workers N  (N spawned simulator workers)
+and shows a live dashboard fed by nav/<run>/metrics/* (the same key any dashboard elsewhere can read).
+It stops at the end of the budget (the learner's own --service.minutes / --total_env_steps, then a final
+evaluation), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
+case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process group).
+
+The run folder (--out): config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
+checkpoints/, learner.log and actors.log (the children's output), data/ (the benchmark, unless --data).
+Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
+anything starts.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+from nav_common.cli.errors import UsageError, run_cli
+from nav_learner.benchmark import DEFAULT, ensure_dataset
+from nav_common.data.dataset import split_path
+
+RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="nav-train", description=__doc__.splitlines()[0])
+    p.add_argument("--out", default="runs/demo", help="the run folder (default runs/demo)")
+    p.add_argument("--minutes", type=float, default=10.0, help="wall-time budget of training (0 = none)")
+    p.add_argument("--steps", type=int, default=0, help="env-step budget (0 = none; the first budget spent wins)")
+    p.add_argument("--workers", type=int, default=2, help="actor worker processes (torch threads 1 each)")
+    p.add_argument("--envs", type=int, default=DEFAULT.envs, help="envs per worker")
+    p.add_argument("--seed", type=int, default=0, help="training seed (the benchmark's episodes are fixed)")
+    p.add_argument("--data", default=None, help="benchmark dataset folder (default <out>/data; built if absent)")
+    p.add_argument("--pairs", type=int, default=DEFAULT.train, help="training pairs of the benchmark")
+    p.add_argument("--eval-pairs", type=int, default=DEFAULT.unseen_pairs, help="held-out eval pairs")
+    p.add_argument("--eval-every", type=int, default=10, help="evaluate every k updates (and at start and end)")
+    p.add_argument("--learner-threads", type=int, default=os.cpu_count() or 1,
+                   help="torch threads of the learner's update (default: all cores)")
+    p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
+    return p
+
+
+def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str) -> list[str]:
+    budget = ["--total_env_steps", str(a.steps)] if a.steps else ["--num_updates", str(10 ** 9)]
+    return [*bench.learner, "--scenes", bench.scene, "--episode_file", str(split_path(data, "train")),
+            "--num_envs", str(a.envs), "--seed", str(a.seed), *budget, "--torch_threads", str(a.learner_threads),
+            "--no-progress", "--log_every", "10",
+            "--service.run", run, "--service.endpoint", endpoint, "--service.out", str(a.out),
+            "--service.minutes", str(a.minutes), "--service.eval_data", str(data),
+            "--service.eval_splits", "seen_pairs", "unseen_pairs", "--service.eval_every", str(a.eval_every),
+            *extra]
+
+
+def _check(a) -> None:
+    for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads"):
+        if getattr(a, name) < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+    if a.minutes < 0 or a.steps < 0 or a.eval_every < 0:
+        raise UsageError("--minutes, --steps and --eval-every must be >= 0")
+    if not a.minutes and not a.steps:
+        raise UsageError("give a budget: --minutes M or --steps N (or both)")
+
+
+class Children:
+    """Child processes, each leading its own process group (so Ctrl-C in the terminal reaches nav-train
+    only, and a group kill reaches the actor workers nav-actor spawned)."""
+
+    def __init__(self, out: Path, marker: str):
+        self.out, self.procs, self.files = out, {}, []
+        self.env = {**os.environ, RUN_ENV: marker}
+        here = str(Path(__file__).resolve().parents[1])  # this checkout wins in the children too
+        self.env["PYTHONPATH"] = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)
+
+    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
+        log = open(self.out / f"{name}.log", "ab")
+        self.files.append(log)
+        p = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                             start_new_session=True, stdin=subprocess.DEVNULL)
+        self.procs[name] = p
+        return p
+
+    def signal_group(self, p: subprocess.Popen, sig: int) -> None:
+        try:
+            os.killpg(p.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def stop(self, name: str, wait_s: float, term_s: float = 10.0) -> None:
+        """Wait up to wait_s for a clean exit, then SIGTERM the group, then SIGKILL it."""
+        p = self.procs.get(name)
+        if p is None:
+            return
+        for sig, secs in ((None, wait_s), (signal.SIGTERM, term_s), (signal.SIGKILL, 5.0)):
+            if p.poll() is not None:
+                break
+            if sig is not None:
+                self.signal_group(p, sig)
+            try:
+                p.wait(secs)
+            except subprocess.TimeoutExpired:
+                pass
+        self.signal_group(p, signal.SIGKILL)  # grandchildren left in the group (workers, resource tracker)
+
+    def close(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                self.signal_group(p, signal.SIGKILL)
+                p.wait(5)
+            self.signal_group(p, signal.SIGKILL)
+        for f in self.files:
+            f.close()
+
+
+def last_line(path: Path) -> str:
+    try:
+        lines = [x for x in path.read_text(errors="replace").splitlines() if x.strip()]
+    except OSError:
+        return ""
+    errs = [x for x in lines if "error" in x.lower()]
+    return (errs or lines or [""])[-1].strip()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(_main, argv, prog="nav-train")
+
+
+def _main(argv: list[str]) -> int:
+    from nav_common.transport.bus import free_port
+    from nav_learner.dashboard import Dashboard
+    from nav_learner.learner import parse_args
+
+    a, extra = parser().parse_known_args(argv)
+    _check(a)
+    out = Path(a.out)
+    data = Path(a.data) if a.data else out / "data"
+    bench = dataclasses.replace(DEFAULT, train=a.pairs, unseen_pairs=a.eval_pairs,
+                                seen_pairs=min(DEFAULT.seen_pairs, a.pairs))
+    run = f"train-{uuid.uuid4().hex[:8]}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    largv = learner_argv(a, extra, bench, data, run, endpoint)
+    try:
+        parse_args(largv)  # every learner flag checked before anything starts
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        ensure_dataset(data, bench)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+    stop = {"sig": None}
+
+    def on_signal(signum, frame):
+        stop["sig"] = signum
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    kids = Children(out, f"{out.resolve()}:{os.getpid()}")
+    dash = None
+    try:
+        learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
+        kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
+                              "--connect", endpoint, "--connect-timeout", "120"])
+        dash = Dashboard(run, endpoint, out, a, live=not a.no_dashboard)
+        watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None
+        while learner.poll() is None and stop["sig"] is None:
+            dash.poll(until=time.monotonic() + 0.5)
+            if watchdog and time.monotonic() > watchdog:
+                dash.note("the learner overran its budget by 10 minutes: stopping it")
+                break
+        if learner.poll() is None:  # Ctrl-C / SIGTERM / watchdog: the learner saves and tells actors to stop
+            kids.signal_group(learner, signal.SIGTERM)
+        kids.stop("learner", wait_s=120)
+        kids.stop("actors", wait_s=30)
+        dash.poll(until=time.monotonic() + 0.2)
+    finally:
+        if dash is not None:
+            dash.close()
+        kids.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    code = learner.returncode
+    if stop["sig"] is not None:
+        print(f"nav-train: stopped by signal {stop['sig']}; run folder {out}", file=sys.stderr)
+        return 130 if stop["sig"] == signal.SIGINT else 0
+    if code != 0:
+        print(f"nav-train: error: the learner exited with code {code}: {last_line(out / 'learner.log')} "
+              f"(see {out / 'learner.log'})", file=sys.stderr)
+        return code if code in (1, 2) else 1
+    dash.summary()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

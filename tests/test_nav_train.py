@@ -1,0 +1,114 @@
+"""nav-train end to end as a real command: learner, actor launcher and its workers as real processes on a free
+loopback port, a tiny benchmark and a tiny camera. Checks the run folder and that no child outlives it."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from nav_learner.nav_train import RUN_ENV
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--workers", "2", "--envs", "2", "--pairs", "10", "--eval-pairs", "4", "--eval-every", "1",
+        "--env.camera.width", "16", "--env.camera.height", "16", "--policy.depth", "16", "16",
+        "--policy.hidden", "32", "--env.max_steps", "20", "--ppo.rollout_steps", "8", "--ppo.epochs", "1",
+        "--no-dashboard"]
+
+
+def survivors(out: Path) -> list[int]:
+    """Processes (any parent) whose environment carries this run's marker."""
+    mark = f"{RUN_ENV}={out.resolve()}:".encode()
+    found = []
+    for env in Path("/proc").glob("[0-9]*/environ"):
+        try:
+            if mark in env.read_bytes():
+                found.append(int(env.parent.name))
+        except OSError:  # gone meanwhile, or not ours
+            pass
+    return found
+
+
+def start(out: Path, *flags: str) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)}
+    return subprocess.Popen([sys.executable, "-m", "nav_learner.nav_train", "--out", str(out), *TINY, *flags],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def reap(p: subprocess.Popen, out: Path) -> None:
+    if p.poll() is None:
+        p.kill()
+        p.wait(10)
+    for pid in survivors(out):  # never leave a process behind, even when the test failed
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def rows(path: Path) -> list[dict]:
+    return [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+
+
+def wait_gone(out: Path, timeout: float = 10.0) -> list[int]:
+    deadline = time.monotonic() + timeout
+    while survivors(out) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return survivors(out)
+
+
+def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
+    out = tmp_path / "run"
+    p = start(out, "--steps", "64", "--minutes", "0", "--service.eval_episodes", "4")
+    try:
+        stdout, stderr = p.communicate(timeout=240)
+        assert p.returncode == 0, stderr
+        assert wait_gone(out) == []
+        log = rows(out / "log.jsonl")
+        assert [r["update"] for r in log] == [1, 2] and log[-1]["env_steps"] == 64  # 2 workers x 2 envs x 8
+        assert all(r["live_workers"] == 2 and r["policy_lag"] == 0 for r in log)
+        evals = rows(out / "eval.jsonl")
+        assert {(r["update"], r["split"]) for r in evals} == {(k, s) for k in (0, 1, 2)
+                                                            for s in ("seen_pairs", "unseen_pairs")}
+        assert all(r["episodes"] == 4 and 0 <= r["success"] <= 1 and set(r) >= {"step", "spl", "soft_spl"}
+                   for r in evals)
+        assert (out / "checkpoints" / "ckpt-00000002.pt").exists() and list((out / "tb").glob("events.*"))
+        assert json.loads((out / "config.json").read_text())["service"]["eval_splits"] == ["seen_pairs",
+                                                                                          "unseen_pairs"]
+        for s in ("train", "seen_pairs", "unseen_pairs"):
+            assert (out / "data" / s / f"{s}.json.gz").exists()
+        assert "held-out success by env step: 0:" in stdout and "eval unseen_pairs" in stdout
+    finally:
+        reap(p, out)
+
+
+def test_nav_train_sigint_stops_everything_and_checkpoints(tmp_path):
+    out = tmp_path / "run"
+    p = start(out, "--minutes", "30", "--eval-every", "0")
+    try:
+        deadline = time.monotonic() + 180
+        while len(rows(out / "log.jsonl")) < 2:
+            assert p.poll() is None and time.monotonic() < deadline, p.stderr.read() if p.poll() else "timeout"
+            time.sleep(0.1)
+        assert survivors(out)  # the marker does find the children while they run
+        p.send_signal(signal.SIGINT)  # what Ctrl-C sends
+        _, stderr = p.communicate(timeout=120)
+        assert p.returncode == 130 and "stopped by signal" in stderr, stderr
+        assert wait_gone(out) == []
+        k = max(r["update"] for r in rows(out / "log.jsonl"))
+        assert (out / "checkpoints" / f"ckpt-{k:08d}.pt").exists()  # the learner saved at exit
+    finally:
+        reap(p, out)
+
+
+def test_nav_train_bad_flags_are_one_line_before_anything_starts(tmp_path, capsys):
+    from nav_learner.nav_train import main
+
+    assert main(["--out", str(tmp_path / "r"), "--ppo.lr", "fast"]) == 2
+    assert main(["--out", str(tmp_path / "r"), "--workers", "0"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and "expected a number, got 'fast'" in err[0] and "--workers must be >= 1" in err[1]
+    assert not (tmp_path / "r").exists()
