@@ -4,17 +4,22 @@ One PPO update (DD-PPO's loop):
     put weights(k) on nav/<run>/weights (and keep them for the queryable late joiners ask)
     -> gather version-k chunks from the live workers (liveliness), with straggler preemption on the control
        key -> drop + count other versions and malformed messages -> pad partial columns (valid mask)
-    -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1.
+    -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1 -> put weights(k+1)
+       at once, so workers collect k + 1 while this process logs, checkpoints and evaluates.
 BC: assign the fixed training episodes to the live workers, receive one expert trajectory per episode (kept in
 memory as received: float32 depth, ~16 KB per step at 64x64), then train epochs over exactly that set.
 
-Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb); checkpoints go to <out>/checkpoints
+Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb) and published on nav/<run>/metrics/learner
+(SPS, policy lag, drops and rejections by reason, live workers, losses, episode SR/SPL/return; actors publish
+their own rollouts on metrics/<worker>); with --service.eval_every the learner evaluates held-out splits
+(nav_learner.periodic_eval: <out>/eval.jsonl) until the nav-eval service takes over. Checkpoints go to <out>/checkpoints
 every --checkpoint-every updates and at exit, are announced on nav/<run>/checkpoint, and --resume continues
 from the latest one with the same update and env-step counters.
 """
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 import uuid
@@ -22,8 +27,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-import torch
+# Before torch loads OpenMP: its default (active) wait policy spins threads at every barrier; on a machine
+# whose cores are busy (actor workers, other jobs) a 2-thread ppo_update then ran 10-25x slower than 1 thread.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 from nav_common.agent.policy import export_weights
 from nav_common.config import to_dict
@@ -56,6 +65,7 @@ class ServiceConfig:
     checkpoint_every: int = 10  # updates (PPO) / epochs (BC)
     minutes: float = 0.0  # stop after this wall time (0 = no limit)
     min_workers: int = 1  # a version starts once this many actors are live
+    start_workers: int = 0  # the first version also waits (<= 120 s) for this many, so all start together
     stop_actors: bool = True  # tell the actors to exit at the end
     eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
     eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
@@ -179,9 +189,13 @@ class Learner:
 
     # ---- PPO -------------------------------------------------------------------------------------------------
     def gather(self) -> Gather:
-        while len(self.live.members) < self.svc.min_workers and not self.stopping:
+        first = not self.history and time.monotonic() < self.t_run + 120
+        need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
+        while len(self.live.members) < need and not self.stopping:
             self.live.poll()
             time.sleep(0.01)
+            if first and time.monotonic() > self.t_run + 120:
+                need = self.svc.min_workers
         g = Gather(self.update, set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
                    self.svc.min_steps_frac)
         while not g.complete() and not self.stopping:
@@ -319,6 +333,7 @@ class Learner:
         total = self.cfg.updates() if self.cfg.algo == "ppo" else self.cfg.bc.epochs
         log = Logger(TrainConfig(**{**self.cfg.__dict__, "log_dir": str(self.out / "tb")}), total, self.cfg.algo)
         t_start, history, self.last_eval = time.monotonic(), [], -1
+        self.t_run = t_start
         try:
             if self.cfg.algo == "bc":
                 history = self.train_bc(log, t_start)

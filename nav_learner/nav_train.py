@@ -61,6 +61,7 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
             "--service.run", run, "--service.endpoint", endpoint, "--service.out", str(a.out),
             "--service.minutes", str(a.minutes), "--service.eval_data", str(data),
             "--service.eval_splits", "seen_pairs", "unseen_pairs", "--service.eval_every", str(a.eval_every),
+            "--service.start_workers", str(a.workers),
             *extra]
 
 
@@ -80,7 +81,8 @@ class Children:
 
     def __init__(self, out: Path, marker: str):
         self.out, self.procs, self.files = out, {}, []
-        self.env = {**os.environ, RUN_ENV: marker}
+        # PASSIVE: OpenMP threads sleep instead of spinning at barriers (see nav_learner/learner.py)
+        self.env = {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, RUN_ENV: marker}
         here = str(Path(__file__).resolve().parents[1])  # this checkout wins in the children too
         self.env["PYTHONPATH"] = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)
 

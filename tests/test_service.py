@@ -22,7 +22,7 @@ from nav_common.sim.scenes import SceneLibrary
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, free_port, zenoh_config
 from nav_common.transport.messages import storage_arrays
-from nav_common.transport.wire import encode
+from nav_common.transport.wire import Expect, decode, encode
 from nav_learner import checkpoint
 from nav_learner.bc import BCConfig
 from nav_learner.learner import Learner, ServiceConfig
@@ -112,10 +112,23 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
         for payload in bad:
             pub.put(payload)
         time.sleep(0.3)
-    c.thread.start()
-    for i in range(2):
-        c.start_worker(f"w{i}", i)
-    c.wait(lambda: not c.thread.is_alive(), what="3 updates")
+    watcher = Bus.open(zenoh_config("client", c.endpoint))  # a dashboard elsewhere: nav/<run>/metrics/*
+    try:
+        metrics = watcher.fifo(keys.all_metrics(run), capacity=256)
+        c.thread.start()
+        for i in range(2):
+            c.start_worker(f"w{i}", i)
+        c.wait(lambda: not c.thread.is_alive(), what="3 updates")
+        time.sleep(0.3)
+        seen = []
+        while (s := metrics.try_recv()) is not None:
+            seen.append((str(s.key_expr).rsplit("/", 1)[1], decode(s.payload.to_bytes(), Expect(run, {"metrics": None}))))
+    finally:
+        watcher.close()
+    train_rows = [m.meta for src, m in seen if src == "learner" and m.meta["row"] == "train"]
+    assert [r["update"] for r in train_rows] == [1, 2, 3] and all("policy_loss" in r for r in train_rows)
+    actor_rows = [m.meta for src, m in seen if m.meta["row"] == "actor"]
+    assert {r["worker"] for r in actor_rows} == {"w0", "w1"} and all(r["steps"] == T * B for r in actor_rows)
     h = c.learner.history
     assert [r["update"] for r in h] == [1, 2, 3]
     assert all(r["workers"] == 2 and r["num_valid"] == 2 * T * B for r in h)
