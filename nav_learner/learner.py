@@ -88,6 +88,7 @@ class Learner:
         self.update = self.env_steps = 0
         self.rejected, self.dropped = Rejections(), Counter()
         self.chunk_path_s = 0.0  # encode + transport + decode seconds of the chunks of the current update
+        self.t_listen = time.time()  # when gather() started listening for the current version
         self.t_cycle = time.perf_counter()
         cam = cfg.env.camera
         self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb)
@@ -174,9 +175,11 @@ class Learner:
             return False
         t0 = time.perf_counter()
         msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
-        if msg is not None and msg.kind == "chunk":  # the chunk path: worker put -> here, plus decoding
-            self.chunk_path_s += time.time() - float(msg.meta.get("sent_at", time.time()))
-            self.chunk_path_s += time.perf_counter() - t0
+        if msg is not None and msg.kind == "chunk":
+            # The chunk path on the critical path: worker encode + put -> here while this process listened
+            # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.
+            sent = float(msg.meta.get("sent_at", time.time()))
+            self.chunk_path_s += max(0.0, time.time() - max(sent, self.t_listen)) + time.perf_counter() - t0
         return (worker, msg) if msg is not None else False
 
     def _out_of_budget(self, t_start: float) -> bool:
@@ -196,6 +199,7 @@ class Learner:
             time.sleep(0.01)
             if first and time.monotonic() > self.t_run + 120:
                 need = self.svc.min_workers
+        self.t_listen = time.time()
         g = Gather(self.update, set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
                    self.svc.min_steps_frac)
         while not g.complete() and not self.stopping:

@@ -46,7 +46,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="benchmark dataset folder (default <out>/data; built if absent)")
     p.add_argument("--pairs", type=int, default=DEFAULT.train, help="training pairs of the benchmark")
     p.add_argument("--eval-pairs", type=int, default=DEFAULT.unseen_pairs, help="held-out eval pairs")
-    p.add_argument("--eval-every", type=int, default=10, help="evaluate every k updates (and at start and end)")
+    p.add_argument("--eval-every", type=int, default=20, help="evaluate every k updates (and at start and end)")
     p.add_argument("--learner-threads", type=int, default=os.cpu_count() or 1,
                    help="torch threads of the learner's update (default: all cores)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
