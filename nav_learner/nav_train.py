@@ -163,7 +163,7 @@ def _main(argv: list[str]) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
 
-    stop = {"sig": None}
+    stop, failed = {"sig": None}, {}
 
     def on_signal(signum, frame):
         stop["sig"] = signum
@@ -173,14 +173,18 @@ def _main(argv: list[str]) -> int:
     dash = None
     try:
         learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
-        kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
-                              "--connect", endpoint, "--connect-timeout", "120"])
+        actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
+                                       "--connect", endpoint, "--connect-timeout", "120"])
         dash = Dashboard(run, endpoint, out, a, live=not a.no_dashboard)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None
         while learner.poll() is None and stop["sig"] is None:
             dash.poll(until=time.monotonic() + 0.5)
             if watchdog and time.monotonic() > watchdog:
                 dash.note("the learner overran its budget by 10 minutes: stopping it")
+                break
+            if actors.poll() not in (None, 0):  # 0: told to stop by the learner at the end of its budget
+                dash.note(f"nav-actor failed (exit {actors.returncode}): {last_line(out / 'actors.log')}")
+                failed["actors"] = True
                 break
         if learner.poll() is None:  # Ctrl-C / SIGTERM / watchdog: the learner saves and tells actors to stop
             kids.signal_group(learner, signal.SIGTERM)
@@ -194,6 +198,10 @@ def _main(argv: list[str]) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     code = learner.returncode
+    if failed:
+        print(f"nav-train: error: nav-actor failed: {last_line(out / 'actors.log')} (see {out / 'actors.log'})",
+              file=sys.stderr)
+        return 1
     if stop["sig"] is not None:
         print(f"nav-train: stopped by signal {stop['sig']}; run folder {out}", file=sys.stderr)
         return 130 if stop["sig"] == signal.SIGINT else 0

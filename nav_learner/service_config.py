@@ -1,0 +1,59 @@
+"""nav-learner's service settings (the --service.* flags) and its command line, beside the TrainConfig flags."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from nav_common.transport import keys
+from nav_learner.train_config import TrainConfig
+
+
+@dataclass
+class ServiceConfig:
+    run: str = "navfleet"  # run id: the key prefix nav/<run>/...
+    endpoint: str = "tcp/127.0.0.1:7447"  # the router listens here
+    connect: str | None = None  # join an existing router (client mode) instead of hosting one
+    zenoh_config: str | None = None  # zenoh json5 file (its settings win)
+    user: str | None = None  # usr/pwd authentication of this session
+    password: str | None = None
+    users_file: str | None = None  # router: user:password lines the clients must match
+    out: str = "runs/navfleet"  # checkpoints/, log.jsonl, tb/
+    resume: bool = False  # continue from the latest checkpoint in <out>/checkpoints
+    preempt_frac: float = 0.6  # DD-PPO: preempt stragglers once this share of workers delivered
+    min_steps_frac: float = 0.25  # ... and they have done this share of T
+    checkpoint_every: int = 10  # updates (PPO) / epochs (BC)
+    minutes: float = 0.0  # stop after this wall time (0 = no limit)
+    min_workers: int = 1  # a version starts once this many actors are live
+    start_workers: int = 0  # the first version also waits (<= 120 s) for this many, so all start together
+    stop_actors: bool = True  # tell the actors to exit at the end
+    eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
+    eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
+    eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless
+    #                      --eval.deterministic, seed --eval.seed, --eval.num_envs envs
+    eval_episodes: int = 0  # the first n episodes of each split (0 = all)
+
+
+def parser():
+    import argparse
+
+    from nav_common.config import add_dataclass_args
+
+    p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
+    p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
+    add_dataclass_args(p, TrainConfig)
+    add_dataclass_args(p, ServiceConfig, prefix="service.")
+    return p
+
+
+def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
+    """The learner's configs from its command line; ValueError (one line) for any bad value or combination."""
+    from nav_common.config import config_from_args
+
+    args = parser().parse_args(argv)
+    cfg = config_from_args(TrainConfig, args).check()
+    svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
+    keys.check_id(svc.run, "--service.run")
+    if svc.eval_every < 0 or svc.eval_episodes < 0:
+        raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")
+    if svc.eval_every and not svc.eval_data:
+        raise ValueError("--service.eval_every needs --service.eval_data (a dataset folder with the eval splits)")
+    return cfg, svc
