@@ -4,26 +4,34 @@ One PPO update (DD-PPO's loop):
     put weights(k) on nav/<run>/weights (and keep them for the queryable late joiners ask)
     -> gather version-k chunks from the live workers (liveliness), with straggler preemption on the control
        key -> drop + count other versions and malformed messages -> pad partial columns (valid mask)
-    -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1.
+    -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1 -> put weights(k+1)
+       at once, so workers collect k + 1 while this process logs, checkpoints and evaluates.
 BC: assign the fixed training episodes to the live workers, receive one expert trajectory per episode (kept in
 memory as received: float32 depth, ~16 KB per step at 64x64), then train epochs over exactly that set.
 
-Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb); checkpoints go to <out>/checkpoints
+Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb) and published on nav/<run>/metrics/learner
+(SPS, policy lag, drops and rejections by reason, live workers, losses, episode SR/SPL/return; actors publish
+their own rollouts on metrics/<worker>); with --service.eval_every the learner evaluates held-out splits
+(nav_learner.periodic_eval: <out>/eval.jsonl) until the nav-eval service takes over. Checkpoints go to <out>/checkpoints
 every --checkpoint-every updates and at exit, are announced on nav/<run>/checkpoint, and --resume continues
 from the latest one with the same update and env-step counters.
 """
 from __future__ import annotations
 
 import json
+import os
 import signal
 import time
 import uuid
 from collections import Counter
-from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-import torch
+# Before torch loads OpenMP: its default (active) wait policy spins threads at every barrier; on a machine
+# whose cores are busy (actor workers, other jobs) a 2-thread ppo_update then ran 10-25x slower than 1 thread.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 
 from nav_common.agent.policy import export_weights
 from nav_common.config import to_dict
@@ -37,26 +45,8 @@ from nav_learner import checkpoint
 from nav_learner.gather import Gather, assemble
 from nav_learner.local_trainer import Logger, _episode_stats, make_policy
 from nav_learner.ppo import make_optimizer, ppo_update
+from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
-
-
-@dataclass
-class ServiceConfig:
-    run: str = "navfleet"  # run id: the key prefix nav/<run>/...
-    endpoint: str = "tcp/127.0.0.1:7447"  # the router listens here
-    connect: str | None = None  # join an existing router (client mode) instead of hosting one
-    zenoh_config: str | None = None  # zenoh json5 file (its settings win)
-    user: str | None = None  # usr/pwd authentication of this session
-    password: str | None = None
-    users_file: str | None = None  # router: user:password lines the clients must match
-    out: str = "runs/navfleet"  # checkpoints/, log.jsonl, tb/
-    resume: bool = False  # continue from the latest checkpoint in <out>/checkpoints
-    preempt_frac: float = 0.6  # DD-PPO: preempt stragglers once this share of workers delivered
-    min_steps_frac: float = 0.25  # ... and they have done this share of T
-    checkpoint_every: int = 10  # updates (PPO) / epochs (BC)
-    minutes: float = 0.0  # stop after this wall time (0 = no limit)
-    min_workers: int = 1  # a version starts once this many actors are live
-    stop_actors: bool = True  # tell the actors to exit at the end
 
 
 class Learner:
@@ -72,6 +62,9 @@ class Learner:
         self.mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.update = self.env_steps = 0
         self.rejected, self.dropped = Rejections(), Counter()
+        self.chunk_path_s = 0.0  # encode + transport + decode seconds of the chunks of the current update
+        self.t_listen = time.time()  # when gather() started listening for the current version
+        self.t_cycle = time.perf_counter()
         cam = cfg.env.camera
         self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb)
         self.spec = RunSpec(svc.run, cfg.algo, cfg.seed, cfg.num_envs, cfg.ppo.rollout_steps, cfg.scene_dir,
@@ -87,6 +80,7 @@ class Learner:
         b.serve_latest(keys.weights(r), lambda: self.weights_msg)
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
+        self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
         self.chunks = b.fifo(keys.chunks(r), capacity=16)
         self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
         b.token(keys.alive(r, "learner", "0"))
@@ -94,6 +88,13 @@ class Learner:
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
         self.seq = 0
         self.history: list[dict] = []  # one row per update / epoch, as logged
+        self.evaluator = None
+        if svc.eval_every and svc.eval_data:
+            from nav_learner.periodic_eval import PeriodicEval, load_eval_splits
+            self.evaluator = PeriodicEval(load_eval_splits(svc.eval_data, svc.eval_splits, svc.eval_episodes),
+                                          cfg.env, cfg.scene_dir, self.out, cfg.eval.num_envs, cfg.eval.seed,
+                                          cfg.eval.deterministic)
+        self.eval_history: list[dict] = []
 
     # ---- checkpoints ---------------------------------------------------------------------------------------
     def _state(self) -> dict:
@@ -131,6 +132,12 @@ class Learner:
         self.seq += 1
         self.control_pub.put(encode("control", self.svc.run, "learner", version, self.seq, meta=meta))
 
+    def publish_metrics(self, row: dict, what: str) -> None:
+        meta = {k: v for k, v in row.items() if isinstance(v, (int, float, str)) and not isinstance(v, bool)}
+        self.seq += 1
+        self.metrics_pub.put(encode("metrics", self.svc.run, "learner", self.update, self.seq,
+                                    meta={"row": what, **meta}))
+
     def _recv(self):
         """(worker, Message) for the next valid message, None when none waits; malformed ones are counted."""
         s = self.chunks.try_recv()
@@ -141,7 +148,13 @@ class Learner:
         except ValueError:
             self.rejected["key"] += 1
             return False
+        t0 = time.perf_counter()
         msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        if msg is not None and msg.kind == "chunk":
+            # The chunk path on the critical path: worker encode + put -> here while this process listened
+            # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.
+            sent = float(msg.meta.get("sent_at", time.time()))
+            self.chunk_path_s += max(0.0, time.time() - max(sent, self.t_listen)) + time.perf_counter() - t0
         return (worker, msg) if msg is not None else False
 
     def _out_of_budget(self, t_start: float) -> bool:
@@ -154,9 +167,14 @@ class Learner:
 
     # ---- PPO -------------------------------------------------------------------------------------------------
     def gather(self) -> Gather:
-        while len(self.live.members) < self.svc.min_workers and not self.stopping:
+        first = not self.history and time.monotonic() < self.t_run + 120
+        need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
+        while len(self.live.members) < need and not self.stopping:
             self.live.poll()
             time.sleep(0.01)
+            if first and time.monotonic() > self.t_run + 120:
+                need = self.svc.min_workers
+        self.t_listen = time.time()
         g = Gather(self.update, set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
                    self.svc.min_steps_frac)
         while not g.complete() and not self.stopping:
@@ -177,29 +195,38 @@ class Learner:
                 self.control(g.version, cmd="preempt", min_steps=g.min_steps)
         return g
 
-    def step_ppo(self, log: Logger) -> dict:
+    def step_ppo(self) -> dict:
+        """Gather version k, update, publish weights(k + 1) at once (workers start collecting k + 1 while this
+        process logs, checkpoints and evaluates), return the update's row."""
         t0 = time.perf_counter()
-        self.publish_weights()
+        self.chunk_path_s = 0.0
         g = self.gather()
         if self.stopping:
             return {}
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
         batch = assemble(chunks, self.cfg.ppo.rollout_steps)
-        if self.cfg.anneal_lr and self.cfg.num_updates:
+        if self.cfg.anneal_lr:
             for grp in self.optimizer.param_groups:
-                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.num_updates)
+                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
         metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        lag = float(np.mean([self.update - m.version for m in chunks]))  # 0 by construction: k's chunks only
+        self.update += 1
+        self.publish_weights()
         t2 = time.perf_counter()
         steps = int(batch.valid_mask().sum())
-        self.update += 1
         self.env_steps += steps
+        cycle, self.t_cycle = t2 - self.t_cycle, t2
         ended = [e for m in chunks for e in m.meta.get("episodes", [])]
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
+        collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
-                "sps": steps / (t2 - t0), "gather_s": t1 - t0, "update_s": t2 - t1,
-                "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members), "preempted": int(g.preempted),
+                "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
+                "collect_s": float(np.mean(collect)), "chunk_path_s": self.chunk_path_s / len(chunks),
+                "policy_lag": lag, "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
+                "live_workers": len(self.live.members), "preempted": int(g.preempted),
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
+                "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
 
@@ -266,20 +293,44 @@ class Learner:
             self.save()
         return row
 
+    def evaluate(self, log: Logger) -> None:
+        """The periodic evaluation: eval.jsonl, TensorBoard eval_<split>/*, and the metrics key."""
+        if self.evaluator is None:
+            return
+        self.policy.eval()
+        for row in self.evaluator.run(self.policy, self.update, self.env_steps):
+            log.log(self.env_steps, {k: v for k, v in row.items() if k != "split"}, prefix=f"eval_{row['split']}")
+            self.publish_metrics(row, "eval")
+            self.eval_history.append(row)
+        self.policy.train()
+        self.last_eval = self.update
+
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
         (self.out / "config.json").write_text(json.dumps({"train": to_dict(self.cfg), "service": to_dict(self.svc)},
                                                          indent=2))
         total = self.cfg.updates() if self.cfg.algo == "ppo" else self.cfg.bc.epochs
         log = Logger(TrainConfig(**{**self.cfg.__dict__, "log_dir": str(self.out / "tb")}), total, self.cfg.algo)
-        t_start, history = time.monotonic(), []
+        t_start, history, self.last_eval = time.monotonic(), [], -1
+        self.t_run = t_start
         try:
             if self.cfg.algo == "bc":
                 history = self.train_bc(log, t_start)
+            else:
+                self.publish_weights()  # version k = self.update (0, or the resumed update)
+                self.t_cycle = time.perf_counter()
+                self.evaluate(log)  # the starting point of the curve; workers collect meanwhile
             while self.cfg.algo == "ppo" and not self._out_of_budget(t_start):
-                row = self.step_ppo(log)
+                row = self.step_ppo()
                 if row:
                     history.append(self._log(log, row))
+                    self.publish_metrics(row, "train")
+                    if self.svc.eval_every and self.update % self.svc.eval_every == 0:
+                        self.evaluate(log)
+            if self.svc.stop_actors:  # the budget is spent: free the CPU for the final evaluation
+                self.control(self.update, cmd="stop")
+            if not self.stopping and self.last_eval != self.update:
+                self.evaluate(log)
         finally:
             log.close()
             try:
@@ -300,21 +351,11 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None = None) -> int:
     """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
-    import argparse
-
-    from nav_common.config import add_dataclass_args, config_from_args
     from nav_learner.local_trainer import sample_episodes
     from nav_common.sim.scenes import SceneLibrary
 
-    p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
-    p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
-    add_dataclass_args(p, TrainConfig)
-    add_dataclass_args(p, ServiceConfig, prefix="service.")
-    args = p.parse_args(argv)
     try:
-        cfg = config_from_args(TrainConfig, args).check()
-        svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
-        keys.check_id(svc.run, "--service.run")
+        cfg, svc = parse_args(argv)
         scenes = SceneLibrary(cfg.scene_dir)
         if cfg.episode_file:
             from nav_common.data.dataset import read_episodes_file

@@ -7,7 +7,7 @@ from nav_common.agent.rollout import RolloutStorage
 from nav_common.transport import keys
 from nav_common.transport.messages import (actor_expect, learner_expect, obs_spec_of, storage_arrays,
                                            weights_arrays, weights_from_arrays)
-from nav_common.transport.wire import (MAGIC, Rejections, WireError, _PREFIX, decode, decode_raw, encode)
+from nav_common.transport.wire import (MAGIC, Rejections, WireError, _PREFIX, decode, encode)
 
 T, B, L, H, A = 6, 3, 1, 16, 4
 OBS = obs_spec_of((8, 8), rgb=True)
