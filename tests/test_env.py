@@ -84,9 +84,14 @@ def test_step_cap_truncates_at_500(room):
 
 def test_collision_cap_terminates_at_200(room):
     env, _ = _env(room, (0, 0, -1.85), 0.0, (0, 0, 1.5))  # facing the wall head-on
+    start = env.pos[0].copy()
     for t in range(199):
         _, _, te, _, infos = env.step([MOVE_FORWARD])
-        assert not te[0] and infos[0]["collided"] == (t > 0 or True)
+        # At the wall: every step, the first included, collides; the first gets at most 0.1 m closer, then none.
+        assert not te[0] and infos[0]["collided"] is True and env.collisions[0] == t + 1
+        assert np.hypot(*(env.pos[0] - start)[[0, 2]]) < (0.1 if t == 0 else 1e-9)
+        if t == 0:
+            start = env.pos[0].copy()
     _, _, te, tr, infos = env.step([MOVE_FORWARD])
     assert te[0] and not tr[0]
     assert infos[0]["metrics"]["collisions"] == 200 and infos[0]["metrics"]["steps"] == 200

@@ -126,6 +126,22 @@ def test_open_room_faces_point_into_the_room():
     assert L.free_area_estimate() == pytest.approx((4.0 - L.wall_thickness) ** 2, rel=0.03)
 
 
+def test_room_with_an_inner_wall_is_crossed_only_through_its_doorway():
+    from nav_common.sim.geodesic import DistanceField
+    from nav_common.sim.scenes import load_scene
+
+    sid = "proc://room/3?w=6&d=4&wall=1"
+    L = generate_layout(sid)
+    assert len(L.rooms) == 2 and len(L.doors) == 1 and generate_layout(sid) == L
+    door = L.doors[0]
+    assert door.x == 0.0 and abs(door.z) <= 2.0 - 0.35 - door.width / 2
+    assert len({generate_layout(f"proc://room/{i}?w=6&d=4&wall=1").doors[0].z for i in range(6)}) > 1
+    # Across the wall on the side away from the door: the shortest path detours through the doorway.
+    far = -np.sign(door.z) * 1.5
+    geo = DistanceField(load_scene(sid).grid, np.array([1.5, 0.0, far])).distance(np.array([-1.5, 0.0, far]))
+    assert 3.0 * 1.3 < geo < np.hypot(1.5, door.z - far) * 2 + 0.2
+
+
 def test_scene_faces_seen_from_free_space_face_the_viewer(layouts):
     L = layouts[1]
     mesh = build_mesh(L)
@@ -139,7 +155,7 @@ def test_scene_faces_seen_from_free_space_face_the_viewer(layouts):
 
 @pytest.mark.parametrize("sid", ["proc://train/3?seed=0", "proc://val/13?seed=7", "proc://train/0?seed=2&size=1.5",
                                  "proc://train/1?seed=0&clutter=0", "proc://room/0?w=4&d=4",
-                                 "proc://room/2?w=6.5&d=3&h=3"])
+                                 "proc://room/2?w=6.5&d=3&h=3", "proc://room/3?w=6&d=4&wall=1"])
 def test_scene_id_round_trip(sid):
     assert scene_id(parse_scene_id(sid)) == sid
 
@@ -156,7 +172,8 @@ def test_scene_id_omits_defaults():
     ("proc://train/-1?seed=0", "non-negative"), ("proc://train/x?seed=0", "integer scene index"),
     ("proc://train/3?seed=0&size=abc", "not a number"), ("proc://train/3?colour=1", "unknown or repeated"),
     ("proc://train/3?seed=-2", "non-negative"), ("proc://train/3?size=0", "size"),
-    ("proc://room/0?w=0.2&d=4", "open room"),
+    ("proc://room/0?w=0.2&d=4", "open room"), ("proc://room/0?w=1.5&d=4&wall=1", "room walls"),
+    ("proc://room/0?w=6&d=4&wall=0.5", "not an integer"),
 ])
 def test_bad_ids_raise_scene_error_with_a_clear_message(sid, words):
     with pytest.raises(SceneError) as e:

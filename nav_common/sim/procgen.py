@@ -1,7 +1,8 @@
 """Deterministic procedural Gibson-like indoor scenes as coloured trimesh meshes.
 
 Scene ids: `proc://train/3?seed=0` (also `&size=..&clutter=..` when not 1), `proc://val/5?seed=0`, and the
-open test room `proc://room/0?w=4&d=4` (`&h=..` when not 2.5). `generate_scene(params)` =
+open test room `proc://room/0?w=4&d=4` (`&h=..` when not 2.5; `&wall=1`: split by an inner wall with one
+doorway, placed by the id). `generate_scene(params)` =
 `build_mesh(generate_layout(params))` is fully determined by the params; train and val draw from disjoint
 seed streams. Rooms, walls and doors come from `procgen_layout`; this module furnishes the plan (furniture
 never blocks a doorway nor cuts a room in two), meshes it, and names scenes (ids, scene sets).
@@ -27,7 +28,7 @@ __all__ = ["SceneParams", "SceneError", "Layout", "Room", "Wall", "Door", "Furni
 _EXAMPLE = "e.g. 'proc://train/3?seed=0' or 'proc://room/0?w=4&d=4'"
 _KEYS = {"train": {"seed": "seed", "size": "size", "clutter": "clutter"},
          "val": {"seed": "seed", "size": "size", "clutter": "clutter"},
-         "room": {"w": "width", "d": "depth", "h": "height"}}
+         "room": {"w": "width", "d": "depth", "h": "height", "wall": "walls"}}
 
 
 def _num(x: float) -> str:
@@ -39,7 +40,8 @@ def scene_id(params: SceneParams) -> str:
     p = params.validate()
     if p.family == "room":
         s = f"proc://room/{p.index}?w={_num(p.width)}&d={_num(p.depth)}"
-        return s + (f"&h={_num(p.height)}" if p.height != 2.5 else "")
+        s += f"&h={_num(p.height)}" if p.height != 2.5 else ""
+        return s + (f"&wall={p.walls}" if p.walls else "")
     s = f"proc://{p.family}/{p.index}?seed={p.seed}"
     s += f"&size={_num(p.size)}" if p.size != 1.0 else ""
     return s + (f"&clutter={_num(p.clutter)}" if p.clutter != 1.0 else "")
@@ -67,10 +69,10 @@ def parse_scene_id(s: str) -> SceneParams:
             raise SceneError(f"bad scene id {s!r}: unknown or repeated parameter {key!r}; family {family!r} "
                              f"takes {', '.join(_KEYS[family])}")
         try:
-            fields[_KEYS[family][key]] = int(value) if key == "seed" else float(value)
+            fields[_KEYS[family][key]] = int(value) if key in ("seed", "wall") else float(value)
         except ValueError:
             raise SceneError(f"bad scene id {s!r}: parameter {key}={value!r} is not "
-                             f"{'an integer' if key == 'seed' else 'a number'}") from None
+                             f"{'an integer' if key in ('seed', 'wall') else 'a number'}") from None
     if query and not fields:
         raise SceneError(f"bad scene id {s!r}: could not read the query {query!r} ({_EXAMPLE})")
     try:

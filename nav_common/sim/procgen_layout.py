@@ -23,13 +23,14 @@ DOOR_MARGIN = 0.35    # door opening to the ends of its shared wall (m)
 DOOR_CLEAR = 0.6      # furniture-free depth in front of each side of a door (m)
 AREA_RANGE = (30.0, 150.0)  # free floor area (m^2) at size 1, scaled by size^2
 BASEBOARD = 0.1       # height of the skirting band on walls (m), used by the mesher
+ROOM_DOOR = 0.8       # doorway width in the inner walls of family "room" (m)
 
 _KIND_CYCLE = ["bedroom", "kitchen", "bedroom", "office", "dining", "bathroom", "bedroom", "office"]
 
 
 @dataclass(frozen=True)
 class SceneParams:
-    """What determines a procedural scene. `width`/`depth`/`height` are used by family "room" only."""
+    """What determines a procedural scene. `width`/`depth`/`height`/`walls` are used by family "room" only."""
     family: str = "train"
     seed: int = 0
     index: int = 0
@@ -38,6 +39,7 @@ class SceneParams:
     width: float = 4.0
     depth: float = 4.0
     height: float = 2.5
+    walls: int = 0  # room: inner walls cutting the width into equal parts, one doorway each
 
     def validate(self) -> "SceneParams":
         if self.family not in FAMILIES:
@@ -52,6 +54,12 @@ class SceneParams:
                                           and 2.0 <= self.height <= 5.0):
             raise SceneError(f"open room needs w, d in [1, 50] m and h in [2, 5] m, got w={self.width!r} "
                              f"d={self.depth!r} h={self.height!r}")
+        if self.family == "room" and not (int(self.walls) == self.walls and 0 <= self.walls <= 10
+                                          and (self.walls == 0 or (self.width / (self.walls + 1) >= 1.0
+                                                                   and self.depth >= ROOM_DOOR + 2 * DOOR_MARGIN))):
+            raise SceneError(f"room walls must be an integer in [0, 10] leaving parts >= 1 m wide and d >= "
+                             f"{ROOM_DOOR + 2 * DOOR_MARGIN:g} m for the doorway, got wall={self.walls!r} "
+                             f"w={self.width!r} d={self.depth!r}")
         return self
 
     def seed_words(self, stream: int, *extra: int) -> list[int]:
@@ -59,6 +67,7 @@ class SceneParams:
         words = [FAMILIES[self.family], int(self.seed), int(self.index), round(self.size * 1000)]
         if self.family == "room":
             words += [round(self.width * 1000), round(self.depth * 1000), round(self.height * 1000)]
+            words += [int(self.walls)] if self.walls else []  # wall-less rooms keep their pre-`walls` seeds
         return words + [stream, *map(int, extra)]
 
 
@@ -393,13 +402,24 @@ def _plan(params: SceneParams, attempt: int) -> Layout | None:
     return Layout(params, rooms, walls, doors, [], H, t, corridor >= 0)
 
 
-def open_room_layout(width: float = 4.0, depth: float = 4.0, height: float = 2.5, index: int = 0) -> Layout:
-    """One empty rectangular room centred on the origin, walls all round, no doors, no furniture."""
-    params = SceneParams("room", 0, index, width=float(width), depth=float(depth), height=float(height)).validate()
-    t, w, d = 0.1, float(width), float(depth)
-    rects = [(-w / 2, -d / 2, w / 2, d / 2)]
-    walls = [b for seg in _exterior(rects, []) for b in _wall_boxes(*seg, t, float(height))]
-    return Layout(params, [Room(*rects[0], kind="living")], walls, [], [], float(height), t, False)
+def open_room_layout(width: float = 4.0, depth: float = 4.0, height: float = 2.5, index: int = 0,
+                     walls: int = 0) -> Layout:
+    """One empty rectangular room centred on the origin, walls all round, no furniture. With `walls` > 0, inner
+    walls along Z cut the width into equal parts, each with one doorway at a position drawn from the params."""
+    params = SceneParams("room", 0, index, width=float(width), depth=float(depth), height=float(height),
+                         walls=int(walls)).validate()
+    t, w, d, H = 0.1, float(width), float(depth), float(height)
+    xs = [-w / 2] + [round(-w / 2 + k * w / (walls + 1), 6) for k in range(1, walls + 1)] + [w / 2]
+    rects = [(xs[k], -d / 2, xs[k + 1], d / 2) for k in range(walls + 1)]
+    adj = _adjacency(rects)
+    rng = np.random.default_rng(np.random.SeedSequence(params.seed_words(0)))
+    doors = []
+    for i, j, ax, c, s, e in adj:  # axis "z" walls at x = c spanning [s, e]
+        lo, hi = s + DOOR_MARGIN + ROOM_DOOR / 2, e - DOOR_MARGIN - ROOM_DOOR / 2
+        doors.append(Door(c, round(float(np.clip(_snap(rng.uniform(lo, hi)), lo, hi)), 6), ax, ROOM_DOOR, 2.1, (i, j)))
+    boxes = [b for (i, j, ax, c, s, e), door in zip(adj, doors) for b in _wall_boxes(ax, c, s, e, t, H, door)]
+    boxes += [b for seg in _exterior(rects, adj) for b in _wall_boxes(*seg, t, H)]
+    return Layout(params, [Room(*r, kind="living") for r in rects], boxes, doors, [], H, t, False)
 
 
 def generate_plan(params: SceneParams) -> Layout:
@@ -407,7 +427,7 @@ def generate_plan(params: SceneParams) -> Layout:
     connected or whose free area is out of range are resampled with the attempt number as a seed word."""
     p = params.validate()
     if p.family == "room":
-        return open_room_layout(p.width, p.depth, p.height, p.index)
+        return open_room_layout(p.width, p.depth, p.height, p.index, p.walls)
     lo, hi = AREA_RANGE[0] * p.size ** 2, AREA_RANGE[1] * p.size ** 2
     best, best_err = None, np.inf
     for attempt in range(64):
