@@ -15,6 +15,8 @@ the same 50 held-out pairs, actions sampled, 100-step cap, 40x40 depth, GRU-128:
       140K env steps (137 updates): success 0.70 / 0.86 / 0.90 / 0.78 for seeds 0 / 1 / 2 / 3 (argmax
       0.72-0.96); with depth zeroed at evaluation 0.00 for every seed. Seed 2 is asserted: the margin is thin
       (seed 0 reaches 0.84 at 180K; training only on held-out-like pairs did not help: 0.70 / 0.80).
+      Re-measured after the navigability (cliff edges) and F=2 reward-field changes: seed 2 0.92 (argmax 0.94);
+      seed 0 at 200K steps 0.90 (argmax 0.96) - more steps are the way to margin if a change moves seed 2.
   BC, the expert's trajectories for those 200 pairs, 20 epochs of batch 8, lr 2e-3: success 0.86 / 0.82 for
       seeds 0 / 1; trained and evaluated with depth zeroed 0.22 (seed 0).
 """
