@@ -11,7 +11,9 @@ Geodesics come from GoalFields (F=2 fast marching on the NavGrid's cells, the re
 accuracy): from the dataset's memory-mapped field store when one is given (`fields=`), else computed
 once per goal into an LRU. A step is array code over all envs: turns, moves (motion.try_step, one
 call per scene), rewards, terminations and the goal vector; only the field lookups of moved agents
-and the bookkeeping of finished episodes run per env.
+(GoalField.distance_xz, plain floats) and the bookkeeping of finished episodes run per env. At 16 envs
+and 32x32 depth Embree takes ~2 ms a step and each numpy call ~1-3 us, so the step is written for few
+numpy calls: per-env caches (forward displacement per yaw), no fancy-index copies where all envs are read.
 """
 from __future__ import annotations
 
@@ -83,6 +85,13 @@ class PointNavBatchEnv:
         self.episodes: list[Episode | None] = [None] * b
         self._field = [None] * b
         self._grid = [None] * b
+        self._no_episode = np.ones(b, bool)  # observations of these envs read 0
+        # MOVE_FORWARD's (x, z) displacement and free_fraction sample count for each env, valid for yaw _fwd_yaw
+        # (math.sin/cos and math.hypot, as the scalar NavGrid code has them)
+        self._fwd = np.zeros((b, 2))
+        self._fwd_n = [0] * b
+        self._fwd_yaw = np.full(b, np.nan)
+        self._turn = np.array([0.0, 0.0, 0.0, math.radians(cfg.turn_angle), -math.radians(cfg.turn_angle)])
         cam = cfg.camera
         # +b rows so final observations of truncated episodes ride in the same Embree call.
         self._depth = np.zeros((2 * b, cam.height, cam.width, 1), np.float32)
@@ -99,13 +108,14 @@ class PointNavBatchEnv:
 
     def _begin(self, b: int, ep: Episode | None) -> None:
         self.episodes[b] = ep
+        self._no_episode[b] = ep is None
         if ep is None:
             self.active[b] = False
             return
         slot = self._slot_of(ep.scene_id)
         grid = self.scenes.get(ep.scene_id).grid
-        start = np.asarray(ep.start_position, np.float64)
-        if not grid.is_navigable(start[0], start[2])[()]:
+        start = np.array(ep.start_position, np.float64)
+        if not grid._nav_xz(float(start[0]), float(start[2])):
             try:
                 start = grid.snap(start, self.cfg.start_snap)
             except EpisodeError:
@@ -116,9 +126,9 @@ class PointNavBatchEnv:
         except EpisodeError as e:
             raise EpisodeError(f"episode {ep.episode_id}: goal: {e}") from None
         d = fld.distance(start)
-        if not np.isfinite(d):
+        if not math.isfinite(d):
             raise EpisodeError(f"episode {ep.episode_id}: goal is on another island than the start in {ep.scene_id}")
-        start[1] = grid.floor_at(start[0], start[2])
+        start[1] = grid.floor_xz(float(start[0]), float(start[2]))  # inside the grid: navigable
         self.pos[b], self.yaw[b], self.slot[b] = start, ep.start_yaw, slot
         self.steps[b] = self.collisions[b] = 0
         self.path_length[b] = 0.0
@@ -126,7 +136,9 @@ class PointNavBatchEnv:
         recorded = self.cfg.spl_distance == "episode" and ep.geodesic_distance is not None
         self.start_distance[b] = ep.geodesic_distance if recorded else d
         self.goal[b] = ep.goal_position
-        self._field[b], self._grid[b] = fld, grid
+        self._field[b] = fld
+        self._grid[b] = grid
+        self._fwd_yaw[b] = np.nan  # the grid (its cell size) may have changed
         self.active[b] = True
 
     # -- public state of env b (the expert, the gym wrapper and tools read these) ------------------------------
@@ -158,19 +170,25 @@ class PointNavBatchEnv:
     def _observe(self, rows: np.ndarray, final: list[tuple]):
         """Render the current state of `rows` plus (env, pos, yaw, slot, goal) final states in one call."""
         n, k = len(rows), len(final)
-        pos = np.concatenate([self.pos[rows]] + [f[1][None] for f in final]) if k else self.pos[rows]
-        yaw = np.concatenate([self.yaw[rows], [f[2] for f in final]]) if k else self.yaw[rows]
-        slots = np.concatenate([self.slot[rows], [f[3] for f in final]]).astype(np.int64) if k else self.slot[rows]
+        if k:
+            pos = np.concatenate([self.pos[rows]] + [f[1][None] for f in final])
+            yaw = np.concatenate([self.yaw[rows], [f[2] for f in final]])
+            slots = np.concatenate([self.slot[rows], [f[3] for f in final]]).astype(np.int64)
+            goals = np.concatenate([self.goal[rows]] + [f[4][None] for f in final])
+        elif n == self.num_envs:  # every step: no fancy-index copies (render and _pointgoal only read them)
+            pos, yaw, slots, goals = self.pos, self.yaw, self.slot, self.goal
+        else:
+            pos, yaw, slots, goals = self.pos[rows], self.yaw[rows], self.slot[rows], self.goal[rows]
         if self.renderer is not None and n + k:
             self.renderer.render(slots, pos, yaw, self._depth[: n + k], None if self._rgb is None else self._rgb[: n + k])
-        goals = np.concatenate([self.goal[rows]] + [f[4][None] for f in final]) if k else self.goal[rows]
         pg = self._pointgoal(pos, yaw, goals) if n + k else np.zeros((0, 2), np.float32)
-        inactive = np.array([self.episodes[b] is None for b in rows], bool)
         obs = {"depth": self._depth[:n].copy(), "pointgoal_with_gps_compass": pg[:n].copy()}
         if self._rgb is not None:
             obs["rgb"] = self._rgb[:n].copy()
-        for v in obs.values():
-            v[inactive] = 0
+        inactive = self._no_episode[rows]
+        if inactive.any():
+            for v in obs.values():
+                v[inactive] = 0
         finals = [{"depth": self._depth[n + i].copy(), "pointgoal_with_gps_compass": pg[n + i].copy(),
                    **({"rgb": self._rgb[n + i].copy()} if self._rgb is not None else {})} for i in range(k)]
         return obs, finals
@@ -181,37 +199,50 @@ class PointNavBatchEnv:
         return self._observe(np.arange(self.num_envs), [])[0]
 
     # -- dynamics --------------------------------------------------------------------------------
+    def _forward_moves(self, rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
+        """MOVE_FORWARD's (x, z) displacement and sample count of env rows, recomputed where the yaw changed."""
+        yaw = self.yaw[rows]
+        stale = rows[yaw != self._fwd_yaw[rows]]  # NaN never equals: fresh episodes too
+        if len(stale):
+            step = self.cfg.forward_step
+            for b, y in zip(stale.tolist(), self.yaw[stale].tolist()):
+                dx, dz = -step * math.sin(y), -step * math.cos(y)
+                self._fwd[b] = dx, dz
+                quarter = 0.25 * self._grid[b].spec.cell
+                self._fwd_n[b] = max(2, math.ceil(math.hypot(dx, dz) / quarter) + 1)  # free_fraction's count
+            self._fwd_yaw[stale] = self.yaw[stale]
+        n = self._fwd_n
+        return self._fwd[rows], [n[b] for b in rows.tolist()]
+
     def _move_forward(self, rows: np.ndarray) -> np.ndarray:
         """MOVE_FORWARD for env rows (one try_step call per scene); updates pose, path length and the
         goal distance, returns the collision flags."""
         cfg = self.cfg
-        step = cfg.forward_step
-        yaws = self.yaw[rows].tolist()  # math.sin/cos: the same floats for any batch size
-        d = np.array([[-step * math.sin(y), -step * math.cos(y)] for y in yaws]).reshape(-1, 2)
+        d, n = self._forward_moves(rows)
         old = self.pos[rows]
-        q = np.empty((len(rows), 2))
-        grids = [self._grid[b] for b in rows]
-        if all(g is grids[0] for g in grids):  # the usual case: one scene per process, or per step
-            q[:] = motion.try_step(grids[0], old[:, [0, 2]], d, cfg.sliding)
+        grid = self._grid[rows[0]]
+        if all(self._grid[b] is grid for b in rows.tolist()):  # the usual case: one scene per process, or per step
+            groups = [(grid, slice(None))]
         else:
-            for g in {id(g): g for g in grids}.values():
-                sel = np.array([gg is g for gg in grids])
-                q[sel] = motion.try_step(g, old[sel][:, [0, 2]], d[sel], cfg.sliding)
-        new = np.empty_like(old)
-        new[:, 0], new[:, 2] = q[:, 0], q[:, 1]
-        for k, b in enumerate(rows.tolist()):
-            nx, nz = float(q[k, 0]), float(q[k, 1])
-            ny = grids[k].floor_xz(nx, nz)
-            dist = self._field[b].distance_xz(nx, nz)
-            if math.isnan(ny) or not math.isfinite(dist):  # never leave the goal's island
-                new[k] = old[k]
-            else:
-                new[k, 1] = ny
-                self.distance[b] = dist
+            grids = [self._grid[b] for b in rows.tolist()]
+            groups = [(g, np.array([gg is g for gg in grids])) for g in {id(g): g for g in grids}.values()]
+        new = old.copy()
+        for g, sel in groups:
+            r = rows[sel]
+            ns = n if isinstance(sel, slice) else [m for m, s in zip(n, sel.tolist()) if s]
+            q = motion.try_step(g, old[sel][:, [0, 2]], d[sel], cfg.sliding, ns).T  # (2, k): x, z
+            idx, tab = motion.cell_index(g, q.copy())
+            ny = tab.height[idx]  # NavGrid.floor_xz: NaN off the grid or where there is no floor
+            fields = self._field
+            dist = np.array([fields[b].distance_xz(x, z) for b, x, z in zip(r.tolist(), *q.tolist())])
+            keep = np.isnan(ny) | ~np.isfinite(dist)  # never leave the goal's island
+            moved = ~keep
+            new[sel] = np.where(keep[:, None], old[sel], np.stack([q[0], ny, q[1]], 1))
+            self.distance[r[moved]] = dist[moved]
         delta = new - old
         self.path_length[rows] += np.sqrt(delta[:, 0] ** 2 + delta[:, 1] ** 2 + delta[:, 2] ** 2)
         self.pos[rows] = new
-        return np.hypot(delta[:, 0], delta[:, 2]) < step - _EPS
+        return np.hypot(delta[:, 0], delta[:, 2]) < cfg.forward_step - _EPS
 
     def step(self, actions) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, list[dict]]:
         """-> obs, rewards [B], terminated [B], truncated [B], infos (one dict per env; a finished
@@ -219,22 +250,26 @@ class PointNavBatchEnv:
         cfg, b_all = self.cfg, self.num_envs
         actions = np.asarray(actions, np.int64).reshape(b_all)
         act = self.active.copy()
-        turn = np.radians(cfg.turn_angle)
-        self.yaw[act & (actions == TURN_LEFT)] += turn
-        self.yaw[act & (actions == TURN_RIGHT)] -= turn
+        a = np.where(act, actions, -1)  # inactive envs take no action
+        turn = self._turn[a + 1]  # a: -1 (inactive), STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+        np.add(self.yaw, turn, out=self.yaw, where=turn != 0.0)
         d_prev = self.distance.copy()
         collided = np.zeros(b_all, bool)
-        fwd = np.flatnonzero(act & (actions == MOVE_FORWARD))
+        fwd = np.flatnonzero(a == MOVE_FORWARD)
         if len(fwd):
             collided[fwd] = self._move_forward(fwd)
-        self.steps[act] += 1
-        self.collisions[act] += collided[act]
-        success = act & (actions == STOP) & (self.distance < cfg.success_distance)
+        self.steps += act
+        self.collisions += collided  # only active envs move
+        stop = a == STOP
+        success = stop & (self.distance < cfg.success_distance)
         rewards = np.where(act, (d_prev - self.distance) + cfg.slack_reward
                            + np.where(success, cfg.success_reward, 0.0), 0.0).astype(np.float32)
-        terminated = act & ((actions == STOP) | (self.collisions >= cfg.max_collisions))
+        terminated = stop | (act & (self.collisions >= cfg.max_collisions))
         truncated = act & ~terminated & (self.steps >= cfg.max_steps)
-        infos: list[dict] = [{"collided": bool(c)} if a else {} for a, c in zip(act.tolist(), collided.tolist())]
+        if act.all():
+            infos: list[dict] = [{"collided": c} for c in collided.tolist()]
+        else:
+            infos = [{"collided": c} if x else {} for x, c in zip(act.tolist(), collided.tolist())]
         ended = np.flatnonzero(terminated | truncated).tolist()
         finals = [(b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]), self.goal[b].copy())
                   for b in ended if truncated[b]]

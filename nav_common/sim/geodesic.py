@@ -149,11 +149,15 @@ class GoalField:
     `raw` is an (h, w) uint16 view (into a memory-mapped store file, or owned) whose cell (0, 0) is the
     NavGrid cell (i0, j0); UNREACHABLE marks cells off the goal's island. Same queries as DistanceField."""
 
-    __slots__ = ("grid", "goal", "island", "raw", "i0", "j0", "step")
+    __slots__ = ("grid", "goal", "island", "raw", "i0", "j0", "step", "_q")
 
     def __init__(self, grid: NavGrid, goal: np.ndarray, island: int, raw: np.ndarray, i0: int, j0: int, step: float):
         self.grid, self.goal, self.island = grid, np.asarray(goal, np.float64), int(island)
         self.raw, self.i0, self.j0, self.step = raw, int(i0), int(j0), float(step)
+        spec = grid.spec
+        # distance_xz's constants as one tuple of plain values: it runs per moving agent per step
+        self._q = (spec.x0, spec.z0, spec.cell, spec.shape[0], spec.shape[1], grid.islands, self.island, raw,
+                   self.i0, self.j0, raw.shape[0], raw.shape[1], self.step, float(self.goal[0]), float(self.goal[2]))
 
     @classmethod
     def from_distance_field(cls, df: DistanceField) -> "GoalField":
@@ -179,28 +183,54 @@ class GoalField:
 
     def distance_xz(self, x: float, z: float) -> float:
         """Distance at a continuous position, bilinear over the finite corners, >= the straight line;
-        inf off the goal's island. Plain floats: it runs per agent per step."""
-        spec = self.grid.spec
-        rows, cols = spec.shape
-        ci, cj = math.floor((z - spec.z0) / spec.cell), math.floor((x - spec.x0) / spec.cell)
-        if not (0 <= ci < rows and 0 <= cj < cols) or self.grid.islands.item(ci, cj) != self.island:
+        inf off the goal's island. Plain floats, corners unrolled: it runs per moving agent per step."""
+        x0, z0, cell, rows, cols, islands, island, raw, ci0, cj0, h, w, step, gx, gz = self._q
+        u, v = (z - z0) / cell, (x - x0) / cell
+        ci, cj = math.floor(u), math.floor(v)
+        if not (0 <= ci < rows and 0 <= cj < cols) or islands.item(ci, cj) != island:
             return math.inf
-        fi, fj = (z - spec.z0) / spec.cell - 0.5, (x - spec.x0) / spec.cell - 0.5
-        i0, j0 = math.floor(fi), math.floor(fj)
+        fi, fj = u - 0.5, v - 0.5
+        i0, j0 = math.floor(fi), math.floor(fj)  # >= -1 and <= rows - 1 (cols - 1): (ci, cj) is on the grid
         wi, wj = fi - i0, fj - j0
-        raw, h, w = self.raw, self.raw.shape[0], self.raw.shape[1]
+        # corner rows/cols clamped onto the grid, then into the crop (-1: outside it, skipped)
+        ra = (i0 if i0 > 0 else 0) - ci0
+        rb = (i0 + 1 if i0 + 1 < rows else rows - 1) - ci0
+        ca = (j0 if j0 > 0 else 0) - cj0
+        cb = (j0 + 1 if j0 + 1 < cols else cols - 1) - cj0
+        ra = ra if 0 <= ra < h else -1
+        rb = rb if 0 <= rb < h else -1
+        ca = ca if 0 <= ca < w else -1
+        cb = cb if 0 <= cb < w else -1
         total = weight = 0.0
-        for di, dj, wt in ((0, 0, (1 - wi) * (1 - wj)), (0, 1, (1 - wi) * wj), (1, 0, wi * (1 - wj)), (1, 1, wi * wj)):
-            ii = min(max(i0 + di, 0), rows - 1) - self.i0
-            jj = min(max(j0 + dj, 0), cols - 1) - self.j0
-            if 0 <= ii < h and 0 <= jj < w:
-                v = raw.item(ii, jj)
-                if v != UNREACHABLE:
-                    total += wt * v
+        if ra >= 0:
+            if ca >= 0:
+                val = raw.item(ra, ca)
+                if val != UNREACHABLE:
+                    wt = (1 - wi) * (1 - wj)
+                    total += wt * val
+                    weight += wt
+            if cb >= 0:
+                val = raw.item(ra, cb)
+                if val != UNREACHABLE:
+                    wt = (1 - wi) * wj
+                    total += wt * val
+                    weight += wt
+        if rb >= 0:
+            if ca >= 0:
+                val = raw.item(rb, ca)
+                if val != UNREACHABLE:
+                    wt = wi * (1 - wj)
+                    total += wt * val
+                    weight += wt
+            if cb >= 0:
+                val = raw.item(rb, cb)
+                if val != UNREACHABLE:
+                    wt = wi * wj
+                    total += wt * val
                     weight += wt
         if weight <= 1e-9:
             return math.inf
-        return max(total * self.step / weight, math.hypot(x - self.goal[0], z - self.goal[2]))
+        return max(total * step / weight, math.hypot(x - gx, z - gz))
 
     def distance(self, p: np.ndarray) -> float:
         return self.distance_xz(float(p[0]), float(p[2]))
