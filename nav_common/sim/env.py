@@ -86,12 +86,14 @@ class PointNavBatchEnv:
         self._field = [None] * b
         self._grid = [None] * b
         self._no_episode = np.ones(b, bool)  # observations of these envs read 0
+        self._any_no_episode = True
         # MOVE_FORWARD's (x, z) displacement and free_fraction sample count for each env, valid for yaw _fwd_yaw
         # (math.sin/cos and math.hypot, as the scalar NavGrid code has them)
         self._fwd = np.zeros((b, 2))
         self._fwd_n = [0] * b
         self._fwd_yaw = np.full(b, np.nan)
-        self._turn = np.array([0.0, 0.0, 0.0, math.radians(cfg.turn_angle), -math.radians(cfg.turn_angle)])
+        # minus the yaw change of each action: y - (+0.0) is y exactly, -0.0 included (y + 0.0 is not)
+        self._neg_turn = np.array([0.0, 0.0, 0.0, -math.radians(cfg.turn_angle), math.radians(cfg.turn_angle)])
         cam = cfg.camera
         # +b rows so final observations of truncated episodes ride in the same Embree call.
         self._depth = np.zeros((2 * b, cam.height, cam.width, 1), np.float32)
@@ -109,6 +111,7 @@ class PointNavBatchEnv:
     def _begin(self, b: int, ep: Episode | None) -> None:
         self.episodes[b] = ep
         self._no_episode[b] = ep is None
+        self._any_no_episode = bool(self._no_episode.any())
         if ep is None:
             self.active[b] = False
             return
@@ -157,13 +160,14 @@ class PointNavBatchEnv:
         return expert_action(self._grid[b], self._field[b], self.pos[b], float(self.yaw[b]), self.cfg)
 
     # -- observations ----------------------------------------------------------------------------
-    def _pointgoal(self, pos: np.ndarray, yaw: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward."""
-        s, c = np.sin(yaw), np.cos(yaw)
+    @staticmethod
+    def _pointgoal(pos: np.ndarray, s: np.ndarray, c: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward
+        (s, c: sin and cos of the agents' yaws)."""
         vx, vz = goals[:, 0] - pos[:, 0], goals[:, 2] - pos[:, 2]
         f = -s * vx - c * vz  # along forward (-sin, 0, -cos)
         r = c * vx - s * vz  # along right (cos, 0, -sin)
-        out = np.empty((len(yaw), 2), np.float32)
+        out = np.empty((len(s), 2), np.float32)
         out[:, 0], out[:, 1] = np.hypot(f, r), -np.arctan2(r, f)
         return out
 
@@ -179,14 +183,16 @@ class PointNavBatchEnv:
             pos, yaw, slots, goals = self.pos, self.yaw, self.slot, self.goal
         else:
             pos, yaw, slots, goals = self.pos[rows], self.yaw[rows], self.slot[rows], self.goal[rows]
+        sc = np.sin(yaw), np.cos(yaw)
         if self.renderer is not None and n + k:
-            self.renderer.render(slots, pos, yaw, self._depth[: n + k], None if self._rgb is None else self._rgb[: n + k])
-        pg = self._pointgoal(pos, yaw, goals) if n + k else np.zeros((0, 2), np.float32)
+            self.renderer.render(slots, pos, yaw, self._depth[: n + k], None if self._rgb is None else self._rgb[: n + k],
+                                 sincos=sc)
+        pg = self._pointgoal(pos, *sc, goals)
         obs = {"depth": self._depth[:n].copy(), "pointgoal_with_gps_compass": pg[:n].copy()}
         if self._rgb is not None:
             obs["rgb"] = self._rgb[:n].copy()
-        inactive = self._no_episode[rows]
-        if inactive.any():
+        if self._any_no_episode:
+            inactive = self._no_episode[rows]
             for v in obs.values():
                 v[inactive] = 0
         finals = [{"depth": self._depth[n + i].copy(), "pointgoal_with_gps_compass": pg[n + i].copy(),
@@ -220,27 +226,30 @@ class PointNavBatchEnv:
         cfg = self.cfg
         d, n = self._forward_moves(rows)
         old = self.pos[rows]
-        grid = self._grid[rows[0]]
-        if all(self._grid[b] is grid for b in rows.tolist()):  # the usual case: one scene per process, or per step
-            groups = [(grid, slice(None))]
+        rl = rows.tolist()
+        grid = self._grid[rl[0]]
+        if all(self._grid[b] is grid for b in rl):  # the usual case: one scene per process, or per step
+            q = motion.try_step(grid, old[:, ::2], d, cfg.sliding, n)
         else:
-            grids = [self._grid[b] for b in rows.tolist()]
-            groups = [(g, np.array([gg is g for gg in grids])) for g in {id(g): g for g in grids}.values()]
+            q = np.empty((len(rl), 2))
+            grids = [self._grid[b] for b in rl]
+            for g in {id(g): g for g in grids}.values():
+                sel = [k for k, gg in enumerate(grids) if gg is g]
+                q[sel] = motion.try_step(g, old[sel][:, ::2], d[sel], cfg.sliding, [n[k] for k in sel])
+        fields = self._field
         new = old.copy()
-        for g, sel in groups:
-            r = rows[sel]
-            ns = n if isinstance(sel, slice) else [m for m, s in zip(n, sel.tolist()) if s]
-            q = motion.try_step(g, old[sel][:, [0, 2]], d[sel], cfg.sliding, ns).T  # (2, k): x, z
-            idx, tab = motion.cell_index(g, q.copy())
-            ny = tab.height[idx]  # NavGrid.floor_xz: NaN off the grid or where there is no floor
-            fields = self._field
-            dist = np.array([fields[b].distance_xz(x, z) for b, x, z in zip(r.tolist(), *q.tolist())])
-            keep = np.isnan(ny) | ~np.isfinite(dist)  # never leave the goal's island
-            moved = ~keep
-            new[sel] = np.where(keep[:, None], old[sel], np.stack([q[0], ny, q[1]], 1))
-            self.distance[r[moved]] = dist[moved]
+        # Agents stuck against a wall keep their pose, floor and distance: only the others are looked up.
+        go = (q != old[:, ::2]).any(1).nonzero()[0]
+        if len(go):
+            # (x, floor y, distance, z) of each target; y is NaN / distance inf off the goal's island
+            to = np.array([(x, *fields[rl[k]].floor_and_distance(x, z), z) for k, (x, z) in zip(go.tolist(), q[go].tolist())])
+            ok = np.isfinite(to[:, 1] + to[:, 2])  # never leave the goal's island
+            new[go] = np.where(ok[:, None], to[:, (0, 1, 3)], old[go])
+            moved = rows[go]
+            self.distance[moved] = np.where(ok, to[:, 2], self.distance[moved])
         delta = new - old
-        self.path_length[rows] += np.sqrt(delta[:, 0] ** 2 + delta[:, 1] ** 2 + delta[:, 2] ** 2)
+        sq = delta * delta
+        self.path_length[rows] += np.sqrt(sq[:, 0] + sq[:, 1] + sq[:, 2])
         self.pos[rows] = new
         return np.hypot(delta[:, 0], delta[:, 2]) < cfg.forward_step - _EPS
 
@@ -251,11 +260,10 @@ class PointNavBatchEnv:
         actions = np.asarray(actions, np.int64).reshape(b_all)
         act = self.active.copy()
         a = np.where(act, actions, -1)  # inactive envs take no action
-        turn = self._turn[a + 1]  # a: -1 (inactive), STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
-        np.add(self.yaw, turn, out=self.yaw, where=turn != 0.0)
+        self.yaw -= self._neg_turn[a + 1]  # a: -1 (inactive), STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
         d_prev = self.distance.copy()
         collided = np.zeros(b_all, bool)
-        fwd = np.flatnonzero(a == MOVE_FORWARD)
+        fwd = (a == MOVE_FORWARD).nonzero()[0]
         if len(fwd):
             collided[fwd] = self._move_forward(fwd)
         self.steps += act
@@ -270,7 +278,7 @@ class PointNavBatchEnv:
             infos: list[dict] = [{"collided": c} for c in collided.tolist()]
         else:
             infos = [{"collided": c} if x else {} for x, c in zip(act.tolist(), collided.tolist())]
-        ended = np.flatnonzero(terminated | truncated).tolist()
+        ended = (terminated | truncated).nonzero()[0].tolist()
         finals = [(b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]), self.goal[b].copy())
                   for b in ended if truncated[b]]
         for b in ended:

@@ -157,7 +157,8 @@ class GoalField:
         spec = grid.spec
         # distance_xz's constants as one tuple of plain values: it runs per moving agent per step
         self._q = (spec.x0, spec.z0, spec.cell, spec.shape[0], spec.shape[1], grid.islands, self.island, raw,
-                   self.i0, self.j0, raw.shape[0], raw.shape[1], self.step, float(self.goal[0]), float(self.goal[2]))
+                   self.i0, self.j0, raw.shape[0], raw.shape[1], self.step, float(self.goal[0]), float(self.goal[2]),
+                   grid.height)
 
     @classmethod
     def from_distance_field(cls, df: DistanceField) -> "GoalField":
@@ -184,11 +185,15 @@ class GoalField:
     def distance_xz(self, x: float, z: float) -> float:
         """Distance at a continuous position, bilinear over the finite corners, >= the straight line;
         inf off the goal's island. Plain floats, corners unrolled: it runs per moving agent per step."""
-        x0, z0, cell, rows, cols, islands, island, raw, ci0, cj0, h, w, step, gx, gz = self._q
+        return self.floor_and_distance(x, z)[1]
+
+    def floor_and_distance(self, x: float, z: float) -> tuple[float, float]:
+        """(NavGrid.floor_xz, distance_xz) at (x, z), sharing the cell lookup; (nan, inf) off the goal's island."""
+        x0, z0, cell, rows, cols, islands, island, raw, ci0, cj0, h, w, step, gx, gz, height = self._q
         u, v = (z - z0) / cell, (x - x0) / cell
         ci, cj = math.floor(u), math.floor(v)
         if not (0 <= ci < rows and 0 <= cj < cols) or islands.item(ci, cj) != island:
-            return math.inf
+            return math.nan, math.inf
         fi, fj = u - 0.5, v - 0.5
         i0, j0 = math.floor(fi), math.floor(fj)  # >= -1 and <= rows - 1 (cols - 1): (ci, cj) is on the grid
         wi, wj = fi - i0, fj - j0
@@ -228,9 +233,10 @@ class GoalField:
                     wt = wi * wj
                     total += wt * val
                     weight += wt
+        y = height.item(ci, cj)
         if weight <= 1e-9:
-            return math.inf
-        return max(total * step / weight, math.hypot(x - gx, z - gz))
+            return y, math.inf
+        return y, max(total * step / weight, math.hypot(x - gx, z - gz))
 
     def distance(self, p: np.ndarray) -> float:
         return self.distance_xz(float(p[0]), float(p[2]))

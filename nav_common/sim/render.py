@@ -74,6 +74,11 @@ class Renderer:
         n = max_batch * len(self.cam_dirs)
         self._origins = np.empty((n, 3), np.float32)
         self._dirs = np.empty((n, 3), np.float32)
+        # Row b of the ray buffers holds the rays of eye _eye[b] and yaw _yaw[b]: a step refills only the rows
+        # whose agent moved or turned (NaN: never filled). _rows12 sees each ray's origin as one 12-byte value.
+        self._eye = np.full((max_batch, 3), np.nan, np.float32)
+        self._yaw = np.full(max_batch, np.nan)
+        self._rows12 = self._origins.view("V12").reshape(max_batch, len(self.cam_dirs))
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray):
         """The raw Embree query render() makes for these rays: full hit records with RGB, distances only
@@ -83,27 +88,43 @@ class Renderer:
         return self._scene.run(origins, dirs, query="DISTANCE")
 
     def render(self, slots: np.ndarray, positions: np.ndarray, yaws: np.ndarray,
-               depth_out: np.ndarray, rgb_out: np.ndarray | None = None) -> None:
-        """Fill depth_out [B, H, W, 1] float32 (and rgb_out [B, H, W, 3] uint8) for B agents."""
+               depth_out: np.ndarray, rgb_out: np.ndarray | None = None, sincos=None) -> None:
+        """Fill depth_out [B, H, W, 1] float32 (and rgb_out [B, H, W, 3] uint8) for B agents.
+        `sincos`: (np.sin(yaws), np.cos(yaws)) when the caller has them."""
         cam = self.camera
         b = len(slots)
         hw = len(self.cam_dirs)
         n = b * hw
         yaws = np.asarray(yaws, np.float64)
-        s, c = np.sin(yaws), np.cos(yaws)
         eye = np.asarray(positions, np.float32) + self.offsets[slots]
         eye[:, 1] += cam.sensor_height
-        o = self._origins[:n].reshape(b, hw, 3)
-        for k in range(3):  # per coordinate: ~4x faster than one broadcast assignment into the 3-wide rows
-            o[:, :, k] = eye[:, k, None]
-        # world dir = camera dir (x right, y up, z forward) @ rows [right; up; forward]: one batched matmul
-        basis = np.zeros((b, 3, 3), np.float32)  # heading_vectors' right (c, 0, -s) and forward (-s, 0, -c)
-        basis[:, 0, 0], basis[:, 0, 2], basis[:, 1, 1], basis[:, 2, 0], basis[:, 2, 2] = c, -s, 1.0, -s, -c
-        np.matmul(self.cam_dirs[None], basis, out=self._dirs[:n].reshape(b, hw, 3))
+        moved = (eye != self._eye[:b]).any(1).nonzero()[0].tolist()
+        if moved:
+            rows, eye12 = self._rows12, eye.view("V12")
+            for k in moved:
+                rows[k] = eye12[k, 0]
+            self._eye[:b] = eye
+        turned = (yaws != self._yaw[:b]).nonzero()[0]
+        if len(turned):
+            s, c = (np.sin(yaws), np.cos(yaws)) if sincos is None else sincos
+            m = len(turned)
+            all_rows = m == b
+            s, c = (s, c) if all_rows else (s[turned], c[turned])
+            # world dir = camera dir (x right, y up, z forward) @ rows [right; up; forward]: one batched matmul
+            basis = np.zeros((m, 3, 3), np.float32)  # heading_vectors' right (c, 0, -s) and forward (-s, 0, -c)
+            basis[:, 0, 0], basis[:, 0, 2], basis[:, 1, 1], basis[:, 2, 0], basis[:, 2, 2] = c, -s, 1.0, -s, -c
+            dirs = self._dirs[:n].reshape(b, hw, 3)
+            if all_rows:
+                np.matmul(self.cam_dirs[None], basis, out=dirs)
+            else:
+                dirs[turned] = np.matmul(self.cam_dirs[None], basis)
+            self._yaw[:b] = yaws
         res = self.cast(self._origins[:n], self._dirs[:n])
         tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
         depth = depth_out.reshape(b, hw)
-        np.clip(tfar, cam.min_depth, cam.max_depth, out=depth)
+        # np.clip(tfar, min_depth, max_depth) as two ufunc calls: np.clip's Python wrapper costs more at this size
+        np.minimum(tfar, cam.max_depth, out=depth)
+        np.maximum(cam.min_depth, depth, out=depth)
         if cam.depth_miss == "zero":
             np.copyto(depth, cam.min_depth, where=tfar > _MISS)  # 0 m, clipped to min_depth as habitat-lab does
         if cam.min_depth:
