@@ -90,14 +90,13 @@ class PointNavBatchEnv:
         # MOVE_FORWARD's (x, z) displacement and free_fraction sample count for each env, valid for yaw _fwd_yaw
         # (math.sin/cos and math.hypot, as the scalar NavGrid code has them)
         self._fwd = np.zeros((b, 2))
-        self._fwd_n = [0] * b
+        self._fwd_last = np.ones(b)  # sample count - 1
+        self._fwd_n = [2] * b
+        self._fwd_top = 2  # >= every env's sample count
         self._fwd_yaw = np.full(b, np.nan)
         # minus the yaw change of each action: y - (+0.0) is y exactly, -0.0 included (y + 0.0 is not)
         self._neg_turn = np.array([0.0, 0.0, 0.0, -math.radians(cfg.turn_angle), math.radians(cfg.turn_angle)])
         cam = cfg.camera
-        # +b rows so final observations of truncated episodes ride in the same Embree call.
-        self._depth = np.zeros((2 * b, cam.height, cam.width, 1), np.float32)
-        self._rgb = np.zeros((2 * b, cam.height, cam.width, 3), np.uint8) if cam.rgb else None
 
     # -- episodes --------------------------------------------------------------------------------
     def _slot_of(self, scene_id: str) -> int:
@@ -125,7 +124,7 @@ class PointNavBatchEnv:
                 raise EpisodeError(f"episode {ep.episode_id}: start {np.round(ep.start_position, 2).tolist()} is off "
                                    f"the navigable area of {ep.scene_id}") from None
         try:
-            fld = self.fields.get(ep.scene_id, grid, np.asarray(ep.goal_position, np.float64))
+            fld = self.fields.get(ep.scene_id, grid, ep.goal_position)
         except EpisodeError as e:
             raise EpisodeError(f"episode {ep.episode_id}: goal: {e}") from None
         d = fld.distance(start)
@@ -164,7 +163,8 @@ class PointNavBatchEnv:
     def _pointgoal(pos: np.ndarray, s: np.ndarray, c: np.ndarray, goals: np.ndarray) -> np.ndarray:
         """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward
         (s, c: sin and cos of the agents' yaws)."""
-        vx, vz = goals[:, 0] - pos[:, 0], goals[:, 2] - pos[:, 2]
+        v = goals - pos
+        vx, vz = v[:, 0], v[:, 2]
         f = -s * vx - c * vz  # along forward (-sin, 0, -cos)
         r = c * vx - s * vz  # along right (cos, 0, -sin)
         out = np.empty((len(s), 2), np.float32)
@@ -183,20 +183,25 @@ class PointNavBatchEnv:
             pos, yaw, slots, goals = self.pos, self.yaw, self.slot, self.goal
         else:
             pos, yaw, slots, goals = self.pos[rows], self.yaw[rows], self.slot[rows], self.goal[rows]
+        # Fresh arrays each call, handed out as they are: no copy of a reused buffer. Final observations of
+        # truncated episodes (rows n:) ride in the same Embree call.
+        cam = self.cfg.camera
+        new = np.empty if self.renderer is not None else np.zeros
+        depth = new((n + k, cam.height, cam.width, 1), np.float32)
+        rgb = new((n + k, cam.height, cam.width, 3), np.uint8) if cam.rgb else None
         sc = np.sin(yaw), np.cos(yaw)
         if self.renderer is not None and n + k:
-            self.renderer.render(slots, pos, yaw, self._depth[: n + k], None if self._rgb is None else self._rgb[: n + k],
-                                 sincos=sc)
+            self.renderer.render(slots, pos, yaw, depth, rgb, sincos=sc)
         pg = self._pointgoal(pos, *sc, goals)
-        obs = {"depth": self._depth[:n].copy(), "pointgoal_with_gps_compass": pg[:n].copy()}
-        if self._rgb is not None:
-            obs["rgb"] = self._rgb[:n].copy()
+        obs = {"depth": depth[:n], "pointgoal_with_gps_compass": pg[:n]}
+        if rgb is not None:
+            obs["rgb"] = rgb[:n]
         if self._any_no_episode:
             inactive = self._no_episode[rows]
             for v in obs.values():
                 v[inactive] = 0
-        finals = [{"depth": self._depth[n + i].copy(), "pointgoal_with_gps_compass": pg[n + i].copy(),
-                   **({"rgb": self._rgb[n + i].copy()} if self._rgb is not None else {})} for i in range(k)]
+        finals = [{"depth": depth[n + i].copy(), "pointgoal_with_gps_compass": pg[n + i].copy(),
+                   **({"rgb": rgb[n + i].copy()} if rgb is not None else {})} for i in range(k)]
         return obs, finals
 
     def reset(self) -> dict:
@@ -205,37 +210,40 @@ class PointNavBatchEnv:
         return self._observe(np.arange(self.num_envs), [])[0]
 
     # -- dynamics --------------------------------------------------------------------------------
-    def _forward_moves(self, rows: np.ndarray) -> tuple[np.ndarray, list[int]]:
-        """MOVE_FORWARD's (x, z) displacement and sample count of env rows, recomputed where the yaw changed."""
-        yaw = self.yaw[rows]
-        stale = rows[yaw != self._fwd_yaw[rows]]  # NaN never equals: fresh episodes too
+    def _forward_moves(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """MOVE_FORWARD's (x, z) displacement and sample count - 1 of env rows; recomputed for every env whose
+        yaw changed since (NaN never equals: fresh episodes too)."""
+        stale = (self.yaw != self._fwd_yaw).nonzero()[0]
         if len(stale):
             step = self.cfg.forward_step
             for b, y in zip(stale.tolist(), self.yaw[stale].tolist()):
+                if self._grid[b] is None:
+                    continue
                 dx, dz = -step * math.sin(y), -step * math.cos(y)
                 self._fwd[b] = dx, dz
                 quarter = 0.25 * self._grid[b].spec.cell
-                self._fwd_n[b] = max(2, math.ceil(math.hypot(dx, dz) / quarter) + 1)  # free_fraction's count
+                self._fwd_n[b] = n = max(2, math.ceil(math.hypot(dx, dz) / quarter) + 1)  # free_fraction's count
+                self._fwd_last[b] = n - 1
             self._fwd_yaw[stale] = self.yaw[stale]
-        n = self._fwd_n
-        return self._fwd[rows], [n[b] for b in rows.tolist()]
+            self._fwd_top = max(self._fwd_n)
+        return self._fwd[rows], self._fwd_last[rows]
 
     def _move_forward(self, rows: np.ndarray) -> np.ndarray:
         """MOVE_FORWARD for env rows (one try_step call per scene); updates pose, path length and the
         goal distance, returns the collision flags."""
         cfg = self.cfg
-        d, n = self._forward_moves(rows)
+        d, last = self._forward_moves(rows)
         old = self.pos[rows]
         rl = rows.tolist()
         grid = self._grid[rl[0]]
         if all(self._grid[b] is grid for b in rl):  # the usual case: one scene per process, or per step
-            q = motion.try_step(grid, old[:, ::2], d, cfg.sliding, n)
+            q = motion.try_step_counted(grid, old[:, ::2], d, last, self._fwd_top, cfg.sliding)
         else:
             q = np.empty((len(rl), 2))
             grids = [self._grid[b] for b in rl]
             for g in {id(g): g for g in grids}.values():
                 sel = [k for k, gg in enumerate(grids) if gg is g]
-                q[sel] = motion.try_step(g, old[sel][:, ::2], d[sel], cfg.sliding, [n[k] for k in sel])
+                q[sel] = motion.try_step_counted(g, old[sel][:, ::2], d[sel], last[sel], self._fwd_top, cfg.sliding)
         fields = self._field
         new = old.copy()
         # Agents stuck against a wall keep their pose, floor and distance: only the others are looked up.
@@ -259,7 +267,8 @@ class PointNavBatchEnv:
         cfg, b_all = self.cfg, self.num_envs
         actions = np.asarray(actions, np.int64).reshape(b_all)
         act = self.active.copy()
-        a = np.where(act, actions, -1)  # inactive envs take no action
+        all_active = bool(act.all())
+        a = actions if all_active else np.where(act, actions, -1)  # inactive envs take no action
         self.yaw -= self._neg_turn[a + 1]  # a: -1 (inactive), STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
         d_prev = self.distance.copy()
         collided = np.zeros(b_all, bool)
@@ -274,7 +283,7 @@ class PointNavBatchEnv:
                            + np.where(success, cfg.success_reward, 0.0), 0.0).astype(np.float32)
         terminated = stop | (act & (self.collisions >= cfg.max_collisions))
         truncated = act & ~terminated & (self.steps >= cfg.max_steps)
-        if act.all():
+        if all_active:
             infos: list[dict] = [{"collided": c} for c in collided.tolist()]
         else:
             infos = [{"collided": c} if x else {} for x, c in zip(act.tolist(), collided.tolist())]

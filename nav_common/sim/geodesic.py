@@ -244,7 +244,9 @@ class GoalField:
 
 def goal_key(scene_id: str, goal) -> tuple:
     """Dictionary key of a (scene, goal): positions as stored in episode files (6 decimals)."""
-    return (scene_id, *(round(float(v), 6) for v in np.asarray(goal, np.float64).reshape(3)))
+    if not (isinstance(goal, (list, tuple)) and len(goal) == 3):  # a list (as episodes hold it) needs no array
+        goal = np.asarray(goal, np.float64).reshape(3).tolist()
+    return (scene_id, *(round(float(v), 6) for v in goal))
 
 
 class GoalFieldCache:

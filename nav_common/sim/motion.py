@@ -159,15 +159,20 @@ def try_step(grid: NavGrid, p: np.ndarray, d: np.ndarray, sliding: bool = True,
              n: list[int] | None = None) -> np.ndarray:
     """NavGrid.try_step for rows of p (k, 2) by d (k, 2) -> (k, 2) positions. `n`: sample_counts(grid, d)."""
     p, d = np.asarray(p, np.float64), np.asarray(d, np.float64)
-    out = p + d
     if len(p) == 0:
-        return out
-    tab = _tables(grid)
+        return p + d
     n = sample_counts(grid, d) if n is None else n
-    top = max(n)
+    return try_step_counted(grid, p, d, np.array(n, np.float64) - 1, max(n), sliding)
+
+
+def try_step_counted(grid: NavGrid, p: np.ndarray, d: np.ndarray, last: np.ndarray, top: int,
+                     sliding: bool = True) -> np.ndarray:
+    """try_step with the rows' sample counts given as last = n - 1 (float64) and top >= max(n)."""
+    out = p + d
+    tab = _tables(grid)
     clip = not _reach_ok(tab, p, top)
-    t = _free(grid, tab, p, d, np.array(n, np.float64) - 1, top, clip)
-    hit = np.flatnonzero(t < 1.0)
+    t = _free(grid, tab, p, d, last, top, clip)
+    hit = (t < 1.0).nonzero()[0]
     m = len(hit)
     if m == 0:
         return out
