@@ -79,6 +79,8 @@ class Renderer:
         self._eye = np.full((max_batch, 3), np.nan, np.float32)
         self._yaw = np.full(max_batch, np.nan)
         self._rows12 = self._origins.view("V12").reshape(max_batch, len(self.cam_dirs))
+        self._min_depth = np.full((max_batch, len(self.cam_dirs)), camera.min_depth, np.float32)
+        self._max_depth = np.full((max_batch, len(self.cam_dirs)), camera.max_depth, np.float32)
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray):
         """The raw Embree query render() makes for these rays: full hit records with RGB, distances only
@@ -122,9 +124,10 @@ class Renderer:
         res = self.cast(self._origins[:n], self._dirs[:n])
         tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
         depth = depth_out.reshape(b, hw)
-        # np.clip(tfar, min_depth, max_depth) as two ufunc calls: np.clip's Python wrapper costs more at this size
-        np.minimum(tfar, cam.max_depth, out=depth)
-        np.maximum(cam.min_depth, depth, out=depth)
+        # np.clip(tfar, min_depth, max_depth) as two ufunc calls against constant arrays: np.clip's Python wrapper,
+        # and minimum's loop for a scalar operand, cost more at this size
+        np.minimum(tfar, self._max_depth[:b], out=depth)
+        np.maximum(self._min_depth[:b], depth, out=depth)
         if cam.depth_miss == "zero":
             np.copyto(depth, cam.min_depth, where=tfar > _MISS)  # 0 m, clipped to min_depth as habitat-lab does
         if cam.min_depth:
