@@ -234,3 +234,20 @@ def test_depth_of_rays_that_hit_nothing():
     assert not hit[:8].any() and hit[12:].all()
     assert np.array_equal(readings["zero"][hit], readings["max"][hit])
     assert np.all(readings["zero"][~hit] == 0.0) and np.all(readings["max"][~hit] == 1.0)
+
+
+def test_render_refills_only_changed_rows_exactly(room):
+    # The renderer keeps each row's rays and recomputes only agents that moved or turned: after a walk with
+    # turns, wall bumps and resets, the depth equals a fresh renderer's for the same poses, bit for bit.
+    from nav_common.sim.render import Renderer
+
+    rng = np.random.default_rng(2)
+    eps = [Episode(f"e{i}", "room", [rng.uniform(-2.5, 2.5), 0.0, rng.uniform(-1.5, 1.5)], yaw_to_quat(float(i)),
+                   [0.0, 0.0, 0.0]) for i in range(4)]
+    env = PointNavBatchEnv(EnvConfig(camera=CameraSpec(16, 16)), 4, lambda b: eps[b], room)
+    env.reset()
+    for a in rng.choice(4, size=(60, 4), p=[0.05, 0.55, 0.2, 0.2]):
+        obs, *_ = env.step(a)
+    depth = np.zeros_like(obs["depth"])
+    Renderer(env.cfg.camera, [room.get("room").mesh], max_batch=4).render(env.slot, env.pos, env.yaw, depth)
+    assert np.array_equal(depth, obs["depth"])

@@ -119,3 +119,14 @@ def test_batched_moves_equal_navgrid_try_step():
         hits += int((np.hypot(*(ref - p).T) < 0.2499).sum())
         p = ref
     assert hits > 500
+
+
+def test_batched_long_moves_equal_navgrid_try_step():
+    # Moves of up to 1.5 m reach past the lookup tables' border: motion's index-clipping path.
+    grid = load_scene("proc://train/2?seed=0").grid
+    rng = np.random.default_rng(4)
+    p = np.array([grid.sample_point(rng)[[0, 2]] for _ in range(300)])
+    d = rng.uniform(-1.5, 1.5, size=(300, 2))
+    for sliding in (True, False):
+        ref = np.array([grid.try_step(a, b, sliding) for a, b in zip(p, d)])
+        assert np.array_equal(motion.try_step(grid, p, d, sliding), ref)
