@@ -26,7 +26,8 @@ import numpy as np
 from nav_common.data.dataset import _atomic_write, _rvec, dumps, scene_name
 from nav_common.errors import DatasetError
 from nav_common.sim.episode import Episode, yaw_to_quat
-from nav_common.sim.render import Renderer, heading_vectors
+from nav_common.sim.env import pointgoal
+from nav_common.sim.render import Renderer
 
 _FORMAT = b"navfleet-demos-v2"  # part of the cache key: caches of the older (observations) format are rebuilt
 
@@ -82,16 +83,6 @@ class Trajectories:
 
 
 # -- observations, exactly as the env makes them -------------------------------------------------------------
-def pointgoal(pos: np.ndarray, yaw: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """habitat's pointgoal_with_gps_compass [rho, -phi]: the same float64 arithmetic as PointNavBatchEnv._pointgoal
-    (tests/test_demos.py holds the two equal bit for bit)."""
-    fwd, right = heading_vectors(yaw)
-    v = goals - pos
-    f = (v * fwd).sum(-1)
-    r = (v * right).sum(-1)
-    return np.stack([np.hypot(f, r), -np.arctan2(r, f)], -1).astype(np.float32)
-
-
 class DemoObservations:
     """The trajectories' observations, rendered on demand. A sequence of {"obs": {key: [L, ...]}, "actions": [L]}
     (what nav_learner.bc trains on); `padded(indices)` renders a whole minibatch straight into its padded
@@ -143,7 +134,7 @@ class DemoObservations:
             yaw = np.concatenate([tr.poses_of(idx[n])[1][:-1] for n in cols])
             goals = np.concatenate([np.tile(np.asarray(tr.episodes[idx[n]].goal_position, np.float64), (lengths[n], 1))
                                     for n in cols])
-            pg[t_idx, n_idx] = pointgoal(pos, yaw, goals)
+            pg[t_idx, n_idx] = pointgoal(pos, np.sin(yaw), np.cos(yaw), goals)
             actions[t_idx, n_idx] = np.concatenate([tr.actions_of(idx[n]) for n in cols])
             ren = self._renderer(sid)
             d_buf = np.empty((self.chunk, cam.height, cam.width, 1), np.float32)

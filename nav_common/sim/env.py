@@ -58,6 +58,18 @@ class EnvConfig:
 EpisodeSource = Callable[[int], "Episode | None"]  # env index -> next episode (None: this env is finished)
 
 
+def pointgoal(pos: np.ndarray, s: np.ndarray, c: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """habitat's pointgoal_with_gps_compass [N, 2] float32: [rho, -phi], phi the goal's bearing right of forward
+    (s, c: sin and cos of the agents' yaws). The env and the on-demand demo renderer both use this one."""
+    v = goals - pos
+    vx, vz = v[:, 0], v[:, 2]
+    f = -s * vx - c * vz  # along forward (-sin, 0, -cos)
+    r = c * vx - s * vz  # along right (cos, 0, -sin)
+    out = np.empty((len(s), 2), np.float32)
+    out[:, 0], out[:, 1] = np.hypot(f, r), -np.arctan2(r, f)
+    return out
+
+
 class PointNavBatchEnv:
     """`fields`: a field store (nav_common.data.fields.open_field_store(dataset_dir)) or anything with
     get(scene_id, grid, goal) -> GoalField | None; goals it lacks are computed (F=2 FMM) into an LRU."""
@@ -96,7 +108,6 @@ class PointNavBatchEnv:
         self._fwd_yaw = np.full(b, np.nan)
         # minus the yaw change of each action: y - (+0.0) is y exactly, -0.0 included (y + 0.0 is not)
         self._neg_turn = np.array([0.0, 0.0, 0.0, -math.radians(cfg.turn_angle), math.radians(cfg.turn_angle)])
-        cam = cfg.camera
 
     # -- episodes --------------------------------------------------------------------------------
     def _slot_of(self, scene_id: str) -> int:
@@ -159,18 +170,6 @@ class PointNavBatchEnv:
         return expert_action(self._grid[b], self._field[b], self.pos[b], float(self.yaw[b]), self.cfg)
 
     # -- observations ----------------------------------------------------------------------------
-    @staticmethod
-    def _pointgoal(pos: np.ndarray, s: np.ndarray, c: np.ndarray, goals: np.ndarray) -> np.ndarray:
-        """habitat's pointgoal_with_gps_compass: [rho, -phi], phi the goal's bearing right of forward
-        (s, c: sin and cos of the agents' yaws)."""
-        v = goals - pos
-        vx, vz = v[:, 0], v[:, 2]
-        f = -s * vx - c * vz  # along forward (-sin, 0, -cos)
-        r = c * vx - s * vz  # along right (cos, 0, -sin)
-        out = np.empty((len(s), 2), np.float32)
-        out[:, 0], out[:, 1] = np.hypot(f, r), -np.arctan2(r, f)
-        return out
-
     def _observe(self, rows: np.ndarray, final: list[tuple]):
         """Render the current state of `rows` plus (env, pos, yaw, slot, goal) final states in one call."""
         n, k = len(rows), len(final)
@@ -179,7 +178,7 @@ class PointNavBatchEnv:
             yaw = np.concatenate([self.yaw[rows], [f[2] for f in final]])
             slots = np.concatenate([self.slot[rows], [f[3] for f in final]]).astype(np.int64)
             goals = np.concatenate([self.goal[rows]] + [f[4][None] for f in final])
-        elif n == self.num_envs:  # every step: no fancy-index copies (render and _pointgoal only read them)
+        elif n == self.num_envs:  # every step: no fancy-index copies (render and pointgoal only read them)
             pos, yaw, slots, goals = self.pos, self.yaw, self.slot, self.goal
         else:
             pos, yaw, slots, goals = self.pos[rows], self.yaw[rows], self.slot[rows], self.goal[rows]
@@ -192,7 +191,7 @@ class PointNavBatchEnv:
         sc = np.sin(yaw), np.cos(yaw)
         if self.renderer is not None and n + k:
             self.renderer.render(slots, pos, yaw, depth, rgb, sincos=sc)
-        pg = self._pointgoal(pos, *sc, goals)
+        pg = pointgoal(pos, *sc, goals)
         obs = {"depth": depth[:n], "pointgoal_with_gps_compass": pg[:n]}
         if rgb is not None:
             obs["rgb"] = rgb[:n]
