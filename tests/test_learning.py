@@ -214,11 +214,14 @@ class GoalHeadingController:
     def initial_hidden(self, n: int) -> torch.Tensor:
         return torch.zeros(1, n, 1)
 
-    def act(self, obs, prev_actions, masks, hidden, deterministic=False, generator=None):
-        rho, angle = obs["pointgoal_with_gps_compass"].unbind(-1)  # angle > 0: the goal is to the left
+    def __call__(self, obs, prev_actions, masks, hidden):
+        """The evaluator's policy interface, time-major [1, N]: logits that put all the mass on the rule's action
+        (exp(-1e4) is 0 in float32, so sampled and greedy actions agree)."""
+        rho, angle = obs["pointgoal_with_gps_compass"][0].unbind(-1)  # angle > 0: the goal is to the left
         turn = torch.where(angle > 0, TURN_LEFT, TURN_RIGHT)
         actions = torch.where(rho < 0.18, STOP, torch.where(angle.abs() > np.radians(5.0), turn, MOVE_FORWARD))
-        return actions.long(), None, None, hidden
+        logits = torch.nn.functional.one_hot(actions.long(), 4).float() * 1e4
+        return logits[None], None, hidden
 
 
 class ZeroDepth:
@@ -230,8 +233,8 @@ class ZeroDepth:
     def initial_hidden(self, n: int) -> torch.Tensor:
         return self.policy.initial_hidden(n)
 
-    def act(self, obs, *args, **kwargs):
-        return self.policy.act({**obs, "depth": torch.zeros_like(obs["depth"])}, *args, **kwargs)
+    def __call__(self, obs, *args):
+        return self.policy({**obs, "depth": torch.zeros_like(obs["depth"])}, *args)
 
 
 @pytest.fixture(scope="module")
