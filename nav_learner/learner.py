@@ -33,15 +33,16 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from nav_common.agent.checkpoint import checkpoint_path, list_checkpoints, load_checkpoint, save_checkpoint
 from nav_common.agent.policy import export_weights
 from nav_common.config import to_dict
+from nav_common.errors import CheckpointError
 from nav_common.sim.episode import Episode
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, LiveSet, zenoh_config
 from nav_common.transport.messages import learner_expect, obs_spec_of, weights_arrays
 from nav_common.transport.runspec import RunSpec, encode_spec
 from nav_common.transport.wire import Rejections, encode
-from nav_learner import checkpoint
 from nav_learner.gather import Gather, assemble
 from nav_learner.local_trainer import Logger, _episode_stats, make_policy
 from nav_learner.ppo import make_optimizer, ppo_update
@@ -97,13 +98,14 @@ class Learner:
         self.eval_history: list[dict] = []
 
     # ---- checkpoints ---------------------------------------------------------------------------------------
-    def _state(self) -> dict:
-        return {"model": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
-                "update": self.update, "env_steps": self.env_steps, "config": to_dict(self.cfg),
-                "rng": {"torch": torch.get_rng_state(), "minibatch": self.mb_gen.get_state()}}
-
     def save(self) -> Path:
-        path = checkpoint.save(self.out / "checkpoints", self.update, self._state())
+        """The one checkpoint format (nav_common.agent.checkpoint, what nav-eval reads); what only a resumed
+        learner needs (optimizer, RNG states, the full run config) goes in `extra`."""
+        extra = {"optimizer": self.optimizer.state_dict(), "config": to_dict(self.cfg),
+                 "rng": {"torch": torch.get_rng_state(), "minibatch": self.mb_gen.get_state()}}
+        path = save_checkpoint(checkpoint_path(self.out, self.update), policy_state=self.policy.state_dict(),
+                               policy_config=to_dict(self.policy.cfg), env_config=to_dict(self.cfg.env),
+                               algo=self.cfg.algo, update=self.update, env_steps=self.env_steps, extra=extra)
         self.seq += 1
         self.ckpt_pub.put(encode("checkpoint", self.svc.run, "learner", self.update, self.seq,
                                  meta={"path": str(path.resolve()), "update": self.update,
@@ -111,15 +113,29 @@ class Learner:
         return path
 
     def _resume(self) -> None:
-        path = checkpoint.latest(self.out / "checkpoints")
-        if path is None:
+        """Continue from the newest intact checkpoint: a torn or corrupt newest file (checksum) is reported in
+        one line and the one before it is used."""
+        import sys
+
+        found = list_checkpoints(self.out / "checkpoints")
+        if not found:
             raise ValueError(f"--resume: no checkpoint in {self.out / 'checkpoints'} (drop --resume to start fresh)")
-        st = checkpoint.load(path)
-        self.policy.load_state_dict(st["model"])
-        self.optimizer.load_state_dict(st["optimizer"])
-        self.update, self.env_steps = int(st["update"]), int(st["env_steps"])
-        torch.set_rng_state(st["rng"]["torch"])
-        self.mb_gen.set_state(st["rng"]["minibatch"])
+        for _, path in reversed(found):
+            try:
+                ck = load_checkpoint(path)
+                self.policy.load_state_dict(ck.policy_state)
+                self.optimizer.load_state_dict(ck.extra["optimizer"])
+                rng = ck.extra["rng"]
+            except (CheckpointError, KeyError, RuntimeError, ValueError) as e:
+                print(f"nav-learner: warning: --resume skips {path.name}: {str(e).splitlines()[0]}", file=sys.stderr,
+                      flush=True)
+                continue
+            self.update, self.env_steps = ck.update, ck.env_steps
+            torch.set_rng_state(rng["torch"])
+            self.mb_gen.set_state(rng["minibatch"])
+            return
+        raise ValueError(f"--resume: no intact checkpoint in {self.out / 'checkpoints'} (drop --resume to start "
+                         "fresh)")
 
     # ---- messages --------------------------------------------------------------------------------------------
     def publish_weights(self) -> None:

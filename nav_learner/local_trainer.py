@@ -30,7 +30,8 @@ from nav_common.data.splits import PairIndex
 from nav_common.sim.metrics import summarize
 from nav_common.data.dataset import read_episodes_file, read_split, split_path
 from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
-from nav_common.agent.policy import Policy, export_weights
+from nav_common.agent.checkpoint import checkpoint_path, save_checkpoint
+from nav_common.agent.policy import Policy
 from nav_common.sim.scenes import SceneLibrary
 from nav_learner.bc import bc_update, iterate_minibatches
 from nav_learner.ppo import make_optimizer, ppo_update
@@ -252,7 +253,8 @@ def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
 def main(argv: list[str] | None = None) -> dict:
     """python -m nav_learner.local_trainer [--dataset DIR] [--config run.toml] [--algo bc] [--ppo.lr 1e-3] ...
     Trains on the dataset's train splits (or, without one, cfg.scenes' own pairs), evaluates each eval split,
-    prints one line per split and writes config.json, weights.npz and eval.json to cfg.log_dir."""
+    prints one line per split and writes config.json, checkpoints/ckpt-<update>.pt and eval.json
+    to cfg.log_dir."""
     import argparse
 
     from nav_common.config import add_dataclass_args, config_from_args
@@ -347,9 +349,9 @@ def _run(cfg: TrainConfig) -> dict:
     store = _field_store(cfg.dataset)
     if cfg.algo == "ppo":
         episodes = [ep for eps in train.values() for ep in eps]
-        policy, _ = train_ppo(cfg, episodes, scenes, eval_episodes=during, fields=store)
+        policy, history = train_ppo(cfg, episodes, scenes, eval_episodes=during, fields=store)
     else:
-        policy, _ = train_bc(cfg, bc_trajectories(cfg, train, scenes), scenes, eval_episodes=during)
+        policy, history = train_bc(cfg, bc_trajectories(cfg, train, scenes), scenes, eval_episodes=during)
     result = {}
     for name, eps in evals.items():
         result[name] = evaluate(policy, eps, scenes, cfg.env, cfg.eval.deterministic, cfg.eval.seed, cfg.eval.num_envs,
@@ -358,7 +360,13 @@ def _run(cfg: TrainConfig) -> dict:
         print(f"{name:>13}: success {s['success']:.3f}  spl {s['spl']:.3f}  ({s['episodes']} episodes)", flush=True)
     if cfg.log_dir:
         Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
-        np.savez(Path(cfg.log_dir) / "weights.npz", **export_weights(policy))
+        # The same checkpoint format as the learner's, so `nav-eval --checkpoint` reads it (weights only:
+        # a local run is not resumed).
+        last = history[-1] if history else {}
+        k = int(last.get("update", last.get("epoch", 0)))
+        save_checkpoint(checkpoint_path(cfg.log_dir, k), policy_state=policy.state_dict(),
+                        policy_config=to_dict(policy.cfg), env_config=to_dict(cfg.env), algo=cfg.algo, update=k,
+                        env_steps=int(last.get("env_steps", 0)), extra={"config": to_dict(cfg)})
         (Path(cfg.log_dir) / "eval.json").write_text(json.dumps(result, indent=2))
     return result
 

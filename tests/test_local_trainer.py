@@ -41,6 +41,15 @@ def test_ppo_trains_on_train_and_evaluates_every_split(dataset, tmp_path, capsys
     assert saved["dataset"] == str(dataset) and saved["train_splits"] == ["train"]
     out = capsys.readouterr().out
     assert all(f"{s}: success" in out for s in EVAL)
+    # its weights are a checkpoint nav-eval reads (the one format; the learner writes the same)
+    from nav_common.agent.checkpoint import checkpoint_path
+    from nav_common.evaluation.cli import run as nav_eval
+
+    ckpt = checkpoint_path(tmp_path, 2)
+    assert nav_eval(["--dataset", str(dataset), "--split", "seen_pairs", "--checkpoint", str(ckpt), "--episodes", "2",
+                     "--no-progress", "--bootstrap", "10"]) == 0
+    line = json.loads((tmp_path / "eval.jsonl").read_text().splitlines()[-1])
+    assert line["step"] == 2 and line["split"] == "seen_pairs" and line["episodes"] == 2
 
 
 def test_augmented_bc_caches_each_split_and_evaluates(dataset, tmp_path):

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 
+from nav_common.agent.checkpoint import checkpoint_path
 from nav_learner.nav_train import RUN_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +75,7 @@ def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
                                                             for s in ("seen_pairs", "unseen_pairs")}
         assert all(r["episodes"] == 4 and 0 <= r["success"] <= 1 and set(r) >= {"step", "spl", "soft_spl"}
                    for r in evals)
-        assert (out / "checkpoints" / "ckpt-00000002.pt").exists() and list((out / "tb").glob("events.*"))
+        assert checkpoint_path(out, 2).exists() and list((out / "tb").glob("events.*"))
         assert json.loads((out / "config.json").read_text())["service"]["eval_splits"] == ["seen_pairs",
                                                                                           "unseen_pairs"]
         for s in ("train", "seen_pairs", "unseen_pairs"):
@@ -98,7 +99,7 @@ def test_nav_train_sigint_stops_everything_and_checkpoints(tmp_path):
         assert p.returncode == 130 and "stopped by signal" in stderr, stderr
         assert wait_gone(out) == []
         k = max(r["update"] for r in rows(out / "log.jsonl"))
-        assert (out / "checkpoints" / f"ckpt-{k:08d}.pt").exists()  # the learner saved at exit
+        assert checkpoint_path(out, k).exists()  # the learner saved at exit
     finally:
         reap(p, out)
 

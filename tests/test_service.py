@@ -22,7 +22,7 @@ from nav_common.transport import keys
 from nav_common.transport.bus import Bus, free_port, zenoh_config
 from nav_common.transport.messages import storage_arrays
 from nav_common.transport.wire import Expect, decode, encode
-from nav_learner import checkpoint
+from nav_common.agent.checkpoint import checkpoint_path, list_checkpoints, load_checkpoint
 from nav_learner.bc import BCConfig
 from nav_learner.learner import Learner, ServiceConfig
 from nav_learner.local_trainer import sample_episodes
@@ -32,6 +32,10 @@ from nav_learner.train_config import TrainConfig
 ROOM = "proc://room/0?w=4&d=4"
 HW, T, B = 40, 16, 2
 CTX = mp.get_context("spawn")
+
+
+def newest(run_dir):
+    return load_checkpoint(list_checkpoints(run_dir / "checkpoints")[-1][1])
 
 
 def train_cfg(**kw) -> TrainConfig:
@@ -137,8 +141,9 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
     assert last["rejected_nonfinite"] == 1
     assert last["dropped_stale"] == 1  # version 99 was dropped, and counted
     assert last["env_steps"] == 3 * 2 * T * B
-    st = checkpoint.load(checkpoint.latest(c.learner.out / "checkpoints"))
-    assert st["update"] == 3 and st["env_steps"] == last["env_steps"]
+    st = newest(c.learner.out)
+    assert st.update == 3 and st.env_steps == last["env_steps"] and st.algo == "ppo"
+    assert set(st.extra) >= {"optimizer", "rng", "config"}
     for p in c.procs.values():  # the learner said stop at the end
         p.join(30)
         assert p.exitcode == 0
@@ -177,8 +182,8 @@ def test_bc_end_to_end(cluster_factory, episodes):
     assert c.learner.bc_demos == len(episodes)
     h = c.learner.history
     assert [r["epoch"] for r in h] == [1, 2] and all(np.isfinite(r["loss"]) for r in h)
-    st = checkpoint.load(checkpoint.latest(c.learner.out / "checkpoints"))
-    assert st["update"] == 2 and not any(k.startswith("critic") for k in st["model"])
+    st = newest(c.learner.out)
+    assert st.update == 2 and st.algo == "bc" and not any(k.startswith("critic") for k in st.policy_state)
 
 
 def learner_cmd(endpoint: str, run: str, out, updates: int, *extra) -> list[str]:
@@ -210,8 +215,8 @@ def test_learner_kill9_then_resume_continues_counters(tmp_path):
             time.sleep(0.05)
         procs[0].kill()  # kill -9 at an arbitrary point, maybe mid-checkpoint
         procs[0].wait(10)
-        ckpt = checkpoint.load(checkpoint.latest(out / "checkpoints"))  # readable: written atomically
-        k, steps = int(ckpt["update"]), int(ckpt["env_steps"])
+        ckpt = newest(out)  # intact (checksum): written atomically
+        k, steps = ckpt.update, ckpt.env_steps
         assert k >= 2 and steps == k * T * B  # the checkpoint follows its log row: at least rows - 1
         n_rows = len(rows())
         procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, k + 2, "--service.resume"),
@@ -230,3 +235,31 @@ def test_learner_kill9_then_resume_continues_counters(tmp_path):
         if w.is_alive():
             w.kill()
             w.join(10)
+
+
+def test_resume_skips_a_torn_newest_checkpoint(tmp_path, episodes, capfd):
+    """The newest file cut off (a crash of the disk, a copy interrupted): --resume warns in one line and
+    continues from the previous checkpoint's counters, optimizer and RNG states."""
+    import torch
+
+    cfg = train_cfg()
+    svc = dict(run=f"r{os.getpid()}", out=str(tmp_path / "run"))
+    first = Learner(cfg, ServiceConfig(endpoint=f"tcp/127.0.0.1:{free_port()}", **svc), episodes)
+    try:
+        first.update, first.env_steps = 1, 64
+        first.save()
+        rng1 = torch.get_rng_state().clone()
+        torch.rand(3)  # the RNG moves on before the next checkpoint
+        first.update, first.env_steps = 2, 128
+        newest_path = first.save()
+    finally:
+        first.bus.close()
+    newest_path.write_bytes(newest_path.read_bytes()[: newest_path.stat().st_size // 2])
+    capfd.readouterr()
+    again = Learner(cfg, ServiceConfig(endpoint=f"tcp/127.0.0.1:{free_port()}", resume=True, **svc), episodes)
+    again.bus.close()
+    err = [x for x in capfd.readouterr().err.splitlines() if "warning" in x]
+    assert (again.update, again.env_steps) == (1, 64)
+    assert torch.equal(torch.get_rng_state(), rng1)
+    assert len(err) == 1 and "ckpt-000002.pt" in err[0] and "truncated" in err[0], err
+    assert checkpoint_path(svc["out"], 1).exists()
