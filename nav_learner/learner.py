@@ -334,6 +334,8 @@ class Learner:
                 history = self.train_bc(log, t_start)
             else:
                 self.publish_weights()  # version k = self.update (0, or the resumed update)
+                if self.update == 0 and self.svc.checkpoint_every:
+                    self.save()  # the untrained policy: the start of nav-eval's curve
                 self.t_cycle = time.perf_counter()
                 self.evaluate(log)  # the starting point of the curve; workers collect meanwhile
             while self.cfg.algo == "ppo" and not self._out_of_budget(t_start):

@@ -3,6 +3,9 @@
   nav-eval --dataset D --split unseen_scenes --checkpoint RUN/checkpoints/ckpt-000100.pt [--workers 2]
   nav-eval --dataset D --split all --watch RUN [--exit-when-idle 600]
   nav-eval --dataset D --split seen_pairs --expert --out DIR        (the shortest-path expert, same code path)
+  nav-eval --dataset D --split unseen_pairs --watch RUN --connect tcp/HOST:7447 --run ID
+      (also learns of checkpoints from the learner's announcements on nav/ID/checkpoint, and publishes each
+       eval.jsonl line on nav/ID/metrics/eval: nav_common/evaluation/link.py; SIGTERM ends --watch cleanly)
 
 Actions are sampled (the paper's protocol) unless --greedy. The checkpoint's own env config is used; --env.*
 flags override it, and a camera that differs from the one the checkpoint was trained for is an error, as is
@@ -58,6 +61,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
                     help="--watch: stop after S seconds without a new checkpoint (default: watch forever)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ap.add_argument("--connect", metavar="ENDPOINT", help="--watch: the learner's zenoh router (tcp/HOST:PORT)")
+    ap.add_argument("--zenoh-config", metavar="FILE", help="--watch: a zenoh json5 client config (its settings win)")
+    ap.add_argument("--run", help="the run id of the learner's keys nav/<run>/... (with --connect / --zenoh-config)")
     add_dataclass_args(ap, EnvConfig, prefix="env.")
     add_dataclass_args(ap, PolicyConfig, prefix="policy.")
     return ap
@@ -201,11 +207,43 @@ class Evaluator:
 def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=None) -> int:
     """The CLI as a function. `announcements`: a queue of (update, path) items for --watch (the zenoh subscriber
     feeds it); `on_line`: called with every eval.jsonl record; `stop`: a threading.Event ending --watch."""
+    a = parser().parse_args(argv)
+    connected = bool(a.connect or a.zenoh_config)
+    if connected and not a.watch:
+        raise EvalError("--connect / --zenoh-config work with --watch RUN only")
+    if connected and not a.run:
+        raise EvalError("--connect / --zenoh-config need --run ID (the learner's --service.run)")
+    if a.run and not connected:
+        raise EvalError("--run needs --connect ENDPOINT or --zenoh-config FILE")
+    splits = load_splits(a.dataset, parse_splits(a.split), a.episodes)
+    link = None
+    if connected:
+        if not Path(a.watch).is_dir():
+            raise EvalError(f"--watch {a.watch}: no such run folder")
+        from nav_common.evaluation.link import EvalLink
+        from nav_common.transport.bus import BusError
+
+        try:
+            link = EvalLink(a.run, a.watch, a.connect, a.zenoh_config)
+        except (BusError, ValueError) as e:
+            raise EvalError(str(e)) from None
+        announcements = announcements if announcements is not None else link.announcements
+        user_line = on_line
+        on_line = (lambda line: (link.publish(line), user_line and user_line(line)))
+    try:
+        return _run(a, splits, announcements, on_line, stop)
+    finally:
+        if link is not None:
+            link.close()
+
+
+def _run(a, splits, announcements, on_line, stop) -> int:
+    import signal
+    import threading
+
     from nav_common.evaluation import output
     from nav_common.evaluation.watch import watch
 
-    a = parser().parse_args(argv)
-    splits = load_splits(a.dataset, parse_splits(a.split), a.episodes)
     ev = Evaluator(a, splits, on_line)
     if a.expert:
         if not a.out:
@@ -220,10 +258,18 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
         if not run_dir.is_dir():
             raise EvalError(f"--watch {run_dir}: no such run folder")
         out = Path(a.out) if a.out else run_dir
+        old = None
+        if stop is None and threading.current_thread() is threading.main_thread():
+            stop = threading.Event()  # SIGTERM (nav-train's stop): finish the checkpoint at hand, then end
+            old = signal.signal(signal.SIGTERM, lambda *_: stop.set())
         ev.console.print(f"watching {run_dir / 'checkpoints'} (state eval/state-{ev.tag}.json)")
-        watch(run_dir, lambda step, path: ev.evaluate(path, out), state_path=out / "eval" / f"state-{ev.tag}.json",
-              announcements=announcements, poll_s=a.poll, stop=stop, idle_exit_s=a.exit_when_idle,
-              report=lambda msg: print(f"nav-eval: {msg}", file=sys.stderr), settings=ev.settings)
+        try:
+            watch(run_dir, lambda step, path: ev.evaluate(path, out), state_path=out / "eval" / f"state-{ev.tag}.json",
+                  announcements=announcements, poll_s=a.poll, stop=stop, idle_exit_s=a.exit_when_idle,
+                  report=lambda msg: print(f"nav-eval: {msg}", file=sys.stderr), settings=ev.settings)
+        finally:
+            if old is not None:
+                signal.signal(signal.SIGTERM, old)
     if ev.lines:
         output.table(ev.lines, ev.out_console)
     return 0

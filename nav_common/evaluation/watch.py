@@ -111,9 +111,13 @@ def watch(run_dir: str | Path, process: Callable[[int, Path], None], *, state_pa
         wait = poll_s if idle_exit_s is None else min(poll_s, max(0.0, idle_exit_s - (time.monotonic() - idle_since)))
         if announcements is None:
             stop.wait(wait)
-        else:
-            try:
-                take(announcements.get(timeout=max(wait, 1e-3)))
-            except queue.Empty:
-                pass
+        else:  # in slices, so a stop set meanwhile (SIGTERM) is seen within 0.5 s
+            end = time.monotonic() + wait
+            while not stop.is_set():
+                try:
+                    take(announcements.get(timeout=max(1e-3, min(0.5, end - time.monotonic()))))
+                    break
+                except queue.Empty:
+                    if time.monotonic() >= end:
+                        break
     return handled
