@@ -1,5 +1,6 @@
-"""nav-train's live dashboard: a zenoh client reading nav/<run>/metrics/* (learner rows: train and eval;
-actor rows: one per rollout), rendered as a rich table; plain lines when the output is not a terminal."""
+"""nav-train's live dashboard: a zenoh client reading nav/<run>/metrics/* (learner rows: train, and eval when
+the learner evaluates itself; nav-eval's rows on metrics/eval; actor rows: one per rollout), rendered as a rich
+table with eval SR per split; plain lines when the output is not a terminal."""
 from __future__ import annotations
 
 import json
@@ -64,7 +65,8 @@ class Dashboard:
             elif what == "eval":
                 self.evals.append(m)
                 if self.live is None:
-                    self.console.print(f"eval {m['split']:<13} update {m['update']:>4} step {m['step']:>8}: "
+                    self.console.print(f"eval {m['split']:<13} update {m.get('update', '-'):>4} "
+                                       f"step {m.get('env_steps', m['step']):>8}: "
                                        f"success {m['success']:.3f} spl {m['spl']:.3f} ({m['episodes']} episodes)",
                                        highlight=False, markup=False, soft_wrap=True)
             elif what == "actor":
@@ -113,9 +115,10 @@ class Dashboard:
                                                   f"{_f(t.get('entropy'))}"),
             ("train episodes: SR / SPL / return", f"{_f(t.get('success'))} / {_f(t.get('spl'))} / "
                                                   f"{_f(t.get('episode_return'))}  ({_f(t.get('episodes'))} ended)"),
-            ("eval SR held-out (unseen_pairs)", self._eval_cell("unseen_pairs")),
-            ("eval SR seen pairs", self._eval_cell("seen_pairs")),
         ]
+        splits = sorted({str(e.get("split")) for e in self.evals}, key=lambda x: (x != "unseen_pairs", x))
+        rows += [(f"eval SR {sp}" + (" (held-out)" if sp.startswith("unseen") else ""), self._eval_cell(sp))
+                 for sp in splits or ["unseen_pairs"]]
         for w, m in sorted(self.workers.items()):
             rows.append((f"  actor {w}", f"v{m.get('version')}  {_f(m.get('sps'), '.0f')} steps/s  "
                                          f"SR {_f(m.get('success'))}"))
@@ -128,11 +131,12 @@ class Dashboard:
         path = self.out / "eval.jsonl"
         rows = [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
         held = [r for r in rows if r["split"] == "unseen_pairs"]
-        curve = "  ".join(f"{r['step']}:{r['success']:.2f}" for r in held)
+        # nav-eval's rows: step = update, env_steps = env steps; the learner's own rows: step = env steps
+        curve = "  ".join(f"{r.get('env_steps', r['step'])}:{r['success']:.2f}" for r in held)
         self.console.print(f"held-out success by env step: {curve or '(no evaluation)'}", highlight=False, soft_wrap=True,
                            markup=False)
-        self.console.print(f"run folder {self.out}: log.jsonl, eval.jsonl, tb/, checkpoints/, learner.log, "
-                           f"actors.log", highlight=False, markup=False, soft_wrap=True)
+        self.console.print(f"run folder {self.out}: log.jsonl, eval.jsonl, tb/, checkpoints/, eval/, learner.log, "
+                           f"actors.log, evaluator.log", highlight=False, markup=False, soft_wrap=True)
 
     def close(self) -> None:
         if self.live is not None:

@@ -4,15 +4,17 @@
 
 Builds the default benchmark's dataset when absent (nav_learner.benchmark), then starts as child processes,
 each in its own process group, on a free loopback port:
-    nav-learner  (the zenoh router; PPO; checkpoints; its own periodic evaluation on held-out pairs)
+    nav-learner  (the zenoh router; PPO; a checkpoint every --eval-every updates, announced on the bus)
     nav-actor --workers N  (N spawned simulator workers)
+    nav-eval --watch <out> --connect ... --split unseen_pairs  (the evaluator: every checkpoint once, in order,
+                 on held-out pairs; eval.jsonl, eval/, its lines on nav/<run>/metrics/eval)
 and shows a live dashboard fed by nav/<run>/metrics/* (the same key any dashboard elsewhere can read).
-It stops at the end of the budget (the learner's own --service.minutes / --total_env_steps, then a final
-evaluation), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
+It stops at the end of the budget (the learner's own --service.minutes / --total_env_steps and a final
+checkpoint; nav-train then waits for nav-eval to evaluate it), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
 case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process group).
 
 The run folder (--out): config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
-checkpoints/, learner.log and actors.log (the children's output), data/ (the benchmark, unless --data).
+checkpoints/, eval/ (nav-eval's per-episode results), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
 Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
 anything starts.
 """
@@ -46,7 +48,15 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--data", default=None, help="benchmark dataset folder (default <out>/data; built if absent)")
     p.add_argument("--pairs", type=int, default=DEFAULT.train, help="training pairs of the benchmark")
     p.add_argument("--eval-pairs", type=int, default=DEFAULT.unseen_pairs, help="held-out eval pairs")
-    p.add_argument("--eval-every", type=int, default=20, help="evaluate every k updates (and at start and end)")
+    p.add_argument("--eval-every", type=int, default=20,
+                   help="checkpoint every k updates (and at start and end); nav-eval evaluates each (0 = end only)")
+    p.add_argument("--eval-split", action="append", default=None,
+                   help="nav-eval's split(s) (default unseen_pairs: held-out pairs; repeat for more)")
+    p.add_argument("--eval-workers", type=int, default=1, help="nav-eval's worker processes")
+    p.add_argument("--eval-wait", type=float, default=600.0,
+                   help="seconds to wait at the end for nav-eval to evaluate the final checkpoint")
+    p.add_argument("--learner-eval-every", type=int, default=0,
+                   help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it)")
     p.add_argument("--learner-threads", type=int, default=os.cpu_count() or 1,
                    help="torch threads of the learner's update (default: all cores)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
@@ -60,17 +70,48 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
             "--no-progress", "--log_every", "10",
             "--service.run", run, "--service.endpoint", endpoint, "--service.out", str(a.out),
             "--service.minutes", str(a.minutes), "--service.eval_data", str(data),
-            "--service.eval_splits", "seen_pairs", "unseen_pairs", "--service.eval_every", str(a.eval_every),
+            "--service.eval_splits", "seen_pairs", "unseen_pairs", "--service.eval_every", str(a.learner_eval_every),
+            "--service.checkpoint_every", str(a.eval_every),
             "--service.start_workers", str(a.workers),
             *extra]
 
 
+def eval_argv(a, data: Path, run: str, endpoint: str) -> list[str]:
+    splits = [x for v in (a.eval_split or ["unseen_pairs"]) for x in v.split(",") if x]
+    return ["-m", "nav_common.evaluation.cli", "--dataset", str(data), *(f for x in splits for f in ("--split", x)),
+            "--watch", str(a.out), "--connect", endpoint, "--run", run, "--workers", str(a.eval_workers),
+            "--no-progress", "--seed", str(a.seed)]
+
+
+def final_evaluated(out: Path) -> bool:
+    """nav-eval has a row for the newest checkpoint (the learner's last save) in eval.jsonl."""
+    import json
+
+    from nav_common.agent.checkpoint import list_checkpoints
+
+    found = list_checkpoints(out / "checkpoints")
+    if not found:
+        return True
+    try:
+        steps = {json.loads(x).get("step") for x in (out / "eval.jsonl").read_text().splitlines() if x.strip()}
+    except (OSError, ValueError):
+        return False
+    return found[-1][0] in steps
+
+
 def _check(a) -> None:
-    for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads"):
+    for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads", "eval_workers"):
         if getattr(a, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
-    if a.minutes < 0 or a.steps < 0 or a.eval_every < 0:
-        raise UsageError("--minutes, --steps and --eval-every must be >= 0")
+    if a.minutes < 0 or a.steps < 0 or a.eval_every < 0 or a.learner_eval_every < 0:
+        raise UsageError("--minutes, --steps, --eval-every and --learner-eval-every must be >= 0")
+    from nav_common.errors import EvalError
+    from nav_common.evaluation.cli import parse_splits
+
+    try:
+        parse_splits(a.eval_split or ["unseen_pairs"])
+    except EvalError as e:
+        raise UsageError(f"--eval-split: {e}") from None
     if not a.minutes and not a.steps:
         raise UsageError("give a budget: --minutes M or --steps N (or both)")
 
@@ -97,6 +138,14 @@ class Children:
     def signal_group(self, p: subprocess.Popen, sig: int) -> None:
         try:
             os.killpg(p.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def signal_one(self, p: subprocess.Popen, sig: int) -> None:
+        """The group leader only (nav-eval ends --watch on SIGTERM; its pool workers must not die first)."""
+        try:
+            if p.poll() is None:
+                os.kill(p.pid, sig)
         except (ProcessLookupError, PermissionError):
             pass
 
@@ -175,6 +224,7 @@ def _main(argv: list[str]) -> int:
         learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
                                        "--connect", endpoint, "--connect-timeout", "120"])
+        evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint))
         dash = Dashboard(run, endpoint, out, a, live=not a.no_dashboard)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None
         while learner.poll() is None and stop["sig"] is None:
@@ -190,6 +240,14 @@ def _main(argv: list[str]) -> int:
             kids.signal_group(learner, signal.SIGTERM)
         kids.stop("learner", wait_s=120)
         kids.stop("actors", wait_s=30)
+        deadline = time.monotonic() + a.eval_wait
+        while (stop["sig"] is None and evaluator.poll() is None and not final_evaluated(out)
+               and time.monotonic() < deadline):
+            dash.poll(until=time.monotonic() + 0.5)  # the router is gone with the learner: eval.jsonl tells
+        if evaluator.poll() not in (None, 0):
+            dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
+        kids.signal_one(evaluator, signal.SIGTERM)  # it finishes the checkpoint at hand, then exits
+        kids.stop("evaluator", wait_s=30)
         dash.poll(until=time.monotonic() + 0.2)
     finally:
         if dash is not None:

@@ -62,7 +62,7 @@ def wait_gone(out: Path, timeout: float = 10.0) -> list[int]:
 
 def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
     out = tmp_path / "run"
-    p = start(out, "--steps", "64", "--minutes", "0", "--service.eval_episodes", "4")
+    p = start(out, "--steps", "64", "--minutes", "0")
     try:
         stdout, stderr = p.communicate(timeout=240)
         assert p.returncode == 0, stderr
@@ -70,17 +70,18 @@ def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
         log = rows(out / "log.jsonl")
         assert [r["update"] for r in log] == [1, 2] and log[-1]["env_steps"] == 64  # 2 workers x 2 envs x 8
         assert all(r["live_workers"] == 2 and r["policy_lag"] == 0 for r in log)
-        evals = rows(out / "eval.jsonl")
-        assert {(r["update"], r["split"]) for r in evals} == {(k, s) for k in (0, 1, 2)
-                                                            for s in ("seen_pairs", "unseen_pairs")}
-        assert all(r["episodes"] == 4 and 0 <= r["success"] <= 1 and set(r) >= {"step", "spl", "soft_spl"}
+        evals = rows(out / "eval.jsonl")  # nav-eval's rows (it names the checkpoint); the learner's own eval is off
+        assert [(r["step"], r["split"]) for r in evals] == [(k, "unseen_pairs") for k in (0, 1, 2)]
+        assert [r["env_steps"] for r in evals] == [0, 32, 64]
+        assert all(r["episodes"] == 4 and 0 <= r["success"] <= 1 and set(r) >= {"checkpoint", "tag", "spl", "soft_spl"}
                    for r in evals)
+        assert (out / "evaluator.log").exists() and list((out / "eval").glob("ckpt-000002-unseen_pairs.json"))
         assert checkpoint_path(out, 2).exists() and list((out / "tb").glob("events.*"))
         assert json.loads((out / "config.json").read_text())["service"]["eval_splits"] == ["seen_pairs",
                                                                                           "unseen_pairs"]
         for s in ("train", "seen_pairs", "unseen_pairs"):
             assert (out / "data" / s / f"{s}.json.gz").exists()
-        assert "held-out success by env step: 0:" in stdout and "eval unseen_pairs" in stdout
+        assert "held-out success by env step: 0:" in stdout and " 64:" in stdout
     finally:
         reap(p, out)
 
