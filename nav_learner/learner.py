@@ -12,7 +12,7 @@ memory as received: float32 depth, ~16 KB per step at 64x64), then train epochs 
 Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb) and published on nav/<run>/metrics/learner
 (SPS, policy lag, drops and rejections by reason, live workers, losses, episode SR/SPL/return; actors publish
 their own rollouts on metrics/<worker>); with --service.eval_every the learner evaluates held-out splits
-(nav_learner.periodic_eval: <out>/eval.jsonl) until the nav-eval service takes over. Checkpoints go to <out>/checkpoints
+(nav_learner.periodic_eval: <out>/eval.jsonl; nav-train leaves it off and runs nav-eval instead). Checkpoints go to <out>/checkpoints
 every --checkpoint-every updates and at exit, are announced on nav/<run>/checkpoint, and --resume continues
 from the latest one with the same update and env-step counters.
 """

@@ -73,3 +73,17 @@ def test_nav_eval_connect_evaluates_each_announced_checkpoint_once_in_order(tmp_
         if ev is not None and ev.poll() is None:
             ev.kill()
             ev.wait(10)
+
+
+def test_nav_eval_connect_flag_errors_are_one_line(tmp_path, capsys):
+    from nav_common.evaluation.cli import main
+
+    data = tmp_path / "d"
+    run = tmp_path / "r"
+    run.mkdir()
+    base = ["--dataset", str(data), "--split", "unseen_pairs"]
+    assert main([*base, "--watch", str(run), "--connect", "tcp/127.0.0.1:1"]) == 2
+    assert main([*base, "--checkpoint", str(run / "x.pt"), "--connect", "tcp/127.0.0.1:1", "--run", "x"]) == 2
+    assert main([*base, "--watch", str(run), "--run", "x"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and "need --run ID" in err[0] and "--watch RUN only" in err[1] and "needs --connect" in err[2]
