@@ -81,6 +81,12 @@ def test_expert_through_the_cli_path_succeeds_with_spl_and_writes_outputs(datase
         assert (tmp_path / "eval" / "viz" / "expert" / f"{split}-0000.png").stat().st_size > 1000
     assert [json.loads(t)["split"] for t in (tmp_path / "eval.jsonl").read_text().splitlines()] == \
         ["seen_pairs", "unseen_scenes"]
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    curves = EventAccumulator(str(tmp_path / "tb" / "eval"))
+    curves.Reload()
+    for split in ("seen_pairs", "unseen_scenes"):  # eval curves per split, beside the learner's tb/
+        assert [e.value for e in curves.Scalars(f"eval/{split}/success")] == [1.0]
 
 
 def test_sampled_and_greedy_differ_and_seeds_reproduce(dataset, tmp_path):

@@ -131,6 +131,9 @@ class Evaluator:
         from rich.console import Console
 
         self.a, self.splits, self.on_line = args, splits, on_line
+        from nav_common.evaluation.output import TensorBoardCurves
+
+        self.curves = TensorBoardCurves()
         self.env_flags, self.policy_flags = _flags(args, "env."), _flags(args, "policy.")
         width = max(130, int(os.environ.get("COLUMNS", "0") or 0))
         self.console = Console(stderr=True, width=width)  # progress and notes; the table goes to stdout
@@ -177,7 +180,8 @@ class Evaluator:
             agg["wall_s"] = round(time.perf_counter() - t0, 3)
             res = output.write_result(out_dir, name, split, header, rows, agg)
             line = output.jsonl_line(header, split, agg, res)
-            output.append_jsonl(out_dir / "eval.jsonl", line)
+            if output.append_jsonl(out_dir / "eval.jsonl", line):
+                self.curves.add(out_dir, line)
             if a.viz:
                 output.draw_rows(rows, eps, SceneLibrary(a.scene_dir), out_dir / "eval" / "viz" / name, split)
             if self.on_line is not None:
@@ -270,6 +274,7 @@ def _run(a, splits, announcements, on_line, stop) -> int:
         finally:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
+    ev.curves.close()
     if ev.lines:
         output.table(ev.lines, ev.out_console)
     return 0

@@ -70,6 +70,29 @@ def append_jsonl(path: Path, line: dict) -> bool:
     return True
 
 
+class TensorBoardCurves:
+    """Eval curves per split in TensorBoard: `{out}/tb/eval` beside the learner's `{out}/tb` (its own event files,
+    so two processes never share one), x = env steps (the update when a checkpoint has none)."""
+
+    def __init__(self):
+        self._writers: dict[Path, object] = {}
+
+    def add(self, out_dir: Path, line: dict) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        folder = Path(out_dir) / "tb" / "eval"
+        if folder not in self._writers:
+            self._writers[folder] = SummaryWriter(str(folder))
+        w, step = self._writers[folder], line.get("env_steps") or line["step"]
+        for m in SUMMARY_METRICS:
+            w.add_scalar(f"eval/{line['split']}/{m}", line[m], step)
+        w.flush()
+
+    def close(self) -> None:
+        for w in self._writers.values():
+            w.close()
+
+
 # ---- pictures ------------------------------------------------------------------------------------------------------
 AGENT = (40, 40, 230)  # BGR red: the agent's path; the shortest path is topdown's green
 
