@@ -23,10 +23,10 @@ import torch
 from nav_common.cli.errors import run_cli
 from nav_common.config import to_dict
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
-from nav_common.sim.episode import Episode, EpisodeRules, sample_episode
-from nav_common.errors import DatasetError, EpisodeError
+from nav_common.sim.episode import Episode, EpisodeRules
+from nav_common.errors import DatasetError
 from nav_common.sim.geodesic import FieldCache
-from nav_common.data.splits import PairIndex
+from nav_common.data.splits import PairIndex, distinct_episodes
 from nav_common.sim.metrics import summarize
 from nav_common.data.dataset import read_episodes_file, read_split, split_path
 from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
@@ -52,17 +52,8 @@ def sample_episodes(scenes: SceneLibrary, scene_ids: list[str], n_per_scene: int
     for k, sid in enumerate(scene_ids):
         rng = np.random.default_rng([seed, k])
         grid, cache = scenes.get(sid).grid, FieldCache(64 << 20)
-        kept, rejected = [], 0
-        while len(kept) < n_per_scene:
-            ep = sample_episode(grid, sid, rng, f"{prefix}-{k}-{len(kept)}", rules, cache)
-            if index.find(sid, ep.start_position, ep.goal_position) is not None:
-                rejected += 1
-                if rejected > 100 + n_per_scene:
-                    raise EpisodeError(f"{sid}: cannot find {n_per_scene} distinct pairs (too small a navigable area)")
-                continue
-            index.add(sid, ep.start_position, ep.goal_position)
-            kept.append(ep)
-        out += kept
+        out += distinct_episodes(grid, sid, n_per_scene, rng, rules, index, cache,
+                                 ids=lambda i, k=k: f"{prefix}-{k}-{i}")
     return out
 
 

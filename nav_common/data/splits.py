@@ -107,19 +107,31 @@ class _LastField:
         return self.last
 
 
-def _sample(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIndex, tick,
-            writer=None) -> list[Episode]:
-    out, rejected = [], 0
-    probe = _LastField()
-    while len(out) < n:
-        ep = round_episode(sample_episode(grid, scene_id, rng, "", rules, cache=probe))
+def distinct_episodes(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIndex, cache,
+                      ids: Callable[[int], str] | None = None, transform: Callable[[Episode], Episode] | None = None):
+    """Yield n episodes by habitat's rules, no two the same pair nor one already in `index` (0.1 m at both ends);
+    each accepted pair is added to `index`. `transform` (e.g. rounding as stored) applies before the check."""
+    rejected = k = 0
+    while k < n:
+        ep = sample_episode(grid, scene_id, rng, ids(k) if ids else "", rules, cache=cache)
+        if transform is not None:
+            ep = transform(ep)
         if index.find(scene_id, ep.start_position, ep.goal_position) is not None:
             rejected += 1
             if rejected > 100 + n:
                 raise EpisodeError(f"{scene_id}: cannot find {n} distinct pairs (too small a navigable area)")
             continue
         index.add(scene_id, ep.start_position, ep.goal_position)
-        if writer is not None:
+        k += 1
+        yield ep
+
+
+def _sample(grid, scene_id: str, n: int, rng, rules: EpisodeRules, index: PairIndex, tick,
+            writer=None) -> list[Episode]:
+    out = []
+    probe = _LastField()
+    for ep in distinct_episodes(grid, scene_id, n, rng, rules, index, probe, transform=round_episode):
+        if writer is not None:  # the generator is paused right after accepting ep: probe.last is its field
             writer.add(ep.goal_position, GoalField.from_distance_field(probe.last))
         out.append(ep)
         tick(1)
