@@ -12,6 +12,7 @@ import signal
 import sys
 import time
 
+from nav_common.cli import env as envvars
 from nav_common.cli.errors import UsageError, run_cli
 from nav_actors.worker import WorkerArgs, worker_main
 from nav_common.transport import keys
@@ -48,9 +49,13 @@ def main(argv: list[str] | None = None) -> int:
 def _main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="nav-actor", description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="worker processes (each B envs, torch threads 1)")
-    ap.add_argument("--run", default="navfleet", help="run id (the learner's --service.run)")
-    ap.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the learner's router endpoint")
-    ap.add_argument("--zenoh-config", default=None, help="zenoh json5 file (its settings win)")
+    # Launch files pass the router by environment (nav_common.cli.env); a flag wins over its variable.
+    ap.add_argument("--run", default=envvars.env(envvars.RUN, "navfleet"),
+                    help="run id (the learner's --service.run; default $NAVFLEET_RUN or navfleet)")
+    ap.add_argument("--connect", default=envvars.env(envvars.CONNECT, "tcp/127.0.0.1:7447"),
+                    help="the learner's (or a rack) router endpoint (default $NAVFLEET_CONNECT or tcp/127.0.0.1:7447)")
+    ap.add_argument("--zenoh-config", default=envvars.env(envvars.ZENOH_CONFIG),
+                    help="zenoh json5 file (its settings win; default $NAVFLEET_ZENOH_CONFIG)")
     ap.add_argument("--user", default=None, help="usr/pwd authentication user")
     ap.add_argument("--password", default=None)
     ap.add_argument("--id-prefix", default="w", help="worker ids are <prefix><index>; unique per run")

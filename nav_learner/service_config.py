@@ -51,6 +51,12 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     args = parser().parse_args(argv)
     cfg = config_from_args(TrainConfig, args).check()
     svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
+    # Launch files pass these by environment; a flag wins. NAVFLEET_CONNECT is not read here: a job that exports
+    # it to every step must not turn the learner into a client of its own actors' router address.
+    from nav_common.cli import env as envvars
+    for flag, var in (("zenoh_config", envvars.ZENOH_CONFIG), ("run", envvars.RUN)):
+        if envvars.env(var) and not envvars.flag_given(argv, f"--service.{flag}"):
+            setattr(svc, flag, envvars.env(var))
     keys.check_id(svc.run, "--service.run")
     if svc.eval_every < 0 or svc.eval_episodes < 0:
         raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")

@@ -61,9 +61,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
                     help="--watch: stop after S seconds without a new checkpoint (default: watch forever)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
-    ap.add_argument("--connect", metavar="ENDPOINT", help="--watch: the learner's zenoh router (tcp/HOST:PORT)")
-    ap.add_argument("--zenoh-config", metavar="FILE", help="--watch: a zenoh json5 client config (its settings win)")
-    ap.add_argument("--run", help="the run id of the learner's keys nav/<run>/... (with --connect / --zenoh-config)")
+    ap.add_argument("--connect", metavar="ENDPOINT", help="--watch: the learner's zenoh router (tcp/HOST:PORT; default $NAVFLEET_CONNECT)")
+    ap.add_argument("--zenoh-config", metavar="FILE", help="--watch: a zenoh json5 client config (its settings win; default $NAVFLEET_ZENOH_CONFIG)")
+    ap.add_argument("--run", help="the run id of the learner's keys nav/<run>/... (with --connect / --zenoh-config; default $NAVFLEET_RUN)")
     add_dataclass_args(ap, EnvConfig, prefix="env.")
     add_dataclass_args(ap, PolicyConfig, prefix="policy.")
     return ap
@@ -212,6 +212,11 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
     """The CLI as a function. `announcements`: a queue of (update, path) items for --watch (the zenoh subscriber
     feeds it); `on_line`: called with every eval.jsonl record; `stop`: a threading.Event ending --watch."""
     a = parser().parse_args(argv)
+    if a.watch:  # launch files pass these by environment (nav_common.cli.env); a flag wins
+        from nav_common.cli import env as envvars
+        a.connect = a.connect or envvars.env(envvars.CONNECT)
+        a.zenoh_config = a.zenoh_config or envvars.env(envvars.ZENOH_CONFIG)
+        a.run = a.run or envvars.env(envvars.RUN)
     connected = bool(a.connect or a.zenoh_config)
     if connected and not a.watch:
         raise EvalError("--connect / --zenoh-config work with --watch RUN only")

@@ -43,8 +43,8 @@ def zenoh_config(mode: str, endpoint: str | None = None, path: str | Path | None
                  user: str | None = None, password: str | None = None,
                  dictionary_file: str | Path | None = None) -> zenoh.Config:
     """A zenoh Config: the json5 file at `path` if given (its settings win), else zenoh's defaults; then
-    `mode` unless the file sets one; `endpoint` ("router" listens on it, "client" connects to it) when given,
-    and without a file the loopback default port; no multicast scouting unless the file turns it on;
+    `mode` unless the file sets one; `endpoint` ("router" listens on it, "client" connects to it) when given
+    and the file names no endpoints of its own, and without a file the loopback default port; no multicast scouting unless the file turns it on;
     wait_before_close 60 s unless the file changes it; usr/pwd credentials (plus the router's user:password
     dictionary file) when given."""
     if mode not in ("router", "client", "peer"):
@@ -61,8 +61,11 @@ def zenoh_config(mode: str, endpoint: str | None = None, path: str | Path | None
     mode = json.loads(cfg.get_json("mode"))
     if endpoint is None and path is None:
         endpoint = f"tcp/127.0.0.1:{DEFAULT_PORT}"
-    if endpoint:
-        cfg.insert_json5("listen/endpoints" if mode == "router" else "connect/endpoints", json.dumps([endpoint]))
+    key = "listen/endpoints" if mode == "router" else "connect/endpoints"
+    # A file that names its own endpoints wins over `endpoint` (a CLI default such as --service.endpoint).
+    file_sets = path is not None and cfg.get_json(key) != zenoh.Config().get_json(key)
+    if endpoint and not file_sets:
+        cfg.insert_json5(key, json.dumps([endpoint]))
     if json.loads(cfg.get_json("scouting/multicast/enabled")) is None:
         cfg.insert_json5("scouting/multicast/enabled", "false")
     wbc = "transport/link/tx/queue/congestion_control/block/wait_before_close"
