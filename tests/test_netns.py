@@ -1,0 +1,86 @@
+"""Multi-host for real on one machine: the learner, actors and routers in separate network namespaces joined by
+veth pairs (bench/netns.py's Lab), talking only over the 10.x veth addresses and each namespace's loopback.
+Needs root and `ip netns` (CI runs as root); skipped with the reason otherwise. Every namespace, veth and
+process is removed in the fixture's teardown, also after a failure."""
+import secrets
+
+import pytest
+
+from bench.netns import Lab, actor_argv, learner_argv, rows, unavailable_reason, wait_rows, write_zenoh
+
+WHY = unavailable_reason()
+pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces unavailable: {WHY}")
+PORT = 7447
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    with Lab(2, tmp_path_factory.mktemp("netns")) as lab:
+        yield lab
+
+
+@pytest.fixture
+def run(lab):
+    """A fresh run id and output folder; stops whatever the test started in the lab."""
+    name = f"r{secrets.token_hex(3)}"
+    yield name, lab.logdir / name
+    for p in list(lab.procs):
+        lab.stop(p)
+
+
+def learner_on_veths(lab, run_id, out, updates, min_workers, lease_ms=10000,
+                     extra=("--service.preempt_frac", "1.0")):  # no straggler preemption: full chunks only
+    eps = [f"tcp/{lab.learner_addr(i)}:{PORT}" for i in (1, 2)]
+    z = write_zenoh(lab.logdir / f"{run_id}-learner.json5", "router", eps, lease_ms)
+    lab.start("learner", "L", learner_argv(run_id, out, z, updates, min_workers, extra=list(extra)))
+
+
+def test_two_actor_hosts_train_through_the_learner_router(lab, run):
+    run_id, out = run
+    learner_on_veths(lab, run_id, out, updates=3, min_workers=2)
+    for i in (1, 2):
+        lab.start(f"actor{i}", f"A{i}", actor_argv(run_id, f"tcp/{lab.learner_addr(i)}:{PORT}", f"h{i}w"))
+    r = wait_rows(out, lambda r: len(r) >= 3, 240, lab, "3 updates")
+    assert [x["update"] for x in r] == [1, 2, 3]
+    assert all(x["worker_ids"] == "h1w0,h2w0" and x["num_valid"] == 2 * 2 * 16 for x in r)
+    assert r[0]["first_ratio_max_abs_dev"] == 0.0  # the weights crossed the veths intact
+    assert lab.procs["learner"].wait(60) == 0
+    for i in (1, 2):  # the learner's stop reached both hosts
+        assert lab.procs[f"actor{i}"].wait(60) == 0
+
+
+def test_rack_router_mesh_carries_the_run(lab, run):
+    """A1's actors sit behind a rack nav-router (A1's loopback) joined to the learner's router over the veth;
+    A2's actor connects directly: one run over a two-router mesh."""
+    run_id, out = run
+    learner_on_veths(lab, run_id, out, updates=3, min_workers=3)
+    lab.start("rack", "A1", ["python", "-m", "nav_common.cli.router", "--listen", "tcp/127.0.0.1:7448",
+                             "--connect", f"tcp/{lab.learner_addr(1)}:{PORT}"])
+    lab.start("actor1", "A1", actor_argv(run_id, "tcp/127.0.0.1:7448", "rk", workers=2))
+    lab.start("actor2", "A2", actor_argv(run_id, f"tcp/{lab.learner_addr(2)}:{PORT}", "dx"))
+    r = wait_rows(out, lambda r: len(r) >= 3, 240, lab, "3 updates over the mesh")
+    assert all(x["worker_ids"] == "dx0,rk0,rk1" and x["num_valid"] == 3 * 2 * 16 for x in r), r
+    assert lab.procs["learner"].wait(60) == 0
+    assert lab.procs["actor1"].wait(60) == 0  # the stop crossed both routers
+    assert lab.stop("rack") == 0  # SIGTERM: a clean exit
+
+
+def test_host_cut_off_past_the_lease_is_dropped_and_rejoins(lab, run):
+    run_id, out = run
+    lease = 2000
+    learner_on_veths(lab, run_id, out, updates=10_000, min_workers=1, lease_ms=lease)
+    for i in (1, 2):
+        z = write_zenoh(lab.logdir / f"{run_id}-a{i}.json5", "client", [f"tcp/{lab.learner_addr(i)}:{PORT}"], lease)
+        lab.start(f"actor{i}", f"A{i}", actor_argv(run_id, "unused", f"h{i}w", zcfg=z))
+    both = lambda x: x["worker_ids"] == "h1w0,h2w0"  # noqa: E731
+    wait_rows(out, lambda r: any(both(x) for x in r), 240, lab, "both hosts in the barrier")
+    lab.set_link(2, False)
+    n_cut = len(rows(out))
+    r = wait_rows(out, lambda r: sum(x["worker_ids"] == "h1w0" for x in r[n_cut:]) >= 3, 120, lab,
+                  "updates without the cut-off host")
+    dropped = [x for x in r[n_cut:] if x["worker_ids"] == "h1w0"]
+    assert dropped[-1]["live_workers"] == 1  # its token expired with the lease: out of the barrier
+    lab.set_link(2, True)
+    n_back = len(rows(out))
+    wait_rows(out, lambda r: any(both(x) for x in r[n_back:]), 120, lab, "the host to rejoin")
+    assert lab.stop("learner") == 0
