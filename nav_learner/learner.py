@@ -374,6 +374,10 @@ def _main(argv: list[str] | None = None) -> int:
 
     try:
         cfg, svc = parse_args(argv)
+        if svc.ranks != 1:  # data-parallel learners (DD-PPO): nav_learner.ranks spawns and runs them
+            from nav_learner.ranks import check, run_ranks
+            check(cfg, svc)
+            return run_ranks(list(argv or []), svc.ranks)
         scenes = SceneLibrary(cfg.scene_dir)
         if cfg.episode_file:
             from nav_common.data.dataset import read_episodes_file

@@ -30,6 +30,7 @@ class ServiceConfig:
     eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless
     #                      --eval.deterministic, seed --eval.seed, --eval.num_envs envs
     eval_episodes: int = 0  # the first n episodes of each split (0 = all)
+    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); --ranks
 
 
 def parser():
@@ -41,6 +42,7 @@ def parser():
     p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
     add_dataclass_args(p, TrainConfig)
     add_dataclass_args(p, ServiceConfig, prefix="service.")
+    p.add_argument("--ranks", type=int, default=None, help="the same as --service.ranks")
     return p
 
 
@@ -57,6 +59,8 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     for flag, var in (("zenoh_config", envvars.ZENOH_CONFIG), ("run", envvars.RUN)):
         if envvars.env(var) and not envvars.flag_given(argv, f"--service.{flag}"):
             setattr(svc, flag, envvars.env(var))
+    if args.ranks is not None:
+        svc.ranks = args.ranks
     keys.check_id(svc.run, "--service.run")
     if svc.eval_every < 0 or svc.eval_episodes < 0:
         raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")

@@ -1,0 +1,326 @@
+"""Data-parallel learners: `nav-learner --ranks R` (DD-PPO's arrangement) over torch.distributed.
+
+The process group is gloo (the learner trains on CPU today); `dp_ppo_update` keeps every tensor on the
+policy's device, so a GPU learner would only change the backend to NCCL (`rank_main`).
+
+R learner processes (spawned; or one per process under torchrun: RANK / WORLD_SIZE / MASTER_ADDR / MASTER_PORT
+are honoured) hold identical weights. Rank 0 is the learner the actors know: it hosts the router (or joins
+--service.connect), publishes weights, the run spec, checkpoints, metrics and log.jsonl. Ranks > 0 join rank
+0's router as clients (tcp/<MASTER_ADDR or 127.0.0.1>:<port of --service.endpoint>, or --service.connect),
+gather only their shard's chunks and write nothing but <out>/rank<r>/ (TensorBoard). Each version, rank 0
+assigns the live workers round-robin (sorted ids) and broadcasts the assignment (JSON bytes in a uint8 tensor:
+no pickle); each rank gathers its shard's version-k chunks, and all run `dp_ppo_update` in lockstep.
+
+`dp_ppo_update` is `ppo_update` on the union of the ranks' batches, to float error: every rank draws the same
+minibatch partition of the GLOBAL env columns (same generator; rank r's columns are [offset_r, offset_r + n_r)
+in rank order), scales its minibatch loss by (its valid steps / the minibatch's valid steps over all ranks),
+so the all-reduced SUM of gradients is the gradient of the global masked mean; clipping and Adam then see the
+same gradient everywhere. Advantage normalisation (off by default) uses all-reduced moments.
+
+Deviations from DD-PPO (habitat-lab ddppo): straggler preemption is counted per shard (habitat counts done
+workers over all ranks with a TCPStore); every rank subscribes to all chunks and ignores other shards' (R x
+the chunk traffic into the learner host; fine for a few ranks on one node); a worker that joins mid-version
+takes part from the next version on (its chunk is not used even if it comes, so no rank double-counts it).
+"""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from dataclasses import replace
+from datetime import timedelta
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.nn as nn
+
+from nav_common.agent.rollout import RolloutBatch
+from nav_learner.gather import Gather, assemble
+from nav_learner.learner import Learner
+from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
+
+_METRICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+
+
+def _allreduce(x: torch.Tensor, op=dist.ReduceOp.SUM) -> torch.Tensor:
+    dist.all_reduce(x, op=op)
+    return x
+
+
+@torch.no_grad()
+def _global_advantages(batch: RolloutBatch | None, cfg: PPOConfig, device) -> tuple[torch.Tensor, torch.Tensor]:
+    """GAE per column (local); normalised, when asked, with the mean / std over all ranks' valid steps."""
+    if batch is None:
+        adv = ret = torch.zeros(0, 0, device=device)
+        valid = torch.zeros(0, 0, dtype=torch.bool, device=device)
+    else:
+        adv, ret = advantages_and_returns(batch, replace(cfg, normalize_advantages=False))
+        valid = batch.valid_mask()
+    if cfg.normalize_advantages:
+        a = adv[valid].double()
+        n, s, ss = _allreduce(torch.stack([torch.tensor(float(a.numel()), dtype=torch.float64, device=device),
+                                           a.sum(), (a * a).sum()]))
+        mean = s / n
+        std = (ss / n - mean * mean).clamp(min=0).sqrt() if n > 1 else torch.ones((), dtype=torch.float64)
+        adv = torch.where(valid, (adv - mean.float()) / (std.float() + 1e-5), torch.zeros_like(adv))
+    return adv, ret
+
+
+def dp_ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch | None, cfg: PPOConfig,
+                  generator: torch.Generator | None = None) -> dict[str, float]:
+    """One PPO update of this rank's shard (`batch`, or None for no columns) in lockstep with the other ranks of
+    the default process group; afterwards every rank holds the weights ppo_update would give on the union batch
+    (ranks' columns concatenated in rank order) with the same generator state. Returns the global metrics."""
+    params = [p for p in policy.parameters() if p.requires_grad]
+    device = params[0].device
+    world, rank = dist.get_world_size(), dist.get_rank()
+    counts = torch.zeros(world, dtype=torch.int64, device=device)
+    counts[rank] = 0 if batch is None else batch.num_envs
+    counts = _allreduce(counts).tolist()
+    offset, total = sum(counts[:rank]), sum(counts)
+    mine = counts[rank]
+    adv, ret = _global_advantages(batch, cfg, device)
+    valid_all = batch.valid_mask() if batch is not None else None
+    sums, n_steps, first_dev = {k: 0.0 for k in (*_METRICS, "grad_norm")}, 0, None
+    for _epoch in range(cfg.epochs):
+        for gidx in minibatch_env_indices(total, cfg.num_minibatches, generator):
+            local = gidx[(gidx >= offset) & (gidx < offset + mine)] - offset
+            optimizer.zero_grad(set_to_none=False)
+            stats = torch.zeros(len(_METRICS) + 1, device=device)  # weighted metrics..., local valid count
+            dev = torch.zeros((), device=device)
+            if len(local):
+                local = local.to(device)
+                mb = batch.select_envs(local)
+                loss, m = ppo_loss(policy, mb, adv[:, local], ret[:, local], cfg)
+                n_local = valid_all[:, local].sum()
+                stats[-1] = n_local
+                n_mb = _allreduce(stats[-1:].clone())[0].clamp(min=1)
+                (loss * (n_local / n_mb)).backward()
+                stats[:-1] = torch.stack([m[k] for k in _METRICS]) * (n_local / n_mb)
+                dev = m["ratio_max_abs_dev"].to(device)
+            else:
+                _allreduce(stats[-1:].clone())  # this rank has no column in the minibatch: zero gradient
+            grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+            flat = _allreduce(torch.cat([g.reshape(-1) for g in grads] + [stats[:-1]]))
+            i = 0
+            for p in params:
+                p.grad = flat[i:i + p.numel()].view_as(p).clone()
+                i += p.numel()
+            m_global = flat[i:]
+            norm = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
+            optimizer.step()
+            if first_dev is None:
+                first_dev = float(_allreduce(dev.clone(), dist.ReduceOp.MAX))
+            for k, v in zip(_METRICS, m_global.tolist()):
+                sums[k] += v
+            sums["grad_norm"] += float(norm)
+            n_steps += 1
+    out = {k: v / max(n_steps, 1) for k, v in sums.items()}
+    n_valid = torch.tensor(0.0 if batch is None else float(valid_all.sum()), device=device)
+    out["num_valid"] = float(_allreduce(n_valid))
+    out["first_ratio_max_abs_dev"] = first_dev if first_dev is not None else float("nan")
+    out["explained_variance"] = (explained_variance(batch.old_values, ret, valid_all) if batch is not None
+                                 else float("nan"))  # this rank's shard
+    return out
+
+
+def broadcast_json(obj, src: int = 0):
+    """`obj` (rank src's) on every rank, as JSON bytes in a uint8 tensor (torch's broadcast_object_list pickles)."""
+    data = json.dumps(obj).encode() if dist.get_rank() == src else b""
+    n = torch.tensor([len(data)], dtype=torch.int64)
+    dist.broadcast(n, src)
+    buf = torch.frombuffer(bytearray(data), dtype=torch.uint8) if data else torch.zeros(int(n), dtype=torch.uint8)
+    dist.broadcast(buf, src)
+    return json.loads(bytes(buf.tolist()).decode())
+
+
+def assign(workers: list[str], world: int) -> list[list[str]]:
+    """Round-robin over the sorted ids: shard r gets workers r, r + world, ..."""
+    ws = sorted(workers)
+    return [ws[r::world] for r in range(world)]
+
+
+def rank0_endpoint(svc) -> str:
+    """Where ranks > 0 find rank 0's router: its first listen endpoint (--service.endpoint, or the zenoh file's),
+    a wildcard host replaced by MASTER_ADDR (torchrun) or loopback."""
+    from nav_common.transport.bus import zenoh_config
+
+    cfg = zenoh_config("router", svc.endpoint, svc.zenoh_config)
+    eps = json.loads(cfg.get_json("listen/endpoints"))
+    ep = (eps.get("router", []) if isinstance(eps, dict) else eps)[0]
+    proto, addr = ep.split("/", 1)
+    host, port = addr.rsplit(":", 1)
+    if host in ("0.0.0.0", "[::]", "::"):
+        host = os.environ.get("MASTER_ADDR", "127.0.0.1")
+    return f"{proto}/{host}:{port}"
+
+
+class RankLearner(Learner):
+    """One rank of a data-parallel learner (see the module docstring)."""
+
+    def __init__(self, cfg, svc, episodes, rank: int, world: int):
+        self.rank, self.world = rank, world
+        if rank > 0:  # a client of rank 0's router; no evaluation, its own output folder
+            resume, run_out = svc.resume, svc.out
+            svc = replace(svc, connect=svc.connect or rank0_endpoint(svc), zenoh_config=None, eval_every=0,
+                          out=os.path.join(svc.out, f"rank{rank}"), resume=False, checkpoint_every=0)
+        if rank > 0:
+            dist.barrier()  # rank 0's router is up (it opened its session first)
+        super().__init__(cfg, svc, episodes)
+        if rank == 0:
+            dist.barrier()
+        if rank > 0:
+            self.weights_msg = None  # its queryable stays silent: weights come from rank 0 only
+            if resume:  # the same checkpoint as rank 0: weights, Adam moments, counters, RNG
+                from pathlib import Path
+                own, self.out = self.out, Path(run_out)
+                self._resume()
+                self.out = own
+        with torch.no_grad():  # identical start (seeded anyway; a resumed rank 0 wins)
+            for p in self.policy.state_dict().values():
+                dist.broadcast(p, 0)
+
+    def publish_weights(self) -> None:
+        if self.rank == 0:
+            super().publish_weights()
+
+    def publish_metrics(self, row: dict, what: str) -> None:
+        if self.rank == 0:
+            super().publish_metrics(row, what)
+
+    def save(self):
+        return super().save() if self.rank == 0 else None
+
+    def _log(self, log, row: dict) -> dict:
+        if self.rank == 0:
+            return super()._log(log, row)
+        self.history.append(row)
+        return row
+
+    def _out_of_budget(self, t_start: float) -> bool:
+        flag = torch.tensor([int(super()._out_of_budget(t_start))])
+        return bool(_allreduce(flag, dist.ReduceOp.MAX)[0])  # every rank leaves the loop at the same update
+
+    def gather(self) -> Gather:
+        """Rank 0 waits for --service.min_workers, assigns the live set to shards and broadcasts it; each rank
+        then gathers its shard's version-k chunks."""
+        if self.rank == 0:
+            while len(self.live.members) < self.svc.min_workers and not self.stopping:
+                self.live.poll()
+                time.sleep(0.01)
+            shards = assign(list(self.live.members), self.world)
+        shards = broadcast_json(shards if self.rank == 0 else None)
+        self.live.poll()
+        mine = set(shards[self.rank])
+        self.t_listen = time.time()
+        g = Gather(self.update, set(mine), self.cfg.ppo.rollout_steps, self.svc.preempt_frac, self.svc.min_steps_frac)
+        while g.expected - set(g.chunks) and not self.stopping:
+            _, left = self.live.poll()
+            for w in left:
+                g.leave(w)
+            got = self._recv()
+            if got and got[0] in mine:
+                why = g.add(*got)
+                if why != "ok":
+                    self.dropped[why] += 1
+            elif got is None:
+                time.sleep(0.0005)
+            if g.should_preempt():
+                g.preempted = True
+                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
+        return g
+
+    def step_ppo(self) -> dict:
+        t0 = time.perf_counter()
+        self.chunk_path_s = 0.0
+        g = self.gather()
+        if bool(_allreduce(torch.tensor([int(self.stopping)]), dist.ReduceOp.MAX)[0]):
+            self.stopping = True  # all ranks skip this update together
+            return {}
+        t1 = time.perf_counter()
+        chunks = [g.chunks[w] for w in sorted(g.chunks)]
+        batch = assemble(chunks, self.cfg.ppo.rollout_steps) if chunks else None
+        if self.cfg.anneal_lr:
+            for grp in self.optimizer.param_groups:
+                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
+        metrics = dp_ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        self.update += 1
+        self.publish_weights()
+        t2 = time.perf_counter()
+        steps = int(metrics["num_valid"])
+        self.env_steps += steps
+        cycle, self.t_cycle = t2 - self.t_cycle, t2
+        n_workers = int(_allreduce(torch.tensor([len(chunks)]))[0])
+        ended = [e for m in chunks for e in m.meta.get("episodes", [])]
+        returns = [r for m in chunks for r in m.meta.get("returns", [])]
+        from nav_learner.local_trainer import _episode_stats
+        return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
+                "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
+                "policy_lag": 0.0, "workers": n_workers, "ranks": self.world,
+                "rank_worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members),
+                "preempted": int(g.preempted), "dropped": sum(self.dropped.values()),
+                "rejected": sum(self.rejected.values())}
+
+
+# ---- processes ------------------------------------------------------------------------------------------------
+def _load(argv: list[str]):
+    from nav_common.sim.scenes import SceneLibrary
+    from nav_learner.local_trainer import sample_episodes
+    from nav_learner.service_config import parse_args
+
+    cfg, svc = parse_args(argv)
+    if cfg.episode_file:
+        from nav_common.data.dataset import read_episodes_file
+        return cfg, svc, read_episodes_file(cfg.episode_file)
+    return cfg, svc, sample_episodes(SceneLibrary(cfg.scene_dir), cfg.scenes, cfg.episodes_per_scene, cfg.seed,
+                                     cfg.rules, "train")
+
+
+def rank_main(rank: int, world: int, argv: list[str], init: str, backend: str = "gloo") -> None:
+    """One rank: process group, RankLearner, run, leave the group."""
+    dist.init_process_group(backend, init_method=init, rank=rank, world_size=world, timeout=timedelta(hours=12))
+    learner = None
+    try:
+        cfg, svc, episodes = _load(argv)
+        learner = RankLearner(cfg, svc, episodes, rank, world)
+        signal.signal(signal.SIGTERM, lambda *_: setattr(learner, "stopping", True))
+        signal.signal(signal.SIGINT, lambda *_: setattr(learner, "stopping", True))
+        learner.run()
+    finally:
+        dist.destroy_process_group()
+
+
+def check(cfg, svc) -> None:
+    if svc.ranks < 1:
+        raise ValueError("--service.ranks must be >= 1")
+    if svc.ranks > 1 and cfg.algo != "ppo":
+        raise ValueError("--service.ranks > 1 is PPO only (BC trains one learner on a fixed demo set)")
+
+
+def run_ranks(argv: list[str], ranks: int) -> int:
+    """Spawn `ranks` rank processes on this machine (or, under torchrun, be the one rank it started)."""
+    if "RANK" in os.environ and "WORLD_SIZE" in os.environ:  # torchrun / SLURM srun set these
+        rank_main(int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"]), argv, "env://")
+        return 0
+    import torch.multiprocessing as tmp
+
+    from nav_common.transport.bus import free_port
+    init = f"tcp://127.0.0.1:{free_port()}"
+    ctx = tmp.start_processes(rank_main, args=(ranks, argv, init), nprocs=ranks, join=False, start_method="spawn")
+
+    def forward(signum, frame):  # a SIGTERM to this process reaches every rank: they stop together
+        for p in ctx.processes:
+            if p.is_alive():
+                os.kill(p.pid, signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, forward)
+    signal.signal(signal.SIGINT, forward)
+    try:
+        while not ctx.join(timeout=1.0):
+            pass
+    except tmp.ProcessRaisedException as e:  # the failing rank's own last line (its error), not a traceback
+        lines = [x for x in str(e).splitlines() if x.strip()]
+        raise RuntimeError(f"learner rank {e.error_index} failed: {lines[-1].strip()}") from None
+    return 0
