@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     return run_cli(_main, argv, prog="nav-actor")
 
 
-def _main(argv: list[str] | None = None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="nav-actor", description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="worker processes (each B envs, torch threads 1)")
     # Launch files pass the router by environment (nav_common.cli.env); a flag wins over its variable.
@@ -61,7 +61,11 @@ def _main(argv: list[str] | None = None) -> int:
     ap.add_argument("--id-prefix", default="w", help="worker ids are <prefix><index>; unique per run")
     ap.add_argument("--first-index", type=int, default=0, help="index of the first worker (seeds its streams)")
     ap.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to wait for the learner")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def _main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
     try:
         if args.workers < 1:
             raise ValueError("--workers must be >= 1")

@@ -37,7 +37,7 @@ def router_config(listen: list[str], connect: list[str], path: str | None):
     return cfg
 
 
-def _main(argv: list[str]) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="nav-router", description=__doc__.splitlines()[0])
     ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                     help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/127.0.0.1:7447)")
@@ -46,8 +46,19 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("--zenoh-config", default=envvars.env(envvars.ZENOH_CONFIG), metavar="FILE",
                     help=f"zenoh json5 file (its settings win; default ${envvars.ZENOH_CONFIG})")
     ap.add_argument("--retry-s", type=float, default=0.0, help="keep retrying the listen this long at start")
-    args = ap.parse_args(argv)
-    connect = args.connect or ([envvars.env(envvars.CONNECT)] if envvars.env(envvars.CONNECT) else [])
+    return ap
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    """The flags, with --connect from NAVFLEET_CONNECT when none is given."""
+    args = parser().parse_args(argv)
+    args.connect = args.connect or ([envvars.env(envvars.CONNECT)] if envvars.env(envvars.CONNECT) else [])
+    return args
+
+
+def _main(argv: list[str]) -> int:
+    args = parse(argv)
+    connect = args.connect
     from nav_common.transport.bus import Bus, BusError, _endpoints
 
     stop = threading.Event()
