@@ -12,8 +12,8 @@ Added latency: `tc netem` on both ends of every link when the kernel has it (sch
 TCP relay (`--relay`, below) in L in front of the learner's port, holding every byte `delay` ms in each
 direction (RTT + 2 x delay, as netem on both ends). The JSON says which was used.
 
-Prints one JSON line: per delay, the learner's median SPS over the timed updates (after --warmup), and the
-ratio to the 0 ms run (measured in one run, in order).
+Prints one JSON line: per delay, the learner's median SPS over the timed updates (after --warmup), the median
+over --rounds interleaved rounds, and the ratio to the first delay's (all measured in one run).
 """
 from __future__ import annotations
 
@@ -297,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--res", type=int, default=32)
     ap.add_argument("--hidden", type=int, default=64)
     ap.add_argument("--timeout", type=float, default=300)
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds over the delays; medians reported")
     ap.add_argument("--relay", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.relay:
@@ -314,7 +315,12 @@ def main(argv: list[str] | None = None) -> int:
             use_netem, how = True, "tc netem on both ends of each veth"
         except Unavailable as e:
             use_netem, how = False, f"delaying TCP relay in the learner's namespace ({e})"
-        results = [run_once(lab, float(d), a, use_netem) for d in a.delays.split(",")]
+        delays = [float(d) for d in a.delays.split(",")]
+        rounds = [[run_once(lab, d, a, use_netem) for d in delays] for _ in range(a.rounds)]  # interleaved
+    results = []
+    for i, d in enumerate(delays):
+        runs = sorted((r[i] for r in rounds), key=lambda x: x["sps"])
+        results.append({**runs[len(runs) // 2], "sps_rounds": [x["sps"] for x in runs]})
     base = results[0]["sps"]
     for r in results:
         r["ratio_to_first"] = round(r["sps"] / base, 3)
