@@ -41,6 +41,7 @@ from nav_learner.gather import Gather, assemble
 from nav_learner.learner import Learner
 from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
 
+_UNSEEN_S = 15.0  # past zenoh's default 10 s lease
 _METRICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 
 
@@ -207,19 +208,27 @@ class RankLearner(Learner):
         """Rank 0 waits for --service.min_workers, assigns the live set to shards and broadcasts it; each rank
         then gathers its shard's version-k chunks."""
         if self.rank == 0:
-            while len(self.live.members) < self.svc.min_workers and not self.stopping:
+            first = not self.history and time.monotonic() < self.t_run + 120  # as Learner.gather: start_workers
+            need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
+            while len(self.live.members) < need and not self.stopping:
                 self.live.poll()
                 time.sleep(0.01)
+                if first and time.monotonic() > self.t_run + 120:
+                    need = self.svc.min_workers
             shards = assign(list(self.live.members), self.world)
         shards = broadcast_json(shards if self.rank == 0 else None)
         self.live.poll()
         mine = set(shards[self.rank])
         self.t_listen = time.time()
         g = Gather(self.update, set(mine), self.cfg.ppo.rollout_steps, self.svc.preempt_frac, self.svc.min_steps_frac)
+        since = time.monotonic()
         while g.expected - set(g.chunks) and not self.stopping:
             _, left = self.live.poll()
             for w in left:
                 g.leave(w)
+            if time.monotonic() - since > _UNSEEN_S:  # assigned by rank 0 but gone before this rank saw it join
+                for w in g.expected - set(g.chunks) - self.live.members:
+                    g.leave(w)
             got = self._recv()
             if got and got[0] in mine:
                 why = g.add(*got)
@@ -258,6 +267,8 @@ class RankLearner(Learner):
         from nav_learner.local_trainer import _episode_stats
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
+                "collect_s": float(np.mean([float(m.meta.get("collect_s", 0.0)) for m in chunks])) if chunks else 0.0,
+                "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "policy_lag": 0.0, "workers": n_workers, "ranks": self.world,
                 "rank_worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members),
                 "preempted": int(g.preempted), "dropped": sum(self.dropped.values()),

@@ -4,11 +4,9 @@ import json
 import multiprocessing as mp
 import os
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
-import pytest
 import torch
 
 from nav_common.agent.policy import Policy, PolicyConfig
