@@ -35,45 +35,39 @@ def learner_on_veths(lab, run_id, out, updates, min_workers, lease_ms=10000,
     lab.start("learner", "L", learner_argv(run_id, out, z, updates, min_workers, extra=list(extra)))
 
 
-def test_two_actor_hosts_train_through_the_learner_router(lab, run):
+def test_rack_router_mesh_carries_the_run(lab, run):
+    """A1's actor sits behind a rack nav-router (A1's loopback) joined to the learner's router over the veth;
+    A2's actor connects directly: one run over a two-router mesh, stopped cleanly at its budget."""
     run_id, out = run
     learner_on_veths(lab, run_id, out, updates=3, min_workers=2)
-    for i in (1, 2):
-        lab.start(f"actor{i}", f"A{i}", actor_argv(run_id, f"tcp/{lab.learner_addr(i)}:{PORT}", f"h{i}w"))
-    r = wait_rows(out, lambda r: len(r) >= 3, 240, lab, "3 updates")
-    assert [x["update"] for x in r] == [1, 2, 3]
-    assert all(x["worker_ids"] == "h1w0,h2w0" and x["num_valid"] == 2 * 2 * 16 for x in r)
-    assert r[0]["first_ratio_max_abs_dev"] == 0.0  # the weights crossed the veths intact
-    assert lab.procs["learner"].wait(60) == 0
-    for i in (1, 2):  # the learner's stop reached both hosts
-        assert lab.procs[f"actor{i}"].wait(60) == 0
-
-
-def test_rack_router_mesh_carries_the_run(lab, run):
-    """A1's actors sit behind a rack nav-router (A1's loopback) joined to the learner's router over the veth;
-    A2's actor connects directly: one run over a two-router mesh."""
-    run_id, out = run
-    learner_on_veths(lab, run_id, out, updates=3, min_workers=3)
     lab.start("rack", "A1", ["python", "-m", "nav_common.cli.router", "--listen", "tcp/127.0.0.1:7448",
                              "--connect", f"tcp/{lab.learner_addr(1)}:{PORT}"])
-    lab.start("actor1", "A1", actor_argv(run_id, "tcp/127.0.0.1:7448", "rk", workers=2))
+    lab.start("actor1", "A1", actor_argv(run_id, "tcp/127.0.0.1:7448", "rk"))
     lab.start("actor2", "A2", actor_argv(run_id, f"tcp/{lab.learner_addr(2)}:{PORT}", "dx"))
     r = wait_rows(out, lambda r: len(r) >= 3, 240, lab, "3 updates over the mesh")
-    assert all(x["worker_ids"] == "dx0,rk0,rk1" and x["num_valid"] == 3 * 2 * 16 for x in r), r
+    assert [x["update"] for x in r] == [1, 2, 3]
+    assert all(x["worker_ids"] == "dx0,rk0" and x["num_valid"] == 2 * 2 * 16 for x in r), r
+    assert r[0]["first_ratio_max_abs_dev"] == 0.0  # the weights crossed both routers intact
     assert lab.procs["learner"].wait(60) == 0
-    assert lab.procs["actor1"].wait(60) == 0  # the stop crossed both routers
+    for a in ("actor1", "actor2"):  # the learner's stop reached both hosts, one of them through the rack
+        assert lab.procs[a].wait(60) == 0
     assert lab.stop("rack") == 0  # SIGTERM: a clean exit
 
 
-def test_host_cut_off_past_the_lease_is_dropped_and_rejoins(lab, run):
+def test_two_hosts_train_then_one_cut_off_past_the_lease_is_dropped_and_rejoins(lab, run):
+    """Actors on two hosts train through the learner-router on a third; unplugging A2 for longer than the lease
+    drops it from the barrier (training goes on with A1), plugging it back lets it rejoin."""
     run_id, out = run
     lease = 2000
-    learner_on_veths(lab, run_id, out, updates=10_000, min_workers=1, lease_ms=lease)
+    learner_on_veths(lab, run_id, out, updates=10_000, min_workers=1, lease_ms=lease,  # the first version
+                     extra=("--service.preempt_frac", "1.0", "--service.start_workers", "2"))  # waits for both
     for i in (1, 2):
         z = write_zenoh(lab.logdir / f"{run_id}-a{i}.json5", "client", [f"tcp/{lab.learner_addr(i)}:{PORT}"], lease)
         lab.start(f"actor{i}", f"A{i}", actor_argv(run_id, "unused", f"h{i}w", zcfg=z))
     both = lambda x: x["worker_ids"] == "h1w0,h2w0"  # noqa: E731
-    wait_rows(out, lambda r: any(both(x) for x in r), 240, lab, "both hosts in the barrier")
+    r = wait_rows(out, lambda r: sum(map(both, r)) >= 2, 240, lab, "both hosts training")
+    first = next(x for x in r if both(x))
+    assert first["first_ratio_max_abs_dev"] == 0.0 and first["num_valid"] == 2 * 2 * 16  # intact over the veths
     lab.set_link(2, False)
     n_cut = len(rows(out))
     r = wait_rows(out, lambda r: sum(x["worker_ids"] == "h1w0" for x in r[n_cut:]) >= 3, 120, lab,
@@ -83,4 +77,6 @@ def test_host_cut_off_past_the_lease_is_dropped_and_rejoins(lab, run):
     lab.set_link(2, True)
     n_back = len(rows(out))
     wait_rows(out, lambda r: any(both(x) for x in r[n_back:]), 120, lab, "the host to rejoin")
-    assert lab.stop("learner") == 0
+    assert lab.stop("learner") == 0  # SIGTERM: a clean stop, which tells the actors to stop too
+    for a in ("actor1", "actor2"):
+        assert lab.procs[a].wait(60) == 0
