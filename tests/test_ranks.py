@@ -7,6 +7,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
 from nav_common.agent.policy import Policy, PolicyConfig
@@ -120,3 +121,12 @@ def test_nav_learner_two_ranks_end_to_end(tmp_path):
     assert all(x["rank_worker_ids"] == "w0" for x in r)  # rank 0's shard; w1 is rank 1's
     assert r[0]["first_ratio_max_abs_dev"] == 0.0
     assert (out / "checkpoints").exists() and not (out / "rank1" / "checkpoints").exists()
+
+
+@pytest.mark.parametrize("argv, needle", [(["--ranks", "0"], "--service.ranks must be >= 1"),
+                                          (["--ranks", "2", "--algo", "bc"], "PPO only")])
+def test_bad_ranks_are_one_line_errors(argv, needle, capsys):
+    from nav_learner.learner import main
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
