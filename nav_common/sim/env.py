@@ -9,8 +9,8 @@ Envs auto-reset: the observation returned for a finished env is the first of its
 
 Geodesics come from GoalFields (F=2 fast marching on the NavGrid's cells, the recorded geodesics'
 accuracy): from the dataset's memory-mapped field store when one is given (`fields=`), else computed
-once per goal into an LRU. A step is array code over all envs: turns, moves (motion.try_step, one
-call per scene), rewards, terminations and the goal vector; only the field lookups of moved agents
+once per goal into an LRU. A step is array code over all envs: turns, moves (motion.try_step_compiled, one
+compiled call per scene), rewards, terminations and the goal vector; only the field lookups of moved agents
 (GoalField.distance_xz, plain floats) and the bookkeeping of finished episodes run per env. At 16 envs
 and 32x32 depth Embree takes ~2 ms a step and each numpy call ~1-3 us, so the step is written for few
 numpy calls: per-env caches (forward displacement per yaw), no fancy-index copies where all envs are read.
@@ -102,9 +102,7 @@ class PointNavBatchEnv:
         # MOVE_FORWARD's (x, z) displacement and free_fraction sample count for each env, valid for yaw _fwd_yaw
         # (math.sin/cos and math.hypot, as the scalar NavGrid code has them)
         self._fwd = np.zeros((b, 2))
-        self._fwd_last = np.ones(b)  # sample count - 1
-        self._fwd_n = [2] * b
-        self._fwd_top = 2  # >= every env's sample count
+        self._fwd_n = np.full(b, 2, np.int64)
         self._fwd_yaw = np.full(b, np.nan)
         # minus the yaw change of each action: y - (+0.0) is y exactly, -0.0 included (y + 0.0 is not)
         self._neg_turn = np.array([0.0, 0.0, 0.0, -math.radians(cfg.turn_angle), math.radians(cfg.turn_angle)])
@@ -210,8 +208,8 @@ class PointNavBatchEnv:
 
     # -- dynamics --------------------------------------------------------------------------------
     def _forward_moves(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """MOVE_FORWARD's (x, z) displacement and sample count - 1 of env rows; recomputed for every env whose
-        yaw changed since (NaN never equals: fresh episodes too)."""
+        """MOVE_FORWARD's (x, z) displacement and free_fraction sample count of env rows; recomputed for every
+        env whose yaw changed since (NaN never equals: fresh episodes too)."""
         stale = (self.yaw != self._fwd_yaw).nonzero()[0]
         if len(stale):
             step = self.cfg.forward_step
@@ -221,28 +219,26 @@ class PointNavBatchEnv:
                 dx, dz = -step * math.sin(y), -step * math.cos(y)
                 self._fwd[b] = dx, dz
                 quarter = 0.25 * self._grid[b].spec.cell
-                self._fwd_n[b] = n = max(2, math.ceil(math.hypot(dx, dz) / quarter) + 1)  # free_fraction's count
-                self._fwd_last[b] = n - 1
+                self._fwd_n[b] = max(2, math.ceil(math.hypot(dx, dz) / quarter) + 1)  # free_fraction's count
             self._fwd_yaw[stale] = self.yaw[stale]
-            self._fwd_top = max(self._fwd_n)
-        return self._fwd[rows], self._fwd_last[rows]
+        return self._fwd[rows], self._fwd_n[rows]
 
     def _move_forward(self, rows: np.ndarray) -> np.ndarray:
         """MOVE_FORWARD for env rows (one try_step call per scene); updates pose, path length and the
         goal distance, returns the collision flags."""
         cfg = self.cfg
-        d, last = self._forward_moves(rows)
+        d, n = self._forward_moves(rows)
         old = self.pos[rows]
         rl = rows.tolist()
         grid = self._grid[rl[0]]
         if all(self._grid[b] is grid for b in rl):  # the usual case: one scene per process, or per step
-            q = motion.try_step_counted(grid, old[:, ::2], d, last, self._fwd_top, cfg.sliding)
+            q = motion.try_step_compiled(grid, old[:, ::2], d, n, cfg.sliding)
         else:
             q = np.empty((len(rl), 2))
             grids = [self._grid[b] for b in rl]
             for g in {id(g): g for g in grids}.values():
                 sel = [k for k, gg in enumerate(grids) if gg is g]
-                q[sel] = motion.try_step_counted(g, old[sel][:, ::2], d[sel], last[sel], self._fwd_top, cfg.sliding)
+                q[sel] = motion.try_step_compiled(g, old[sel][:, ::2], d[sel], n[sel], cfg.sliding)
         fields = self._field
         new = old.copy()
         # Agents stuck against a wall keep their pose, floor and distance: only the others are looked up.

@@ -45,6 +45,9 @@ class _Tables:
         normals = _normal_table(grid).reshape(rows, cols, 2)
         self.normals = np.roll(np.pad(normals, ((_PAD, _PAD), (_PAD, _PAD), (0, 0)), mode="edge").reshape(-1, 2),
                                -(_PAD * self.width + _PAD), axis=0)
+        # The compiled kernel's view: the unpadded grid (it bounds-checks as the scalar code does).
+        self.nav = np.ascontiguousarray(grid.navigable, np.bool_)
+        self.normals_grid = np.ascontiguousarray(normals.reshape(-1, 2))
 
     def _flat(self, a: np.ndarray, border) -> np.ndarray:
         return np.roll(np.pad(a, _PAD, constant_values=border).ravel(), -(_PAD * self.width + _PAD))
@@ -215,6 +218,21 @@ def try_step_counted(grid: NavGrid, p: np.ndarray, d: np.ndarray, last: np.ndarr
     cols = np.arange(m)
     better = gain[k, cols] > 1e-9
     out[hit] = np.where(better[:, None], q.reshape(3, m, 2)[k, cols], c)
+    return out
+
+
+def try_step_compiled(grid: NavGrid, p: np.ndarray, d: np.ndarray, n: np.ndarray, sliding: bool = True,
+                      out: np.ndarray | None = None) -> np.ndarray:
+    """try_step by the compiled kernel (kernels.try_step_many, the env's path): p, d (k, 2) float64, n (k,)
+    int64 sample counts; same positions bit for bit as try_step."""
+    from nav_common.sim.kernels import try_step_many  # numba loads on first use, not on import of the sim
+
+    tab = _tables(grid)
+    spec = grid.spec
+    out = np.empty((len(p), 2)) if out is None else out
+    try_step_many(tab.nav, tab.normals_grid, float(spec.x0), float(spec.z0), float(spec.cell),
+                  np.ascontiguousarray(p, np.float64), np.ascontiguousarray(d, np.float64),
+                  np.ascontiguousarray(n, np.int64), bool(sliding), out)
     return out
 
 

@@ -18,6 +18,8 @@ import trimesh
 from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
+from nav_common.sim.kernels import depth_postprocess
+
 
 @dataclass(frozen=True)
 class CameraSpec:
@@ -49,6 +51,7 @@ def heading_vectors(yaw: np.ndarray):
 
 
 _MISS = 1e36  # Embree leaves tfar at its initial 1e37 for a ray that hits nothing
+_MISS32 = np.float32(_MISS)  # what numpy compared float32 tfar against (NEP 50)
 
 
 class Renderer:
@@ -79,8 +82,6 @@ class Renderer:
         self._eye = np.full((max_batch, 3), np.nan, np.float32)
         self._yaw = np.full(max_batch, np.nan)
         self._rows12 = self._origins.view("V12").reshape(max_batch, len(self.cam_dirs))
-        self._min_depth = np.full((max_batch, len(self.cam_dirs)), camera.min_depth, np.float32)
-        self._max_depth = np.full((max_batch, len(self.cam_dirs)), camera.max_depth, np.float32)
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray):
         """The raw Embree query render() makes for these rays: full hit records with RGB, distances only
@@ -123,16 +124,10 @@ class Renderer:
             self._yaw[:b] = yaws
         res = self.cast(self._origins[:n], self._dirs[:n])
         tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
-        depth = depth_out.reshape(b, hw)
-        # np.clip(tfar, min_depth, max_depth) as two ufunc calls against constant arrays: np.clip's Python wrapper,
-        # and minimum's loop for a scalar operand, cost more at this size
-        np.minimum(tfar, self._max_depth[:b], out=depth)
-        np.maximum(self._min_depth[:b], depth, out=depth)
-        if cam.depth_miss == "zero":
-            np.copyto(depth, cam.min_depth, where=tfar > _MISS)  # 0 m, clipped to min_depth as habitat-lab does
-        if cam.min_depth:
-            depth -= cam.min_depth
-        depth *= 1.0 / (cam.max_depth - cam.min_depth)
+        # clip to [min_depth, max_depth], a miss reads 0 m clipped to min_depth as habitat-lab does (or max_depth),
+        # scaled to [0, 1]: one compiled pass (the numpy ufunc chain it replaced is in tests/test_kernels.py)
+        depth_postprocess(tfar, depth_out.reshape(b, hw), cam.min_depth, cam.max_depth, cam.depth_miss == "zero",
+                          _MISS32)
         if rgb_out is not None:
             if not cam.rgb:
                 raise ValueError("render() got an rgb buffer but the camera has rgb=False")
