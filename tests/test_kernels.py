@@ -59,3 +59,34 @@ def test_compiled_depth_equals_numpy_postprocess(min_depth, max_depth, miss_zero
     out = np.empty_like(tfar)
     kernels.depth_postprocess(tfar, out, min_depth, max_depth, miss_zero, np.float32(_MISS))
     assert np.array_equal(out, numpy_depth(tfar, min_depth, max_depth, miss_zero))
+
+
+def numpy_rays(cam_dirs, eye, yaws):
+    """Renderer.render's ray buffers before the kernel: origins broadcast, directions by one batched matmul."""
+    s, c = np.sin(yaws), np.cos(yaws)
+    basis = np.zeros((len(yaws), 3, 3), np.float32)
+    basis[:, 0, 0], basis[:, 0, 2], basis[:, 1, 1], basis[:, 2, 0], basis[:, 2, 2] = c, -s, 1.0, -s, -c
+    return np.broadcast_to(eye[:, None], (len(eye), len(cam_dirs), 3)), np.matmul(cam_dirs[None], basis)
+
+
+def test_compiled_rays_equal_numpy_and_refill_only_changed_rows():
+    from nav_common.sim.render import CameraSpec
+
+    rng = np.random.default_rng(1)
+    cam_dirs = CameraSpec(24, 16, hfov=79.0).ray_directions().astype(np.float32)
+    b = 12
+    origins, dirs = np.zeros((b, len(cam_dirs), 3), np.float32), np.zeros((b, len(cam_dirs), 3), np.float32)
+    last_eye, last_yaw = np.full((b, 3), np.nan, np.float32), np.full(b, np.nan)
+    eye = rng.uniform(-20, 20, (b, 3)).astype(np.float32)
+    yaws = np.concatenate([rng.uniform(-7, 7, b - 4), [0.0, np.pi / 2, -np.pi, np.radians(10) * 37]])
+    for step in range(4):
+        kernels.fill_rays(origins, dirs, cam_dirs, eye, yaws, np.sin(yaws), np.cos(yaws), last_eye, last_yaw)
+        o, d = numpy_rays(cam_dirs, eye, yaws)
+        keep = slice(1 if step else 0, None)  # row 0 keeps its pose after step 0: its (scribbled) rays stay
+        assert np.array_equal(origins[keep], o[keep]) and np.array_equal(dirs[keep], d[keep])
+        assert step == 0 or ((origins[0] == -1).all() and (dirs[0] == -1).all())
+        np.testing.assert_array_equal(last_eye, eye)
+        origins[0], dirs[0] = -1, -1
+        eye, yaws = eye.copy(), yaws.copy()
+        eye[1::2] += 0.25  # odd rows move only, even rows (but 0) turn only
+        yaws[2::2] -= 0.1745

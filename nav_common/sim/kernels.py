@@ -119,3 +119,26 @@ def depth_postprocess(tfar, depth, min_depth, max_depth, miss_zero, miss):
             if min_depth:
                 x = x - lo
             depth[r, k] = x * scale
+
+
+@numba.njit(**_JIT)
+def fill_rays(origins, dirs, cam_dirs, eye, yaws, sin, cos, last_eye, last_yaw):
+    """Renderer.render's ray buffers: row b of origins / dirs (B, H * W, 3) float32 holds the rays of an eye at
+    eye[b] (float32) looking along yaw yaws[b]; only rows whose eye or yaw changed since last_eye / last_yaw
+    (NaN: never filled; updated here) are rewritten. World direction = camera direction (x right, y up,
+    z forward) through heading_vectors' right (cos, 0, -sin) and forward (-sin, 0, -cos), in float32."""
+    hw = cam_dirs.shape[0]
+    for b in range(eye.shape[0]):
+        ex, ey, ez = eye[b, 0], eye[b, 1], eye[b, 2]
+        if not (ex == last_eye[b, 0] and ey == last_eye[b, 1] and ez == last_eye[b, 2]):
+            for k in range(hw):
+                origins[b, k, 0], origins[b, k, 1], origins[b, k, 2] = ex, ey, ez
+            last_eye[b, 0], last_eye[b, 1], last_eye[b, 2] = ex, ey, ez
+        if yaws[b] != last_yaw[b]:
+            s, c = np.float32(sin[b]), np.float32(cos[b])
+            for k in range(hw):
+                x, y, z = cam_dirs[k, 0], cam_dirs[k, 1], cam_dirs[k, 2]
+                dirs[b, k, 0] = x * c - z * s
+                dirs[b, k, 1] = y
+                dirs[b, k, 2] = -(x * s) - z * c
+            last_yaw[b] = yaws[b]

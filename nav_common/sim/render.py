@@ -18,7 +18,7 @@ import trimesh
 from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
-from nav_common.sim.kernels import depth_postprocess
+from nav_common.sim.kernels import depth_postprocess, fill_rays
 
 
 @dataclass(frozen=True)
@@ -78,10 +78,9 @@ class Renderer:
         self._origins = np.empty((n, 3), np.float32)
         self._dirs = np.empty((n, 3), np.float32)
         # Row b of the ray buffers holds the rays of eye _eye[b] and yaw _yaw[b]: a step refills only the rows
-        # whose agent moved or turned (NaN: never filled). _rows12 sees each ray's origin as one 12-byte value.
+        # whose agent moved or turned (NaN: never filled).
         self._eye = np.full((max_batch, 3), np.nan, np.float32)
         self._yaw = np.full(max_batch, np.nan)
-        self._rows12 = self._origins.view("V12").reshape(max_batch, len(self.cam_dirs))
 
     def cast(self, origins: np.ndarray, dirs: np.ndarray):
         """The raw Embree query render() makes for these rays: full hit records with RGB, distances only
@@ -101,27 +100,9 @@ class Renderer:
         yaws = np.asarray(yaws, np.float64)
         eye = np.asarray(positions, np.float32) + self.offsets[slots]
         eye[:, 1] += cam.sensor_height
-        moved = (eye != self._eye[:b]).any(1).nonzero()[0].tolist()
-        if moved:
-            rows, eye12 = self._rows12, eye.view("V12")
-            for k in moved:
-                rows[k] = eye12[k, 0]
-            self._eye[:b] = eye
-        turned = (yaws != self._yaw[:b]).nonzero()[0]
-        if len(turned):
-            s, c = (np.sin(yaws), np.cos(yaws)) if sincos is None else sincos
-            m = len(turned)
-            all_rows = m == b
-            s, c = (s, c) if all_rows else (s[turned], c[turned])
-            # world dir = camera dir (x right, y up, z forward) @ rows [right; up; forward]: one batched matmul
-            basis = np.zeros((m, 3, 3), np.float32)  # heading_vectors' right (c, 0, -s) and forward (-s, 0, -c)
-            basis[:, 0, 0], basis[:, 0, 2], basis[:, 1, 1], basis[:, 2, 0], basis[:, 2, 2] = c, -s, 1.0, -s, -c
-            dirs = self._dirs[:n].reshape(b, hw, 3)
-            if all_rows:
-                np.matmul(self.cam_dirs[None], basis, out=dirs)
-            else:
-                dirs[turned] = np.matmul(self.cam_dirs[None], basis)
-            self._yaw[:b] = yaws
+        s, c = (np.sin(yaws), np.cos(yaws)) if sincos is None else sincos
+        fill_rays(self._origins[:n].reshape(b, hw, 3), self._dirs[:n].reshape(b, hw, 3), self.cam_dirs, eye, yaws,
+                  s, c, self._eye, self._yaw)
         res = self.cast(self._origins[:n], self._dirs[:n])
         tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
         # clip to [min_depth, max_depth], a miss reads 0 m clipped to min_depth as habitat-lab does (or max_depth),
