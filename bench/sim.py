@@ -13,7 +13,10 @@ Last line: JSON with
                        nothing warmed); its fields come from the field store a dataset build writes, as in training
   cold_ratio           cold_steps_per_s / sim_steps_per_s; cold_fields_computed counts goals the store lacked
 The store is the one of --dataset (its train split), else built here first, outside the timing
-(cold_store_build_s, cold_store_mib).
+(cold_store_build_s, cold_store_mib). --profile adds profile_32_us: the 32x32 step split into parts (us per batched
+step, each part timed by a wrapper around the function, its Python call cost included): embree (the cast),
+render_prep (render() minus the cast), move (_move_forward), of which try_step (the compiled kernel call),
+observe_other (_observe minus render()), step_other (the rest: actions, rewards, infos, resets).
 """
 from __future__ import annotations
 
@@ -68,6 +71,52 @@ def warm_ratio(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, e
     frames = rounds * per * envs
     return {"sim": frames / sim_dt, "embree": frames / ray_dt, "steps": rounds * per, "episodes_finished": finished,
             "sample_ms": sample_ms, "grid_shape": list(grid.spec.shape)}
+
+
+def profile_step(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, episodes: int, seed: int) -> dict:
+    """Where a batched step's time goes (see the module doc), the warm_ratio setup without the interleaving."""
+    from collections import defaultdict
+
+    from nav_common.sim import motion
+
+    grid = lib.get(scene).grid
+    rng = np.random.default_rng(seed)
+    counter = iter(range(10**9))
+    pool = []
+    env = PointNavBatchEnv(EnvConfig(camera=CameraSpec(res, res)), envs, lambda b: pool[next(counter) % len(pool)], lib)
+    pool += [sample_episode(grid, scene, rng, str(i), cache=env.fields, island=grid.largest_island())
+             for i in range(episodes)]
+    env.reset()
+    acts = rng.choice(4, size=(steps + 50, envs), p=[0.02, 0.68, 0.15, 0.15])
+    for a in acts[:50]:
+        env.step(a)
+    spent: dict = defaultdict(float)
+
+    def timed(obj, name, key):
+        f = getattr(obj, name)
+
+        def wrapper(*a, **kw):
+            t = time.perf_counter()
+            try:
+                return f(*a, **kw)
+            finally:
+                spent[key] += time.perf_counter() - t
+        setattr(obj, name, wrapper)
+
+    for obj, name, key in [(env.renderer, "cast", "embree"), (env.renderer, "render", "render"),
+                           (motion, "try_step_compiled", "try_step"), (env, "_move_forward", "move"),
+                           (env, "_observe", "observe")]:
+        timed(obj, name, key)
+    t0 = time.perf_counter()
+    for a in acts[50:]:
+        env.step(a)
+    us = {k: v * 1e6 / steps for k, v in spent.items()}
+    total = (time.perf_counter() - t0) * 1e6 / steps
+    parts = {"step": total, "embree": us["embree"], "render_prep": us["render"] - us["embree"], "move": us["move"],
+             "try_step": us["try_step"], "observe_other": us["observe"] - us["render"],
+             "step_other": total - us["observe"] - us["move"]}
+    parts["overhead"] = total - us["embree"]
+    return {k: round(v, 1) for k, v in parts.items()}
 
 
 def cold_store(args) -> tuple[list, object, dict]:
@@ -130,6 +179,7 @@ def main() -> None:
     ap.add_argument("--cold-scenes", type=int, default=4)
     ap.add_argument("--cold-steps", type=int, default=400)
     ap.add_argument("--jobs", type=int, default=1, help="worker processes for building the cold split")
+    ap.add_argument("--profile", action="store_true", help="add profile_32_us: the 32x32 step's parts")
     args = ap.parse_args()
 
     lib = SceneLibrary()
@@ -149,6 +199,8 @@ def main() -> None:
            **info, "cold_steps_per_s": round(cold["cold_steps_per_s"], 1),
            "cold_episodes_finished": cold["cold_episodes_finished"], "cold_fields_computed": cold["cold_fields_computed"],
            "cold_ratio": round(cold["cold_steps_per_s"] / main_run["sim"], 3)}
+    if args.profile:
+        row["profile_32_us"] = profile_step(lib, args.scene, args.envs, args.steps, 32, args.episodes, args.seed)
     print(json.dumps(row))
 
 
