@@ -8,6 +8,8 @@ Last line: JSON with
                        fields are in the env's cache (steady state on a small dataset)
   embree_frames_per_s  the same rays (those of the env's last step) cast straight through Embree, the same query
   ratio                their ratio at --res; ratio_32 the same at 32x32 (what CPU training uses)
+  cpu_ratio(_32)       the same ratios in process CPU time (time.process_time): less moved by other processes'
+                       load than the wall-clock ratios the goals are stated in
   cold_steps_per_s     a uniform-random policy (p = 0.25 per action: PPO at the start) over a paper-sized training
                        split (--cold-goals distinct goals over --cold-scenes scenes, each episode a uniform draw,
                        nothing warmed); its fields come from the field store a dataset build writes, as in training
@@ -54,23 +56,25 @@ def warm_ratio(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, e
     n = envs * res * res
     rounds = 10
     per = max(1, steps // rounds)
-    sim_dt = ray_dt = 0.0
+    sim_dt = ray_dt = sim_cpu = ray_cpu = 0.0
     finished = 0
     for r in range(rounds):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for a in acts[50 + r * per: 50 + (r + 1) * per]:
             _, _, te, tr, _ = env.step(a)
             finished += int(te.sum() + tr.sum())
         sim_dt += time.perf_counter() - t0
+        sim_cpu += time.process_time() - c0
         origins = np.ascontiguousarray(env.renderer._origins[:n])  # the rays of the last sim step
         dirs = np.ascontiguousarray(env.renderer._dirs[:n])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(per):
             env.renderer.cast(origins, dirs)
         ray_dt += time.perf_counter() - t0
+        ray_cpu += time.process_time() - c0
     frames = rounds * per * envs
-    return {"sim": frames / sim_dt, "embree": frames / ray_dt, "steps": rounds * per, "episodes_finished": finished,
-            "sample_ms": sample_ms, "grid_shape": list(grid.spec.shape)}
+    return {"sim": frames / sim_dt, "embree": frames / ray_dt, "cpu_ratio": ray_cpu / sim_cpu, "steps": rounds * per,
+            "episodes_finished": finished, "sample_ms": sample_ms, "grid_shape": list(grid.spec.shape)}
 
 
 def profile_step(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, episodes: int, seed: int) -> dict:
@@ -196,6 +200,7 @@ def main() -> None:
            "ratio": round(main_run["sim"] / main_run["embree"], 3),
            "sim_steps_per_s_32": round(r32["sim"], 1), "embree_frames_per_s_32": round(r32["embree"], 1),
            "ratio_32": round(r32["sim"] / r32["embree"], 3),
+           "cpu_ratio": round(main_run["cpu_ratio"], 3), "cpu_ratio_32": round(r32["cpu_ratio"], 3),
            **info, "cold_steps_per_s": round(cold["cold_steps_per_s"], 1),
            "cold_episodes_finished": cold["cold_episodes_finished"], "cold_fields_computed": cold["cold_fields_computed"],
            "cold_ratio": round(cold["cold_steps_per_s"] / main_run["sim"], 3)}
