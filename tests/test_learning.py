@@ -11,12 +11,12 @@ Budgets and the numbers they reached when tuned (the seeds below are asserted; o
 the same 50 held-out pairs, actions sampled, 100-step cap, 40x40 depth, GRU-128:
 
   blind GoalHeadingController: open room 1.00, walled room 0.00.
-  PPO, 200 training pairs (habitat's rules), 16 envs x 64 steps, 4 epochs x 2 minibatches, lr 1e-3 annealed,
-      140K env steps (137 updates): success 0.70 / 0.86 / 0.90 / 0.78 for seeds 0 / 1 / 2 / 3 (argmax
-      0.72-0.96); with depth zeroed at evaluation 0.00 for every seed. Seed 2 is asserted: the margin is thin
-      (seed 0 reaches 0.84 at 180K; training only on held-out-like pairs did not help: 0.70 / 0.80).
-      Re-measured after the navigability (cliff edges) and F=2 reward-field changes: seed 2 0.92 (argmax 0.94);
-      seed 0 at 200K steps 0.90 (argmax 0.96) - more steps are the way to margin if a change moves seed 2.
+  PPO, 200 training pairs (habitat's rules), 16 envs x 64 steps, 2 epochs x 4 minibatches (4 envs each), lr 1e-3
+      annealed, 200K env steps (196 updates): success 0.88 / 0.86 / 0.82 / 0.84 for seeds 0 / 1 / 2 / 3 (SPL
+      0.69-0.81); with depth zeroed at evaluation 0.00 for every seed. Seed 2 is asserted (the lowest of the four).
+      About the compute of the earlier 4 epochs x 2 minibatches at 140K (an update costs epochs x samples; 166-172
+      CPU-s of training for both at load 10-14), which reached 0.70 / 0.86 / 0.92 / 0.78: twice the gradient steps
+      per pass and 43 % more samples narrow the spread (seed 0 with 4 epochs x 4 minibatches at 140K: 0.82).
   BC, the expert's trajectories for those 200 pairs, 20 epochs of batch 8, lr 2e-3: success 0.86 / 0.82 for
       seeds 0 / 1; trained and evaluated with depth zeroed 0.22 (seed 0).
 """
@@ -42,7 +42,7 @@ from nav_learner.train_config import TrainConfig
 
 ROOM = "proc://room/0?w=4&d=4"
 HW = 40  # the smallest comfortable size for the 3-conv CNN (it needs >= 36)
-PPO_SEED, PPO_STEPS = 2, 140_000
+PPO_SEED, PPO_STEPS = 2, 200_000
 BC_DEMOS, BC_EPOCHS, BC_BAR = 200, 20, 0.7
 CAMERA = CameraSpec(HW, HW)
 
@@ -192,7 +192,7 @@ def bar_ppo() -> PPOConfig:
     """All PPO settings explicit; ones other branches add are pinned when present (current behaviour)."""
     known = {f.name for f in fields(PPOConfig)}
     extra = {k: v for k, v in {"bootstrap_truncation": True}.items() if k in known}
-    return PPOConfig(rollout_steps=64, epochs=4, num_minibatches=2, clip=0.2, lr=1e-3, adam_eps=1e-5,
+    return PPOConfig(rollout_steps=64, epochs=2, num_minibatches=4, clip=0.2, lr=1e-3, adam_eps=1e-5,
                      entropy_coef=0.01, value_coef=0.5, max_grad_norm=0.5, gamma=0.99, gae_lambda=0.95,
                      clipped_value_loss=True, normalize_advantages=True, **extra)
 
