@@ -14,9 +14,9 @@ the same 50 held-out pairs, actions sampled, 100-step cap, 40x40 depth, GRU-128:
   PPO, 200 training pairs (habitat's rules), 16 envs x 64 steps, 2 epochs x 4 minibatches (4 envs each), lr 1e-3
       annealed, 200K env steps (196 updates): success 0.88 / 0.86 / 0.82 / 0.84 for seeds 0 / 1 / 2 / 3 (SPL
       0.69-0.81); with depth zeroed at evaluation 0.00 for every seed. Seed 2 is asserted (the lowest of the four).
-      About the compute of the earlier 4 epochs x 2 minibatches at 140K (an update costs epochs x samples; 166-172
-      CPU-s of training for both at load 10-14), which reached 0.70 / 0.86 / 0.92 / 0.78: twice the gradient steps
-      per pass and 43 % more samples narrow the spread (seed 0 with 4 epochs x 4 minibatches at 140K: 0.82).
+      About the compute of the earlier 4 epochs x 2 minibatches at 140K (an update costs epochs x samples: 166-172
+      CPU-s of training here, 166 for 4 x 4 at 140K, at load 10-14), which reached 0.70 / 0.86 / 0.92 / 0.78: twice
+      the gradient steps per pass and 43 % more samples narrow the spread (seed 0 with 4 x 4 at 140K: 0.82).
   BC, the expert's trajectories for those 200 pairs, 20 epochs of batch 8, lr 2e-3: success 0.86 / 0.82 for
       seeds 0 / 1; trained and evaluated with depth zeroed 0.22 (seed 0).
 """
