@@ -1,4 +1,5 @@
-"""Compiled (numba) kernels for the env's per-step hot path: the batched try_step and the depth postprocess.
+"""Compiled (numba) kernels for the env's per-step hot path: the batched try_step, the ray buffers and
+the depth postprocess.
 
 At 16 envs and 32x32 depth a step's Embree call takes ~2 ms; the same work as numpy array code costs ~50
 numpy calls of 1-3 us each (motion.py), which is what kept the env below 0.8 of raw Embree. These kernels
@@ -13,7 +14,8 @@ The one expression not shared with CPython is math.hypot for the wall-tangent ca
 |v| / (cell / 4) lands on an integer to within one ulp.
 
 `cache=True`: the compiled code is written next to this file (or numba's cache dir when that is read-only),
-so only the first process on a machine compiles (~1-2 s); a spawned worker loads it (tens of ms).
+so only the first process on a machine compiles (~5 s for all kernels on a loaded box); a spawned worker loads
+it on its first step (~0.6 s of LLVM start-up at load 13, once per process).
 """
 from __future__ import annotations
 
