@@ -1,6 +1,7 @@
 """End to end: the single-process trainer against the distributed service, same env, model and env steps.
 
     python bench/e2e.py [--updates 6] [--workers 2] [--envs 8] [--res 32] [--hidden 128] [--learner-threads N]
+                        [--policy-lag 0|1] [--compare-lag 0|1] [--compare-threads N]
 
 Measured in one run, in this order: component costs on one core each (t_sim: s per env step of the batched
 env; t_infer: s per env step of Policy.act at batch B; t_train: s per sample of ppo_update, epochs included),
@@ -13,10 +14,12 @@ Runs --rounds interleaved rounds of (components, single, service) and reports me
 sps_single, sps_distributed, pipeline_bound_sps = cores / (t_sim + t_infer + t_train),
 ratio = sps_distributed / pipeline_bound_sps, chunk_path_share (per update: one chunk's worker-put -> learner
 receive + decode seconds, over the update's wall time; chunks of the workers travel in parallel), where
-the distributed update's time goes (collect, waiting for the slowest chunk, ppo_update, weights out), and
-sync_bound_sps = 1 / ((t_sim + t_infer) / workers + t_train_learner): the best a synchronous loop can do
-(workers idle during the update, the learner idle during collection), t_train_learner being t_train with
-the learner's threads.
+the distributed update's time goes (per cycle: the learner waiting for chunks `gather_s`, ppo_update and
+weights out `update_s`, the rest `other_s`; on the workers' side `collect_s` per rollout and `actor_wait_s`,
+the time a worker waited for weights it may collect with), and sync_bound_sps = 1 / ((t_sim + t_infer) /
+workers + t_train_learner): the best a synchronous loop (--policy-lag 0) can do (workers idle during the
+update, the learner idle during collection), t_train_learner being t_train with the learner's threads.
+--policy-lag 1 overlaps the two; --compare-lag L also runs the service with lag L (keys suffixed _lag<L>).
 """
 from __future__ import annotations
 
@@ -43,6 +46,7 @@ from nav_common.sim.render import CameraSpec  # noqa: E402
 from nav_common.sim.scenes import SceneLibrary  # noqa: E402
 from nav_learner.local_trainer import sample_episodes, train_ppo  # noqa: E402
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update  # noqa: E402
+from nav_learner.service_config import ServiceConfig  # noqa: E402
 from nav_learner.train_config import TrainConfig  # noqa: E402
 
 
@@ -118,14 +122,15 @@ def distributed(a, episodes) -> tuple[float, dict]:
     from nav_actors.main import reap, spawn_workers
     from nav_actors.worker import WorkerArgs
     from nav_common.transport.bus import free_port
-    from nav_learner.learner import Learner, ServiceConfig
+    from nav_learner.learner import Learner
 
     cfg = make_cfg(a, a.envs)
     cfg.torch_threads = a.learner_threads
+    lag = a.policy_lag if a.policy_lag is not None else ServiceConfig.policy_lag
     endpoint, run = f"tcp/127.0.0.1:{free_port()}", f"e2e{os.getpid()}"
     with tempfile.TemporaryDirectory() as tmp:
         learner = Learner(cfg, ServiceConfig(run=run, endpoint=endpoint, out=tmp, checkpoint_every=0,
-                                             min_workers=a.workers), episodes)
+                                             min_workers=a.workers, policy_lag=lag), episodes)
         procs = []
         try:
             procs = spawn_workers(a.workers, WorkerArgs(run, "", 0, endpoint, connect_timeout=120), prefix="e")
@@ -138,9 +143,10 @@ def distributed(a, episodes) -> tuple[float, dict]:
     timed = learner.history[a.warmup:]
     wall = sum(r["cycle_s"] for r in timed)
     per = lambda k: float(np.mean([r[k] for r in timed]))  # noqa: E731
-    split = {"cycle_s": per("cycle_s"), "collect_s": per("collect_s"),
-             "wait_beyond_collect_s": per("gather_s") - per("collect_s"), "update_s": per("update_s"),
-             "chunk_path_s": per("chunk_path_s"), "other_s": per("cycle_s") - per("gather_s") - per("update_s")}
+    split = {"cycle_s": per("cycle_s"), "gather_s": per("gather_s"), "update_s": per("update_s"),
+             "other_s": per("cycle_s") - per("gather_s") - per("update_s"), "collect_s": per("collect_s"),
+             "actor_wait_s": per("actor_wait_s"), "chunk_path_s": per("chunk_path_s"),
+             "policy_lag": per("policy_lag"), "dropped": float(timed[-1]["dropped"])}
     return sum(r["num_valid"] for r in timed) / wall, split
 
 
@@ -157,6 +163,10 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--learner-threads", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the JSON gives medians")
+    ap.add_argument("--policy-lag", type=int, default=None, choices=(0, 1),
+                    help="the service's --service.policy_lag (default: nav-learner's default)")
+    ap.add_argument("--compare-lag", type=int, default=None, choices=(0, 1),
+                    help="also run the service with this policy lag (keys suffixed _lag<L>)")
     ap.add_argument("--compare-threads", type=int, default=0,
                     help="also run the service with this many learner threads (sps_distributed_threads<N>)")
     a = ap.parse_args()
@@ -173,21 +183,30 @@ def main() -> None:
             b = argparse.Namespace(**{**vars(a), "learner_threads": a.compare_threads})
             r[f"sps_distributed_threads{a.compare_threads}"], other = distributed(b, episodes)
             r[f"update_s_threads{a.compare_threads}"] = other["update_s"]
+        if a.compare_lag is not None:
+            b = argparse.Namespace(**{**vars(a), "policy_lag": a.compare_lag})
+            r[f"sps_distributed_lag{a.compare_lag}"], r[f"split_lag{a.compare_lag}"] = distributed(b, episodes)
         r["pipeline_bound_sps"] = cores / (comp["t_sim"] + comp["t_infer"] + comp["t_train"])
         # What a synchronous loop allows at best: collection spread over the workers, then the update.
         r["sync_bound_sps"] = 1.0 / ((comp["t_sim"] + comp["t_infer"]) / a.workers + comp["t_train_learner"])
         r["ratio"] = r["sps_distributed"] / r["pipeline_bound_sps"]
+        if a.compare_lag is not None:
+            r[f"ratio_lag{a.compare_lag}"] = r[f"sps_distributed_lag{a.compare_lag}"] / r["pipeline_bound_sps"]
         r["chunk_path_share"] = r["split"]["chunk_path_s"] / r["split"]["cycle_s"]
         rounds.append(r)
     med = lambda k: float(np.median([r[k] for r in rounds]))  # noqa: E731
-    keys_ = [k for k in rounds[0] if k != "split"]
+    keys_ = [k for k in rounds[0] if not k.startswith("split")]
     row = {k: med(k) for k in ("sps_single", "sps_distributed", "pipeline_bound_sps", "ratio", "chunk_path_share")}
     row.update({k: med(k) for k in keys_ if k not in row})
     row["speedup_vs_single"] = row["sps_distributed"] / row["sps_single"]
     row["ratio_to_sync_bound"] = row["sps_distributed"] / row["sync_bound_sps"]
-    row["distributed_update"] = {k: float(np.median([r["split"][k] for r in rounds])) for k in rounds[0]["split"]}
+    for sk in (k for k in rounds[0] if k.startswith("split")):  # split, split_lag<L>
+        name = "distributed_update" + sk[5:]
+        row[name] = {k: float(np.median([r[sk][k] for r in rounds])) for k in rounds[0][sk]}
     row.update({"rounds": a.rounds, "ratio_per_round": [r["ratio"] for r in rounds], "cores": cores,
-                "learner_threads": a.learner_threads, "workers": a.workers, "envs_per_worker": a.envs, "T": a.T,
+                "learner_threads": a.learner_threads,
+                "policy_lag": a.policy_lag if a.policy_lag is not None else ServiceConfig.policy_lag,
+                "workers": a.workers, "envs_per_worker": a.envs, "T": a.T,
                 "epochs": a.epochs, "res": a.res, "hidden": a.hidden, "loadavg_1min": [load0, os.getloadavg()[0]]})
     rnd = lambda v: round(v, 7) if isinstance(v, float) else v  # noqa: E731
     print(json.dumps({k: ({kk: rnd(vv) for kk, vv in v.items()} if isinstance(v, dict) else

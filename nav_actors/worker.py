@@ -5,9 +5,13 @@ PPO loop (DD-PPO's, one rollout per policy version):
     -> collect T steps with collect_rollout exactly like the local trainer (stopping early when the learner
        says "preempt version k" and >= min_steps are done) -> publish one chunk of version k -> repeat.
 Episodes continue across rollouts (state carries over) as in the local trainer.
+Policy lag (the weights' meta "lag", the learner's --service.policy_lag): with lag 1 the worker starts its next
+rollout at once with the newest weights it has, as long as the learner will train on that rollout: every
+version is collected once, except the learner's first ("start"), which it trains on twice (updates 1 and 2 of
+an incarnation), so a worker may collect it twice. Otherwise it waits for newer weights, as with lag 0.
 
 BC: replay the shortest-path expert on the episodes the learner assigns to this worker and publish one
-trajectory message per episode.
+trajectory message per episode: its actions and poses (the learner renders the observations on demand).
 
 Run only as a spawned process (`worker_main`): it opens its own zenoh session, and closes it (tokens
 undeclared) on SIGINT/SIGTERM or when the learner says stop.
@@ -64,6 +68,7 @@ class Worker:
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at = -1, 0, None
+        self.lag, self.start_version, self.uses = 0, -1, 0  # policy lag; rollouts collected with self.version
         self.assigned: list[str] = []
         bus.token(keys.alive(args.run, "actor", args.worker_id))  # last: we are ready when seen alive
 
@@ -101,9 +106,14 @@ class Worker:
         inc = msg.meta.get("incarnation")
         return msg.version > self.version or (inc is not None and inc != self.incarnation)
 
-    def next_weights(self) -> Message:
-        """Block until weights newer than self.version arrive (ring subscriber, else a query every second)."""
-        last_query = 0.0
+    def may_reuse(self) -> bool:
+        """Policy lag 1: the learner's first version of its incarnation is trained on twice (see the docstring)."""
+        return self.version >= 0 and self.version == self.start_version and self.uses <= self.lag
+
+    def next_weights(self, block: bool = True) -> Message | None:
+        """Weights newer than self.version: the newest on the ring subscriber, else a query every second;
+        block=False returns None at once when none has arrived."""
+        last_query = 0.0 if block else time.monotonic()
         while True:
             self.poll_control()
             if self.stop:
@@ -113,6 +123,8 @@ class Worker:
                 msg = self.rejections.decode_or_count(s.payload.to_bytes(), self.expect)
                 if self._fresh(msg):
                     return msg
+            elif not block:
+                return None
             elif time.monotonic() - last_query > 1.0:
                 last_query = time.monotonic()
                 buf = self.bus.query(keys.weights(self.args.run), timeout=1.0)
@@ -125,6 +137,7 @@ class Worker:
     def take(self, msg: Message) -> None:
         import_weights(self.policy, weights_from_arrays(msg.arrays))
         self.version, self.incarnation = msg.version, msg.meta.get("incarnation", self.incarnation)
+        self.lag, self.start_version, self.uses = int(msg.meta.get("lag", 0)), int(msg.meta.get("start", -1)), 0
 
     # ---- PPO ---------------------------------------------------------------------------------------------
     def run_ppo(self) -> None:
@@ -144,7 +157,12 @@ class Worker:
             return self.stop or (self.preempt_at is not None and t >= self.preempt_at)
 
         while not a.max_versions or rollouts < a.max_versions:
-            self.take(self.next_weights())
+            t_wait = time.perf_counter()
+            msg = self.next_weights(block=not self.may_reuse())
+            if msg is not None:
+                self.take(msg)
+            self.uses += 1
+            wait_s = time.perf_counter() - t_wait  # idle: no weights the learner would train on yet
             if state is None:
                 state = ActorState.initial(self.policy, env.reset())
                 storage = RolloutStorage.like(spec.rollout_steps, state.obs, state.hidden)
@@ -155,8 +173,9 @@ class Worker:
                 raise _Stop
             collect_s = time.perf_counter() - t0
             ended = [plain_metrics(m) for m in ended]
+            # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)
             meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
-                    "rejected": dict(self.rejections), "sent_at": time.time()}  # sent_at: the chunk-path clock
+                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time()}
             self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
                                 storage_arrays(storage, bootstrap), meta))
             self.seq += 1
@@ -188,9 +207,9 @@ class Worker:
                 time.sleep(0.01)
                 continue
             ep = by_id[self.assigned.pop(0)]
-            demo = demonstrate(ep, scenes, spec.env)
-            arrays = {f"obs/{k}": v for k, v in demo.obs.items()}
-            arrays["actions"] = np.asarray(demo.actions, np.int64)
+            demo = demonstrate(ep, scenes, spec.env, render=False)  # dynamics only, as build_trajectories
+            arrays = {"actions": np.asarray(demo.actions, np.int64),
+                      "positions": np.asarray(demo.positions, np.float64), "yaws": np.asarray(demo.yaws, np.float64)}
             self.pub.put(encode("trajectory", a.run, a.worker_id, 0, self.seq, arrays,
                                 {"episode_id": ep.episode_id, "metrics": plain_metrics(demo.metrics)}))
             self.seq += 1

@@ -4,6 +4,9 @@ DD-PPO's straggler rule (habitat-lab ppo_trainer / the paper): once >= `preempt_
 for version k have delivered, the rest are told to stop after >= `min_steps_frac` of T steps. The expected set
 is the live set when the version starts; a worker that leaves (liveliness) is dropped from it, a worker that
 joins meanwhile is not waited for (it takes part from the next version) but its chunk is used if it comes.
+With policy lag 1 a chunk of the version the NEXT gather wants (`next_version`: version + 1, or version itself
+for the learner's first version, which lag 1 trains on twice) is not dropped: add() says "ahead" and the
+learner keeps it for the next gather (a fast worker's second rollout of the first version, a joiner's first).
 """
 from __future__ import annotations
 
@@ -27,19 +30,21 @@ class Gather:
     min_steps_frac: float = 0.25
     chunks: dict[str, Message] = field(default_factory=dict)
     preempted: bool = False
+    next_version: int | None = None  # policy lag 1: the next gather's version; its chunks are kept, not dropped
 
     @property
     def min_steps(self) -> int:
         return max(1, math.ceil(self.min_steps_frac * self.rollout_steps))
 
     def add(self, worker: str, msg: Message) -> str:
-        """'ok', or why the chunk is not used ('stale' = another version, 'duplicate')."""
-        if msg.version != self.version:
-            return "stale"
-        if worker in self.chunks:
-            return "duplicate"
-        self.chunks[worker] = msg
-        return "ok"
+        """'ok', 'ahead' (for next_version: the caller keeps it for the next gather), or why the chunk is not
+        used ('stale' = another version, 'duplicate')."""
+        if msg.version == self.version and worker not in self.chunks:
+            self.chunks[worker] = msg
+            return "ok"
+        if msg.version == self.next_version:
+            return "ahead"
+        return "stale" if msg.version != self.version else "duplicate"
 
     def leave(self, worker: str) -> None:
         self.expected.discard(worker)

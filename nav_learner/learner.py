@@ -6,8 +6,11 @@ One PPO update (DD-PPO's loop):
        key -> drop + count other versions and malformed messages -> pad partial columns (valid mask)
     -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1 -> put weights(k+1)
        at once, so workers collect k + 1 while this process logs, checkpoints and evaluates.
-BC: assign the fixed training episodes to the live workers, receive one expert trajectory per episode (kept in
-memory as received: float32 depth, ~16 KB per step at 64x64), then train epochs over exactly that set.
+--service.policy_lag 1 (the default) overlaps collection with the update: update k + 1 trains on version
+k - 1's chunks while the workers collect version k's (see nav_actors.worker); 0 is DD-PPO's synchronous loop.
+BC (nav_learner.bc_service): assign the fixed training episodes to the live workers, receive one expert trajectory
+per episode as poses and actions (~40 bytes per step; observations rendered per minibatch), then train epochs
+over exactly that set.
 
 Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb) and published on nav/<run>/metrics/learner
 (SPS, policy lag, drops and rejections by reason, live workers, losses, episode SR/SPL/return; actors publish
@@ -21,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import sys
 import time
 import uuid
 from collections import Counter
@@ -83,6 +87,8 @@ class Learner:
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
         self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
         self.chunks = b.fifo(keys.chunks(r), capacity=16)
+        self.start_version = self.update  # this incarnation's first weights (policy lag: trained on twice)
+        self.ahead: dict[str, object] = {}  # policy lag 1: chunks one version ahead, for the next gather
         self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
         b.token(keys.alive(r, "learner", "0"))
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
@@ -115,8 +121,6 @@ class Learner:
     def _resume(self) -> None:
         """Continue from the newest intact checkpoint: a torn or corrupt newest file (checksum) is reported in
         one line and the one before it is used."""
-        import sys
-
         found = list_checkpoints(self.out / "checkpoints")
         if not found:
             raise ValueError(f"--resume: no checkpoint in {self.out / 'checkpoints'} (drop --resume to start fresh)")
@@ -141,7 +145,9 @@ class Learner:
     def publish_weights(self) -> None:
         self.seq += 1
         self.weights_msg = encode("weights", self.svc.run, "learner", self.update, self.seq,
-                                  weights_arrays(export_weights(self.policy)), {"incarnation": self.incarnation})
+                                  weights_arrays(export_weights(self.policy)),
+                                  {"incarnation": self.incarnation, "lag": self.svc.policy_lag,
+                                   "start": self.start_version})
         self.weights_pub.put(self.weights_msg)
 
     def control(self, version: int, **meta) -> None:
@@ -182,17 +188,43 @@ class Learner:
         return self.update >= c.bc.epochs
 
     # ---- PPO -------------------------------------------------------------------------------------------------
-    def gather(self) -> Gather:
+    def await_workers(self) -> None:
+        """Block until --service.min_workers actors are live (the first version also waits <= 120 s for
+        --service.start_workers), or the budget ends; past --service.worker_wait_s say once, in the log and on
+        the dashboard, what is missing and what to change."""
         first = not self.history and time.monotonic() < self.t_run + 120
         need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
-        while len(self.live.members) < need and not self.stopping:
+        t0, warned = time.monotonic(), False
+        while len(self.live.members) < need and not self._out_of_budget(self.t_run):
             self.live.poll()
             time.sleep(0.01)
             if first and time.monotonic() > self.t_run + 120:
                 need = self.svc.min_workers
+            if not warned and time.monotonic() - t0 > self.svc.worker_wait_s:
+                warned = True
+                flag = "--service.min_workers" if need <= self.svc.min_workers else "--service.start_workers"
+                self.warn(f"{len(self.live.members)} of {need} actor workers live after {self.svc.worker_wait_s:g} s "
+                          f"and the update waits for {flag} {need}: start more (nav-actor --workers N --connect "
+                          f"{self.svc.connect or self.svc.endpoint} --run {self.svc.run}) or lower {flag}")
+
+    def warn(self, text: str) -> None:
+        """One line on stderr (learner.log under nav-train) and a note on the dashboard (metrics key)."""
+        print(f"nav-learner: warning: {text}", file=sys.stderr, flush=True)
+        self.publish_metrics({"text": text}, "note")
+
+    def gather(self) -> Gather:
+        self.await_workers()
         self.t_listen = time.time()
-        g = Gather(self.update, set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
-                   self.svc.min_steps_frac)
+        if self._out_of_budget(self.t_run):
+            return Gather(self.update, set(), self.cfg.ppo.rollout_steps)  # nothing gathered: step_ppo stops
+        # Policy lag L: update k + 1 trains on version k - L's rollouts (never older than this incarnation's
+        # first weights, which lag 1 thus trains on twice; nav_actors.worker reuses them once to match).
+        want = lambda u: max(self.start_version, u - self.svc.policy_lag)  # noqa: E731 (what update u + 1 uses)
+        g = Gather(want(self.update), set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
+                   self.svc.min_steps_frac, next_version=want(self.update + 1) if self.svc.policy_lag else None)
+        held, self.ahead = self.ahead, {}
+        for w, m in sorted(held.items()):
+            self._add(g, w, m)
         while not g.complete() and not self.stopping:
             joined, left = self.live.poll()
             for w in left:
@@ -201,9 +233,7 @@ class Learner:
                 g.expected |= self.live.members  # nobody was there when the version started
             got = self._recv()
             if got:
-                why = g.add(*got)
-                if why != "ok":
-                    self.dropped[why] += 1
+                self._add(g, *got)
             elif got is None:
                 time.sleep(0.0005)
             if g.should_preempt():
@@ -211,13 +241,22 @@ class Learner:
                 self.control(g.version, cmd="preempt", min_steps=g.min_steps)
         return g
 
+    def _add(self, g: Gather, worker: str, msg) -> None:
+        why = g.add(worker, msg)
+        if why == "ahead":
+            if worker in self.ahead:
+                self.dropped["duplicate"] += 1
+            self.ahead[worker] = msg
+        elif why != "ok":
+            self.dropped[why] += 1
+
     def step_ppo(self) -> dict:
         """Gather version k, update, publish weights(k + 1) at once (workers start collecting k + 1 while this
         process logs, checkpoints and evaluates), return the update's row."""
         t0 = time.perf_counter()
         self.chunk_path_s = 0.0
         g = self.gather()
-        if self.stopping:
+        if self.stopping or not g.chunks:  # stopped, or the budget ended while waiting for workers
             return {}
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
@@ -226,7 +265,7 @@ class Learner:
             for grp in self.optimizer.param_groups:
                 grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
         metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
-        lag = float(np.mean([self.update - m.version for m in chunks]))  # 0 by construction: k's chunks only
+        lags = [self.update - m.version for m in chunks]  # --service.policy_lag in steady state
         self.update += 1
         self.publish_weights()
         t2 = time.perf_counter()
@@ -236,67 +275,23 @@ class Learner:
         ended = [e for m in chunks for e in m.meta.get("episodes", [])]
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
         collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
+        idle = [float(m.meta.get("wait_s", 0.0)) for m in chunks]  # actors waiting for weights before it
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
-                "collect_s": float(np.mean(collect)), "chunk_path_s": self.chunk_path_s / len(chunks),
-                "policy_lag": lag, "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
+                "collect_s": float(np.mean(collect)), "actor_wait_s": float(np.mean(idle)),
+                "chunk_path_s": self.chunk_path_s / len(chunks), "policy_lag": float(np.mean(lags)),
+                "policy_lag_max": max(lags), "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
                 "live_workers": len(self.live.members), "preempted": int(g.preempted),
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
 
-    # ---- BC --------------------------------------------------------------------------------------------------
-    def collect_bc(self) -> list[dict]:
-        """Each training episode's expert trajectory, once, from the live workers (re-assigned if one leaves)."""
-        todo = [e.episode_id for e in self.episodes]
-        got: dict[str, dict] = {}
-        owner: dict[str, list[str]] = {}
-        while len(got) < len(todo) and not self.stopping:
-            _, left = self.live.poll()
-            for w in left:
-                owner.pop(w, None)
-            pending = [e for e in todo if e not in got and not any(e in v for v in owner.values())]
-            workers = sorted(self.live.members)
-            if pending and workers:
-                for i, w in enumerate(workers):
-                    mine = pending[i::len(workers)]
-                    if mine:
-                        owner.setdefault(w, []).extend(mine)
-                        self.control(0, cmd="assign", worker=w, episodes=mine)
-            r = self._recv()
-            if r:
-                w, msg = r
-                if msg.kind == "trajectory" and msg.meta.get("episode_id") in todo:
-                    eid = msg.meta["episode_id"]
-                    got[eid] = {"obs": {k[4:]: np.array(v) for k, v in msg.arrays.items() if k.startswith("obs/")},
-                                "actions": np.array(msg.arrays["actions"])}
-                    if eid in owner.get(w, []):
-                        owner[w].remove(eid)
-            elif r is None:
-                time.sleep(0.001)
-        return [got[e] for e in todo if e in got]
-
+    # ---- BC: nav_learner.bc_service -------------------------------------------------------------------------
     def train_bc(self, log: Logger, t_start: float) -> list[dict]:
-        from nav_learner.bc import bc_update, iterate_minibatches
+        from nav_learner.bc_service import train_bc
 
-        t0 = time.perf_counter()
-        demos = self.collect_bc()
-        self.bc_demos = len(demos)
-        history, rng = [], np.random.default_rng(self.cfg.seed)
-        log.log(0, {"demos": len(demos), "collect_s": time.perf_counter() - t0,
-                    "demo_steps": sum(len(d["actions"]) for d in demos)}, prefix="bc_data")
-        while not self._out_of_budget(t_start):
-            t1, sums, n = time.perf_counter(), {}, 0
-            for batch in iterate_minibatches(demos, self.cfg.bc.batch_size, rng):
-                for k, v in bc_update(self.policy, self.optimizer, batch, self.cfg.bc).items():
-                    sums[k] = sums.get(k, 0.0) + v
-                n += 1
-            self.update += 1
-            row = {"epoch": self.update, **{k: v / max(n, 1) for k, v in sums.items()},
-                   "epoch_s": time.perf_counter() - t1}
-            history.append(self._log(log, row))
-        return history
+        return train_bc(self, log, t_start)
 
     # ---- the loop ----------------------------------------------------------------------------------------------
     def _log(self, log: Logger, row: dict) -> dict:

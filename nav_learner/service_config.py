@@ -24,7 +24,11 @@ class ServiceConfig:
     minutes: float = 0.0  # stop after this wall time (0 = no limit)
     min_workers: int = 1  # a version starts once this many actors are live
     start_workers: int = 0  # the first version also waits (<= 120 s) for this many, so all start together
+    worker_wait_s: float = 60.0  # fewer live actors than needed this long: say so (log, dashboard), keep waiting
     stop_actors: bool = True  # tell the actors to exit at the end
+    policy_lag: int = 1  # 0: DD-PPO's synchronous loop (update k trains on version k's rollouts, actors idle
+    #                      meanwhile); 1: actors collect version k + 1's rollout with weights k while the learner
+    #                      updates on version k - 1's (IMPALA / Sample Factory style; PPO's ratio corrects it)
     eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
     eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
     eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless
@@ -54,6 +58,8 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     keys.check_id(svc.run, "--service.run")
     if svc.eval_every < 0 or svc.eval_episodes < 0:
         raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")
+    if svc.policy_lag not in (0, 1):
+        raise ValueError(f"--service.policy_lag must be 0 or 1, got {svc.policy_lag}")
     if svc.eval_every and not svc.eval_data:
         raise ValueError("--service.eval_every needs --service.eval_data (a dataset folder with the eval splits)")
     return cfg, svc

@@ -70,7 +70,9 @@ class Cluster:
     def wait(self, pred, timeout=120.0, what="condition"):
         deadline = time.monotonic() + timeout
         while not pred():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            assert time.monotonic() < deadline, (f"timed out waiting for {what}: update {self.learner.update}, live "
+                                                 f"{sorted(self.learner.live.members)}, dropped "
+                                                 f"{dict(self.learner.dropped)}, ahead {sorted(self.learner.ahead)}")
             assert self.thread.is_alive() or pred(), "learner thread died"
             time.sleep(0.05)
 
@@ -105,7 +107,7 @@ def zero_chunk(version: int, run: str, reward: float = 0.0) -> bytes:
 
 
 def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
-    c = cluster_factory(train_cfg(num_updates=3), checkpoint_every=1, min_workers=2)
+    c = cluster_factory(train_cfg(num_updates=3), checkpoint_every=1, min_workers=2, policy_lag=0)
     run = c.run_id
     good = zero_chunk(0, run)
     bad = [b"garbage bytes", good[:100], zero_chunk(0, "otherrun"), zero_chunk(0, run, float("nan")),
@@ -151,7 +153,7 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
 
 def test_preemption_partial_chunks_worker_killed_and_joiner(cluster_factory):
     c = cluster_factory(train_cfg(num_updates=200), checkpoint_every=0, min_workers=2, preempt_frac=0.5,
-                        min_steps_frac=0.25)
+                        min_steps_frac=0.25, policy_lag=0)
     c.thread.start()
     c.start_worker("w0", 0)
     c.start_worker("w1", 1, step_delay_s=0.05)  # a straggler: 16 steps take >= 0.8 s
@@ -173,6 +175,48 @@ def test_preemption_partial_chunks_worker_killed_and_joiner(cluster_factory):
     assert all("w1" not in r["worker_ids"] for r in after[1:])
 
 
+def test_policy_lag_1_trains_on_the_previous_version_and_drops_nothing(cluster_factory):
+    """Lag 1: update 1 trains on version 0 (ratio exactly 1), update 2 on version 0 again (collected while
+    update 1 ran), every later update k on version k - 2 = its weights' version - 1; nothing is stale."""
+    c = cluster_factory(train_cfg(num_updates=5), checkpoint_every=0, min_workers=2, policy_lag=1)
+    c.thread.start()
+    for i in range(2):
+        c.start_worker(f"w{i}", i)
+    c.wait(lambda: not c.thread.is_alive(), what="5 updates")
+    h = c.learner.history
+    assert [r["update"] for r in h] == [1, 2, 3, 4, 5] and all(r["workers"] == 2 for r in h)
+    assert [(r["policy_lag"], r["policy_lag_max"]) for r in h] == [(0, 0)] + [(1, 1)] * 4
+    assert h[0]["first_ratio_max_abs_dev"] == 0.0 and h[1]["first_ratio_max_abs_dev"] > 0.0  # behaviour = k - 1
+    assert h[-1]["dropped"] == 0 and h[-1]["rejected"] == 0
+    assert all(np.isfinite(r["policy_loss"]) for r in h)
+
+
+def test_too_few_live_workers_is_said_in_one_line_on_log_and_metrics(cluster_factory, capfd):
+    """--service.min_workers above the live count: after --service.worker_wait_s the learner says what is
+    missing and what to change (stderr, and a note row on the metrics key the dashboard reads), once."""
+    c = cluster_factory(train_cfg(num_updates=3), checkpoint_every=0, min_workers=2, worker_wait_s=0.5)
+    watcher = Bus.open(zenoh_config("client", c.endpoint))
+    try:
+        notes = watcher.fifo(keys.all_metrics(c.run_id), capacity=64)
+        time.sleep(0.3)
+        c.thread.start()  # no worker at all: 0 of 2 live
+        seen = []
+        deadline = time.monotonic() + 30
+        while not seen and time.monotonic() < deadline:
+            if (smp := notes.try_recv()) is not None:
+                m = decode(smp.payload.to_bytes(), Expect(c.run_id, {"metrics": None})).meta
+                seen += [m] if m.get("row") == "note" else []
+            time.sleep(0.02)
+        time.sleep(1.0)  # long past worker_wait_s: still one warning, not one per poll
+    finally:
+        watcher.close()
+    assert len(seen) == 1 and "0 of 2 actor workers live" in seen[0]["text"], seen
+    assert "--service.min_workers" in seen[0]["text"] and "nav-actor" in seen[0]["text"]
+    err = [x for x in capfd.readouterr().err.splitlines() if "warning" in x]
+    assert len(err) == 1 and err[0].startswith("nav-learner: warning: 0 of 2 actor workers live"), err
+    assert c.learner.update == 0 and c.thread.is_alive()  # still waiting: a worker may join
+
+
 def test_bc_end_to_end(cluster_factory, episodes):
     c = cluster_factory(train_cfg(algo="bc"), checkpoint_every=0, min_workers=2)
     c.thread.start()
@@ -184,6 +228,20 @@ def test_bc_end_to_end(cluster_factory, episodes):
     assert [r["epoch"] for r in h] == [1, 2] and all(np.isfinite(r["loss"]) for r in h)
     st = newest(c.learner.out)
     assert st.update == 2 and st.algo == "bc" and not any(k.startswith("critic") for k in st.policy_state)
+    # The learner holds poses and actions (~40 bytes a step) and renders minibatches exactly as the
+    # single-process trainer does for the same episodes (as the spec carries them: json rounds to 1e-6 m).
+    from nav_learner.bc_service import bc_source
+    from nav_learner.local_trainer import collect_demos
+
+    tr = c.learner.bc_trajectories
+    assert [e.episode_id for e in tr.episodes] == [e.episode_id for e in episodes]
+    assert tr.nbytes() <= 48 * int(tr.lengths().sum()) + 64 * len(tr)
+    assert all(np.allclose(a.start_position, b.start_position, atol=1e-6) for a, b in zip(tr.episodes, episodes))
+    local, mine = collect_demos(tr.episodes, SceneLibrary(), c.learner.cfg.env), bc_source(c.learner, tr)
+    idx = np.array([3, 0, 5, 1])
+    (lo, la, ll), (mo, ma, ml) = local.padded(idx), mine.padded(idx)
+    assert np.array_equal(la, ma) and np.array_equal(ll, ml) and set(lo) == set(mo)
+    assert all(np.array_equal(lo[k], mo[k]) for k in lo)
 
 
 def learner_cmd(endpoint: str, run: str, out, updates: int, *extra) -> list[str]:

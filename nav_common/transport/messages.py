@@ -5,7 +5,9 @@ chunk (actor -> learner, PPO), policy version k, T' <= T steps of B envs (T' < T
     masks <f4, actions <i8, log_probs <f4, values <f4, rewards <f4, dones |b1, truncated |b1,
     truncation_values <f4 (all [T',B]), hidden <f4 [L,B,H] (RNN state before step 0), bootstrap_value <f4 [B];
     meta {"steps": T', "episodes": [ended-episode metrics], "returns": [their returns], "collect_s": s}
-trajectory (actor -> learner, BC): one whole expert episode, obs/<key> [L,...], actions <i8 [L];
+trajectory (actor -> learner, BC): one whole expert episode as what determines it (the learner renders its
+    observations on demand, nav_common.data.demos): actions <i8 [L], positions <f8 [P,3] and yaws <f8 [P], the
+    env's pose before each action and after the last (P = L + 1, checked by the learner);
     meta {"episode_id": id, "metrics": {...}}
 weights (learner -> actors): "w/<state-dict name>" arrays of the policy, version = k
 spec (learner queryable): no arrays; meta {"spec": RunSpec as a dict, "episodes": [habitat episode dicts]}
@@ -46,10 +48,9 @@ def chunk_specs(obs: dict, hidden_shape: tuple[int, int], num_actions: int) -> d
     return specs
 
 
-def trajectory_specs(obs: dict, num_actions: int) -> dict[str, ArraySpec]:
-    specs = {f"obs/{k}": ArraySpec(dt, ("L", *shape)) for k, (shape, dt) in obs.items()}
-    specs["actions"] = ArraySpec("<i8", ("L",), range=(0, num_actions))
-    return specs
+def trajectory_specs(num_actions: int) -> dict[str, ArraySpec]:
+    return {"actions": ArraySpec("<i8", ("L",), range=(0, num_actions)), "positions": ArraySpec("<f8", ("P", 3)),
+            "yaws": ArraySpec("<f8", ("P",))}
 
 
 def weights_specs(state: dict) -> dict[str, ArraySpec]:
@@ -64,8 +65,9 @@ def weights_specs(state: dict) -> dict[str, ArraySpec]:
 def learner_expect(run: str, obs: dict, hidden_shape, num_actions: int, max_steps: int, max_envs: int,
                    max_episode_len: int) -> Expect:
     return Expect(run, {"chunk": chunk_specs(obs, hidden_shape, num_actions),
-                        "trajectory": trajectory_specs(obs, num_actions), "metrics": None},
-                  bounds={"T": (1, max_steps), "B": (1, max_envs), "L": (1, max_episode_len)})
+                        "trajectory": trajectory_specs(num_actions), "metrics": None},
+                  bounds={"T": (1, max_steps), "B": (1, max_envs), "L": (1, max_episode_len),
+                          "P": (2, max_episode_len + 1)})
 
 
 def actor_expect(run: str, state: dict | None = None) -> Expect:
