@@ -1,6 +1,9 @@
 """nav-train's live dashboard: a zenoh client reading nav/<run>/metrics/* (learner rows: train, and eval when
 the learner evaluates itself; nav-eval's rows on metrics/eval; actor rows: one per rollout), rendered as a rich
-table with eval SR per split; plain lines when the output is not a terminal."""
+table with eval SR per split; plain lines when the output is not a terminal. nav-eval's rows are also read from
+<out>/eval.jsonl (read_eval_file): the final checkpoint is evaluated after the learner, which hosts the router,
+has exited, so its row only reaches nav-train through the file. A learner's "note" row (e.g. too few live
+workers) is shown as a note."""
 from __future__ import annotations
 
 import json
@@ -63,12 +66,9 @@ class Dashboard:
             if what == "train":
                 self.train = m
             elif what == "eval":
-                self.evals.append(m)
-                if self.live is None:
-                    self.console.print(f"eval {m['split']:<13} update {m.get('update', '-'):>4} "
-                                       f"step {m.get('env_steps', m['step']):>8}: "
-                                       f"success {m['success']:.3f} spl {m['spl']:.3f} ({m['episodes']} episodes)",
-                                       highlight=False, markup=False, soft_wrap=True)
+                self.add_eval(m)
+            elif what == "note":
+                self.note(f"learner: {m.get('text')}")
             elif what == "actor":
                 self.workers[str(m.get("worker"))] = m
         if self.live is not None:
@@ -79,6 +79,33 @@ class Dashboard:
             self.console.print(f"update {t.get('update')} steps {t.get('env_steps')} sps {_f(t.get('sps'))} "
                                f"workers {t.get('live_workers')} train SR {_f(t.get('success'))}",
                                highlight=False, markup=False, soft_wrap=True)
+
+    def add_eval(self, m: dict) -> None:
+        """One nav-eval row (from the bus or eval.jsonl), once; rows kept in step order."""
+        key = (m.get("split"), m.get("step"), m.get("checkpoint"), m.get("tag"))
+        if key in {(e.get("split"), e.get("step"), e.get("checkpoint"), e.get("tag")) for e in self.evals}:
+            return
+        self.evals.append(m)
+        self.evals.sort(key=lambda e: e.get("step", 0))
+        if self.live is None:
+            self.console.print(f"eval {m['split']:<13} update {m.get('update', m.get('step', '-')):>4} "
+                               f"step {m.get('env_steps', m['step']):>8}: "
+                               f"success {m['success']:.3f} spl {m['spl']:.3f} ({m['episodes']} episodes)",
+                               highlight=False, markup=False, soft_wrap=True)
+
+    def read_eval_file(self) -> None:
+        """nav-eval's rows in <out>/eval.jsonl that the bus did not bring."""
+        try:
+            lines = (self.out / "eval.jsonl").read_text().splitlines()
+        except OSError:
+            return
+        for x in lines:
+            try:
+                r = json.loads(x)
+            except ValueError:  # a line being written
+                continue
+            if isinstance(r, dict) and {"split", "step", "success", "spl", "episodes"} <= set(r):
+                self.add_eval(r)
 
     def _eval_cell(self, split: str) -> str:
         rows = [e for e in self.evals if e.get("split") == split]

@@ -203,9 +203,12 @@ def _main(argv: list[str]) -> int:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     largv = learner_argv(a, extra, bench, data, run, endpoint)
     try:
-        parse_args(largv)  # every learner flag checked before anything starts
+        _, svc = parse_args(largv)  # every learner flag checked before anything starts
     except ValueError as e:
         raise UsageError(str(e)) from None
+    if svc.min_workers > a.workers:
+        raise UsageError(f"--service.min_workers {svc.min_workers} > --workers {a.workers}: the learner would wait "
+                         "forever; lower --service.min_workers or raise --workers")
     out.mkdir(parents=True, exist_ok=True)
     try:
         ensure_dataset(data, bench)
@@ -240,10 +243,16 @@ def _main(argv: list[str]) -> int:
             kids.signal_group(learner, signal.SIGTERM)
         kids.stop("learner", wait_s=120)
         kids.stop("actors", wait_s=30)
+        # The router went with the learner: nav-eval's last rows reach the dashboard through eval.jsonl.
         deadline = time.monotonic() + a.eval_wait
         while (stop["sig"] is None and evaluator.poll() is None and not final_evaluated(out)
                and time.monotonic() < deadline):
-            dash.poll(until=time.monotonic() + 0.5)  # the router is gone with the learner: eval.jsonl tells
+            dash.poll(until=time.monotonic() + 0.5)
+            dash.read_eval_file()
+        dash.read_eval_file()
+        if stop["sig"] is None and evaluator.poll() is None and not final_evaluated(out):
+            dash.note(f"nav-eval did not finish the final checkpoint within --eval-wait {a.eval_wait:g} s; "
+                      f"evaluate it later: nav-eval --dataset {data} --watch {out} (or raise --eval-wait)")
         if evaluator.poll() not in (None, 0):
             dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
         kids.signal_one(evaluator, signal.SIGTERM)  # it finishes the checkpoint at hand, then exits

@@ -2,6 +2,7 @@
 loopback port, a tiny benchmark and a tiny camera. Checks the run folder and that no child outlives it."""
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -82,6 +83,10 @@ def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
         for s in ("train", "seen_pairs", "unseen_pairs"):
             assert (out / "data" / s / f"{s}.json.gz").exists()
         assert "held-out success by env step: 0:" in stdout and " 64:" in stdout
+        # The final checkpoint is evaluated after the learner (the router) exited: its row still reaches the
+        # dashboard (through eval.jsonl), once.
+        final = [x for x in stdout.splitlines() if re.match(r"eval unseen_pairs\s+update\s+2 step\s+64: success", x)]
+        assert len(final) == 1, stdout
     finally:
         reap(p, out)
 
@@ -110,6 +115,8 @@ def test_nav_train_bad_flags_are_one_line_before_anything_starts(tmp_path, capsy
 
     assert main(["--out", str(tmp_path / "r"), "--ppo.lr", "fast"]) == 2
     assert main(["--out", str(tmp_path / "r"), "--workers", "0"]) == 2
+    assert main(["--out", str(tmp_path / "r"), "--workers", "2", "--service.min_workers", "3"]) == 2
     err = capsys.readouterr().err.splitlines()
-    assert len(err) == 2 and "expected a number, got 'fast'" in err[0] and "--workers must be >= 1" in err[1]
+    assert len(err) == 3 and "expected a number, got 'fast'" in err[0] and "--workers must be >= 1" in err[1]
+    assert "--service.min_workers 3 > --workers 2" in err[2] and "lower --service.min_workers" in err[2]
     assert not (tmp_path / "r").exists()
