@@ -70,7 +70,8 @@ def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
         assert wait_gone(out) == []
         log = rows(out / "log.jsonl")
         assert [r["update"] for r in log] == [1, 2] and log[-1]["env_steps"] == 64  # 2 workers x 2 envs x 8
-        assert all(r["live_workers"] == 2 and r["policy_lag"] == 0 for r in log)
+        assert all(r["live_workers"] == 2 for r in log)
+        assert [r["policy_lag"] for r in log] == [0, 1]  # --service.policy_lag 1: update 2 trains on version 0
         evals = rows(out / "eval.jsonl")  # nav-eval's rows (it names the checkpoint); the learner's own eval is off
         assert [(r["step"], r["split"]) for r in evals] == [(k, "unseen_pairs") for k in (0, 1, 2)]
         assert [r["env_steps"] for r in evals] == [0, 32, 64]
