@@ -137,7 +137,9 @@ class Worker:
     def take(self, msg: Message) -> None:
         import_weights(self.policy, weights_from_arrays(msg.arrays))
         self.version, self.incarnation = msg.version, msg.meta.get("incarnation", self.incarnation)
-        self.lag, self.start_version, self.uses = int(msg.meta.get("lag", 0)), int(msg.meta.get("start", -1)), 0
+        lag, start = msg.meta.get("lag", 0), msg.meta.get("start", -1)
+        ok = lambda v: isinstance(v, int) and not isinstance(v, bool)  # noqa: E731 (meta from the wire)
+        self.lag, self.start_version, self.uses = min(max(lag, 0), 1) if ok(lag) else 0, start if ok(start) else -1, 0
 
     # ---- PPO ---------------------------------------------------------------------------------------------
     def run_ppo(self) -> None:
