@@ -27,8 +27,10 @@ class ServiceConfig:
     worker_wait_s: float = 60.0  # fewer live actors than needed this long: say so (log, dashboard), keep waiting
     stop_actors: bool = True  # tell the actors to exit at the end
     policy_lag: int = 1  # 0: DD-PPO's synchronous loop (update k trains on version k's rollouts, actors idle
-    #                      meanwhile); 1: actors collect version k + 1's rollout with weights k while the learner
-    #                      updates on version k - 1's (IMPALA / Sample Factory style; PPO's ratio corrects it)
+    #   meanwhile); 1 (a deliberate deviation from DD-PPO, chosen by bench/e2e.py and a 10-minute nav-train run):
+    #   actors collect with weights k while the learner updates on version k - 1's rollouts (Sample Factory's
+    #   APPO style without V-trace): PPO's ratio and clip are taken against the behaviour policy k - 1, and GAE
+    #   uses its values and bootstrap value, as collected
     eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
     eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
     eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless
