@@ -163,6 +163,9 @@ class RankLearner(Learner):
 
     def __init__(self, cfg, svc, episodes, rank: int, world: int):
         self.rank, self.world = rank, world
+        # DD-PPO's ranks update synchronously: this learner's gather trains version k only, so policy lag
+        # (--service.policy_lag, default 1 for one learner) is turned off here rather than half-supported.
+        svc = replace(svc, policy_lag=0)
         if rank > 0:  # a client of rank 0's router; no evaluation, its own output folder
             resume, run_out = svc.resume, svc.out
             svc = replace(svc, connect=svc.connect or rank0_endpoint(svc), zenoh_config=None, eval_every=0,
