@@ -33,7 +33,9 @@ class Gather:
         return max(1, math.ceil(self.min_steps_frac * self.rollout_steps))
 
     def add(self, worker: str, msg: Message) -> str:
-        """'ok', or why the chunk is not used ('stale' = another version, 'duplicate')."""
+        """'ok', or why the chunk is not used ('kind' = not a chunk, 'stale' = another version, 'duplicate')."""
+        if msg.kind != "chunk":
+            return "kind"
         if msg.version != self.version:
             return "stale"
         if worker in self.chunks:

@@ -166,6 +166,12 @@ class Learner:
             return False
         t0 = time.perf_counter()
         msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
+            self.rejected["sender"] += 1
+            return False
+        if msg is not None and worker not in self.live.members:  # no liveliness token: not one of our actors
+            self.dropped["unknown"] += 1
+            return False
         if msg is not None and msg.kind == "chunk":
             # The chunk path on the critical path: worker encode + put -> here while this process listened
             # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.

@@ -13,6 +13,10 @@ T, B, L, H, A = 6, 3, 1, 16, 4
 OBS = obs_spec_of((8, 8), rgb=True)
 
 
+EPISODE = {"success": 1.0, "spl": 0.5, "soft_spl": 0.6, "distance_to_goal": 0.1, "path_length": 3.0, "collisions": 0,
+           "steps": 12}
+
+
 def filled_storage(seed=0) -> tuple[RolloutStorage, np.ndarray]:
     rng = np.random.default_rng(seed)
     spec = {k: (shape, np.dtype(dt)) for k, (shape, dt) in OBS.items()}
@@ -22,7 +26,7 @@ def filled_storage(seed=0) -> tuple[RolloutStorage, np.ndarray]:
         st.insert({"depth": rng.random((B, 8, 8, 1), np.float32), "pointgoal_with_gps_compass": rng.standard_normal((B, 2)).astype(np.float32),
                    "rgb": rng.integers(0, 256, (B, 8, 8, 3), dtype=np.uint8)},
                   rng.integers(0, A, B), (rng.random(B) > 0.2).astype(np.float32), rng.integers(0, A, B),
-                  rng.standard_normal(B), rng.standard_normal(B), rng.standard_normal(B), rng.random(B) > 0.7,
+                  -np.abs(rng.standard_normal(B)), rng.standard_normal(B), rng.standard_normal(B), rng.random(B) > 0.7,
                   rng.random(B) > 0.9, rng.standard_normal(B))
     return st, rng.standard_normal(B).astype(np.float32)
 
@@ -34,14 +38,14 @@ def expect(run="r1"):
 def chunk_bytes(run="r1", **override):
     st, bv = filled_storage()
     arrays = {**storage_arrays(st, bv), **override}
-    return encode("chunk", run, "w0", 3, 7, arrays, {"steps": T, "episodes": [{"success": 1.0}]}), st, bv
+    return encode("chunk", run, "w0", 3, 7, arrays, {"steps": T, "episodes": [EPISODE], "returns": [1.5]}), st, bv
 
 
 def test_chunk_round_trip_is_bit_exact_and_zero_copy():
     buf, st, bv = chunk_bytes()
     msg = decode(buf, expect())
     assert (msg.kind, msg.run, msg.sender, msg.version, msg.seq) == ("chunk", "r1", "w0", 3, 7)
-    assert msg.meta == {"steps": T, "episodes": [{"success": 1.0}]}
+    assert msg.meta == {"steps": T, "episodes": [EPISODE], "returns": [1.5]}
     for k in OBS:
         assert msg.arrays[f"obs/{k}"].tobytes() == st.obs[k].tobytes()
     for name, ref in (("actions", st.actions), ("log_probs", st.log_probs), ("dones", st.dones),

@@ -18,7 +18,8 @@ from pathlib import Path
 from nav_common.agent.checkpoint import checkpoint_path
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, zenoh_config
-from nav_common.transport.wire import Expect, Rejections, encode
+from nav_common.transport.messages import eval_expect
+from nav_common.transport.wire import Rejections, encode
 
 
 class EvalLink:
@@ -27,7 +28,7 @@ class EvalLink:
         self.run, self.run_dir = keys.check_id(run, "--run"), Path(run_dir)
         self.announcements: queue.Queue = queue.Queue()
         self.rejected = Rejections()
-        self.expect = Expect(run, {"checkpoint": None})
+        self.expect = eval_expect(run)  # update == version, path named ckpt-<update>.pt
         self.bus = Bus.open(zenoh_config("client", endpoint, config_path), retry_s=retry_s)
         self.sub = self.bus.fifo(keys.checkpoint(run), capacity=64)
         self.pub = self.bus.publisher(keys.metrics(run, "eval"), drop=True)
@@ -44,7 +45,7 @@ class EvalLink:
                 self._stop.wait(0.02)
                 continue
             msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
-            if msg is None or not isinstance(msg.meta.get("update"), int):
+            if msg is None:
                 continue
             step, path = int(msg.meta["update"]), Path(str(msg.meta.get("path", "")))
             if not path.is_file():

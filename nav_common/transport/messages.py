@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from nav_common.transport.wire import ArraySpec, Expect
+import math
+
+from nav_common.transport.wire import ArraySpec, Expect, Message, WireError
 
 STEP_FIELDS = ("prev_actions", "masks", "actions", "log_probs", "values", "rewards", "dones", "truncated",
                "truncation_values")
@@ -36,19 +38,95 @@ def obs_spec_of(depth_hw: tuple[int, int], rgb: bool) -> dict[str, tuple[tuple[i
     return out
 
 
+# Plausible ranges of the float fields of a chunk: finite but absurd values (1e38 rewards, -1e30 log-probs)
+# would overflow the PPO ratio exp(new - old) or the value loss; real ones are far inside.
+_BIG = 1e6
+_STEP_BOUNDS = {"masks": (0.0, 1.0), "log_probs": (-1e4, 0.0), "values": (-_BIG, _BIG), "rewards": (-_BIG, _BIG),
+                "truncation_values": (-_BIG, _BIG)}
+EPISODE_KEYS = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions", "steps")
+
+
+def _num(v, what: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (lo <= v <= hi):
+        raise WireError("meta", f"{what} = {str(v)[:40]} is not a number in [{lo:g}, {hi:g}]")
+    return v
+
+
+def _numbers(v, what: str, most: int) -> list:
+    if not isinstance(v, list) or len(v) > most:
+        raise WireError("meta", f"{what} is not a list of <= {most} items")
+    return v
+
+
+def check_chunk_meta(msg: Message) -> None:
+    """What the learner reads from a chunk's meta: steps = T' (the arrays' first dim) if given, ended-episode metrics
+    (summarize's keys, numbers), their returns, and the timing floats."""
+    T, B = msg.arrays["actions"].shape
+    m = msg.meta
+    if "steps" in m and (m["steps"] != T or isinstance(m["steps"], bool)):
+        raise WireError("meta", f"chunk meta steps {str(m.get('steps'))[:20]} != the arrays' {T} steps")
+    eps = _numbers(m.get("episodes", []), "chunk meta episodes", T * B)
+    for e in eps:
+        if not isinstance(e, dict):
+            raise WireError("meta", "chunk meta episodes holds a non-map")
+        for k in EPISODE_KEYS:
+            _num(e.get(k), f"episode {k}", -_BIG, _BIG)
+    rets = _numbers(m.get("returns", []), "chunk meta returns", T * B)
+    if len(rets) != len(eps):
+        raise WireError("meta", f"{len(rets)} returns for {len(eps)} episodes")
+    for r in rets:
+        _num(r, "episode return", -_BIG, _BIG)
+    for k in ("collect_s", "sent_at"):
+        if k in m:
+            _num(m[k], f"chunk meta {k}", 0.0, 1e12)
+
+
+def check_trajectory_meta(msg: Message) -> None:
+    if not isinstance(msg.meta.get("episode_id"), str):
+        raise WireError("meta", "trajectory meta episode_id missing or not a string")
+
+
+def check_control_meta(msg: Message) -> None:
+    m, cmd = msg.meta, msg.meta.get("cmd")
+    if cmd == "preempt":
+        _num(m.get("min_steps"), "preempt min_steps", 1, 1 << 31)
+        if not isinstance(m["min_steps"], int):
+            raise WireError("meta", "preempt min_steps is not an int")
+    elif cmd == "assign":
+        if not isinstance(m.get("worker"), str) or not all(isinstance(e, str) for e in _numbers(
+                m.get("episodes"), "assign episodes", 1 << 20)):
+            raise WireError("meta", "assign needs worker (str) and episodes (list of str)")
+    elif cmd != "stop":
+        raise WireError("meta", f"unknown control cmd {str(cmd)[:30]}")
+
+
+def check_checkpoint_meta(msg: Message) -> None:
+    """An announcement names its update (= the message version) and a checkpoint file of that name."""
+    m = msg.meta
+    if not isinstance(m.get("update"), int) or isinstance(m["update"], bool) or not 0 <= m["update"] < 10 ** 9 \
+            or m["update"] != msg.version:
+        raise WireError("meta", "checkpoint meta update missing, out of range or != the message version")
+    if not isinstance(m.get("path"), str) or not m["path"].endswith(f"ckpt-{m['update']:06d}.pt"):
+        raise WireError("meta", "checkpoint meta path does not name ckpt-<update>.pt")
+
+
 def chunk_specs(obs: dict, hidden_shape: tuple[int, int], num_actions: int) -> dict[str, ArraySpec]:
-    specs = {f"obs/{k}": ArraySpec(dt, ("T", "B", *shape)) for k, (shape, dt) in obs.items()}
+    specs = {f"obs/{k}": ArraySpec(dt, ("T", "B", *shape), bound=(-_BIG, _BIG) if dt[1] == "f" else None)
+             for k, (shape, dt) in obs.items()}
     for name in STEP_FIELDS:
         rng = (0, num_actions) if name in ("actions", "prev_actions") else None
-        specs[name] = ArraySpec(_STEP_DTYPES[name], ("T", "B"), range=rng)
-    specs["hidden"] = ArraySpec("<f4", (hidden_shape[0], "B", hidden_shape[1]))
-    specs["bootstrap_value"] = ArraySpec("<f4", ("B",))
+        specs[name] = ArraySpec(_STEP_DTYPES[name], ("T", "B"), range=rng, bound=_STEP_BOUNDS.get(name))
+    specs["hidden"] = ArraySpec("<f4", (hidden_shape[0], "B", hidden_shape[1]), bound=(-_BIG, _BIG))
+    specs["bootstrap_value"] = ArraySpec("<f4", ("B",), bound=(-_BIG, _BIG))
     return specs
 
 
 def trajectory_specs(obs: dict, num_actions: int) -> dict[str, ArraySpec]:
     specs = {f"obs/{k}": ArraySpec(dt, ("L", *shape)) for k, (shape, dt) in obs.items()}
     specs["actions"] = ArraySpec("<i8", ("L",), range=(0, num_actions))
+    for k, (_, dt) in obs.items():
+        if dt[1] == "f":
+            specs[f"obs/{k}"] = ArraySpec(dt, specs[f"obs/{k}"].shape, bound=(-_BIG, _BIG))
     return specs
 
 
@@ -65,14 +143,20 @@ def learner_expect(run: str, obs: dict, hidden_shape, num_actions: int, max_step
                    max_episode_len: int) -> Expect:
     return Expect(run, {"chunk": chunk_specs(obs, hidden_shape, num_actions),
                         "trajectory": trajectory_specs(obs, num_actions), "metrics": None},
-                  bounds={"T": (1, max_steps), "B": (1, max_envs), "L": (1, max_episode_len)})
+                  bounds={"T": (1, max_steps), "B": (1, max_envs), "L": (1, max_episode_len)},
+                  meta={"chunk": check_chunk_meta, "trajectory": check_trajectory_meta})
 
 
 def actor_expect(run: str, state: dict | None = None) -> Expect:
     kinds: dict = {"control": None, "spec": None}
     if state is not None:
         kinds["weights"] = weights_specs(state)
-    return Expect(run, kinds)
+    return Expect(run, kinds, meta={"control": check_control_meta})
+
+
+def eval_expect(run: str) -> Expect:
+    """What nav-eval accepts on nav/<run>/checkpoint."""
+    return Expect(run, {"checkpoint": None}, meta={"checkpoint": check_checkpoint_meta})
 
 
 def storage_arrays(storage, bootstrap_value) -> dict[str, np.ndarray]:

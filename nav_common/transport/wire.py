@@ -22,6 +22,7 @@ import math
 import struct
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Callable
 
 import msgpack
 import numpy as np
@@ -34,7 +35,7 @@ MAX_NDIM = 8
 KINDS = ("chunk", "trajectory", "weights", "spec", "control", "checkpoint", "metrics")
 DTYPES = ("<f4", "<f2", "<f8", "<i8", "<i4", "<i2", "|i1", "|u1", "|b1")
 REASONS = ("garbage", "truncated", "header", "schema", "run", "kind", "arrays", "dtype", "shape", "size",
-           "nonfinite", "range")
+           "nonfinite", "range", "meta")
 _PREFIX = struct.Struct("<4sI")
 
 
@@ -170,15 +171,18 @@ class ArraySpec:
     shape: tuple  # ints, or names ("T", "B") bound consistently across the message's arrays
     finite: bool = True  # floats only: reject NaN / inf
     range: tuple[int, int] | None = None  # integers: lo <= x < hi
+    bound: tuple[float, float] | None = None  # floats: lo <= x <= hi (finite but absurd values overflow PPO)
 
 
 @dataclass
 class Expect:
     """What a receiver accepts: the run id, and per kind the exact array set (None = no arrays). `bounds`
-    limits every named dim: {"T": (1, 128), "B": (1, 64)}."""
+    limits every named dim: {"T": (1, 128), "B": (1, 64)}; `meta` checks a kind's meta dict (types and ranges of
+    what the receiver reads from it), so a hostile meta cannot crash the receiver later."""
     run: str
     kinds: dict[str, dict[str, ArraySpec] | None]
     bounds: dict[str, tuple[int, int]] = field(default_factory=dict)
+    meta: dict[str, Callable[[Message], None]] = field(default_factory=dict)  # per kind: raise WireError("meta")
 
 
 def check(msg: Message, expect: Expect) -> dict[str, int]:
@@ -216,6 +220,15 @@ def check(msg: Message, expect: Expect) -> dict[str, int]:
             raise WireError("nonfinite", f"{name} holds NaN or inf")
         if spec.range is not None and (a.min() < spec.range[0] or a.max() >= spec.range[1]):
             raise WireError("range", f"{name} outside [{spec.range[0]}, {spec.range[1]})")
+        if spec.bound is not None and (a.min() < spec.bound[0] or a.max() > spec.bound[1]):
+            raise WireError("range", f"{name} outside [{spec.bound[0]:g}, {spec.bound[1]:g}]")
+    if msg.kind in expect.meta:
+        try:
+            expect.meta[msg.kind](msg)
+        except WireError:
+            raise
+        except (TypeError, KeyError, AttributeError, ValueError, OverflowError) as e:  # a check's own slip
+            raise WireError("meta", f"{msg.kind} meta unreadable ({type(e).__name__})") from None
     return dims
 
 
