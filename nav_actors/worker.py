@@ -96,7 +96,7 @@ class Worker:
 
     def _fresh(self, msg: Message | None) -> bool:
         """Newer weights than ours, or any weights from a restarted (resumed) learner."""
-        if msg is None:
+        if msg is None or msg.kind != "weights":  # a control or spec message put on the weights key
             return False
         inc = msg.meta.get("incarnation")
         return msg.version > self.version or (inc is not None and inc != self.incarnation)

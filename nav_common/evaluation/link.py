@@ -5,6 +5,8 @@ In: nav/<run>/checkpoint carries one message per saved checkpoint (kind "checkpo
 announcement queue as (update, path) items, so a new checkpoint wakes the watcher at once instead of at its next
 folder scan. An announced path that does not exist here (nav-eval on another machine, the run folder mounted
 elsewhere) is replaced by the same checkpoint's name under the watched run folder.
+Announcements that fail the checks (nav_common.transport.messages.eval_expect) are counted by reason: in every
+published eval line (rejected_<reason>) and in one stderr line at exit.
 Out: every eval.jsonl line (its scalar fields) on nav/<run>/metrics/eval with row="eval", best effort (a slow
 dashboard never stalls the evaluator), which is where nav-train's dashboard reads eval SR per split.
 """
@@ -55,10 +57,16 @@ class EvalLink:
     def publish(self, line: dict) -> None:
         meta = {k: v for k, v in line.items() if isinstance(v, (int, float, str)) and not isinstance(v, bool)}
         self.seq += 1
+        meta.update({f"rejected_{k}": v for k, v in self.rejected.items()})  # dropped announcements, by reason
         self.pub.put(encode("metrics", self.run, "eval", int(line.get("step", 0)), self.seq,
                             meta={"row": "eval", "update": int(line.get("step", 0)), **meta}))
 
     def close(self) -> None:
+        import sys
+
         self._stop.set()
         self._thread.join(5)
         self.bus.close()
+        if self.rejected:  # visible in the log of whoever ran nav-eval
+            print(f"nav-eval: rejected {sum(self.rejected.values())} messages on {keys.checkpoint(self.run)}: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items())), file=sys.stderr, flush=True)
