@@ -169,7 +169,9 @@ class Learner:
         if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
             self.rejected["sender"] += 1
             return False
-        if msg is not None and worker not in self.live.members:  # no liveliness token: not one of our actors
+        if msg is not None and msg.version == self.update and worker not in self.live.members:
+            # a current chunk from a key with no liveliness token: not one of our actors (other versions are
+            # left to the barrier, which counts them as stale)
             self.dropped["unknown"] += 1
             return False
         if msg is not None and msg.kind == "chunk":
@@ -358,10 +360,12 @@ class Learner:
         finally:
             log.close()
             try:
-                self.save()
-                if self.svc.stop_actors:
-                    self.control(self.update, cmd="stop")
-                    time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
+                try:
+                    self.save()
+                finally:  # the actors are told even when the last checkpoint failed (a full disk)
+                    if self.svc.stop_actors:
+                        self.control(self.update, cmd="stop")
+                        time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
             finally:
                 self.bus.close()
         return history

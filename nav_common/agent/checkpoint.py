@@ -113,6 +113,9 @@ def save_checkpoint(path: str | Path, *, policy_state: dict, policy_config: dict
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as e:  # disk full, quota, read-only: the temp file goes, the previous checkpoint stays whole
+        raise CheckpointError(f"checkpoint {path}: cannot write ({e.strerror or type(e).__name__}); the previous "
+                              f"checkpoint is intact: free space in {path.parent} and resume") from None
     finally:
         if tmp.exists():
             tmp.unlink()
