@@ -1,0 +1,18 @@
+"""bench/soak.py for 2 minutes: an actor killed (SIGKILL) and a new one started every 40 s while a real tiny run
+trains. Nothing lost, no barrier stuck, no memory growth after warm-up. Deselect with -m 'not soak'."""
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+import soak  # noqa: E402
+
+
+@pytest.mark.soak
+def test_two_minute_soak_with_actor_churn(tmp_path):
+    r = soak.soak(tmp_path, minutes=2, kill_every=40, workers=2, lease_ms=2000, warmup=0.4)
+    assert r["survived"] and r["learner_exit"] == 0 and r["kills"] >= 2, r
+    assert r["updates"] > 10 and r["lost_updates"] == 0 and r["stuck_barriers"] == 0, r
+    assert set(r["chunks_dropped"]) <= {"stale"} and not r["rejected"], r  # a killed worker's chunk: stale, at most
+    assert r["rss_growth_actor"] < 0.10 and r["rss_growth_learner"] < 0.10, r
