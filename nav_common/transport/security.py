@@ -148,3 +148,31 @@ def make_test_pki(folder: str | Path, server_names=("localhost", "127.0.0.1"), c
                  "-out", str(cert), "-days", str(days), "-extfile", str(ext))
         out[name] = Tls(str(ca), str(cert), str(key), mtls=True)
     return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """python -m nav_common.transport.security make-pki DIR [--names HOST ...] [--clients ROLE ...]"""
+    import argparse
+    import sys
+
+    ap = argparse.ArgumentParser(prog="python -m nav_common.transport.security",
+                                 description="Make a CA and certificates for a navfleet test cluster (openssl).")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("make-pki", help="ca.pem, router.pem/-key.pem and <client>.pem/-key.pem under DIR")
+    p.add_argument("dir")
+    p.add_argument("--names", nargs="+", default=["localhost", "127.0.0.1"], help="the router's host names / IPs")
+    p.add_argument("--clients", nargs="+", default=list(ROLES), help="one client certificate per name")
+    p.add_argument("--days", type=int, default=30)
+    a = ap.parse_args(argv)
+    try:
+        made = make_test_pki(a.dir, a.names, a.clients, a.days)
+    except (SecurityError, OSError) as e:
+        print(f"make-pki: error: {e}", file=sys.stderr)
+        return 2
+    for name, t in made.items():
+        print(f"{name}: cert {t.cert} key {t.key} (CA {t.ca})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
