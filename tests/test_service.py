@@ -139,7 +139,7 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
     last = h[-1]
     assert last["rejected_garbage"] == 1 and last["rejected_truncated"] == 1 and last["rejected_run"] == 1
     assert last["rejected_nonfinite"] == 1
-    assert last["dropped_unknown"] == 1  # version 99 from a sender with no liveliness token: dropped, counted
+    assert last["dropped_stale"] == 1  # version 99 was dropped, and counted
     assert last["env_steps"] == 3 * 2 * T * B
     st = newest(c.learner.out)
     assert st.update == 3 and st.env_steps == last["env_steps"] and st.algo == "ppo"
