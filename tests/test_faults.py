@@ -20,6 +20,7 @@ def test_kill9_mid_checkpoint_write_never_leaves_a_torn_newest(tmp_path):
     r = faults.ckpt_kill9(tmp_path, kills=3, floats=2_000_000)
     assert len(r["newest_after_each_kill"]) == 3  # load_checkpoint (checksum) passed on the newest every time
     assert r["newest_after_each_kill"] == sorted(set(r["newest_after_each_kill"]))
+    assert r["torn_temp_files_left"] <= 1  # the next writer removes a dead writer's temp file; the last kill's stays
 
 
 def test_evaluator_killed_and_restarted_evaluates_every_checkpoint_once(tmp_path):

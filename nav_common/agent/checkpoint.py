@@ -96,6 +96,18 @@ def payload_sha256(payload: dict) -> str:
 
 
 # ---- save / load ---------------------------------------------------------------------------------------------------
+def _remove_orphan_temps(folder: Path) -> None:
+    """Temp files of writers that died mid-write (kill -9): their pid is gone, so nobody will finish them."""
+    for f in folder.glob(".ckpt-*.tmp"):
+        try:
+            pid = int(f.name.rsplit(".", 2)[-2])
+            os.kill(pid, 0)  # raises if no such process
+        except ProcessLookupError:
+            f.unlink(missing_ok=True)
+        except (ValueError, PermissionError, OSError):
+            pass  # not our naming, or another user's live process: leave it
+
+
 def save_checkpoint(path: str | Path, *, policy_state: dict, policy_config: dict, env_config: dict, algo: str,
                     update: int, env_steps: int, extra: dict | None = None) -> Path:
     """Write one checkpoint atomically (see the module docstring); returns the path."""
@@ -106,6 +118,7 @@ def save_checkpoint(path: str | Path, *, policy_state: dict, policy_config: dict
     buf = io.BytesIO()
     torch.save({"format": FORMAT, "sha256": payload_sha256(payload), "payload": payload}, buf)
     path.parent.mkdir(parents=True, exist_ok=True)
+    _remove_orphan_temps(path.parent)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         with open(tmp, "wb") as f:
