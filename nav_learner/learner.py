@@ -170,9 +170,7 @@ class Learner:
             self.rejected["sender"] += 1
             return False
         if msg is not None and msg.version == self.update and worker not in self.live.members:
-            # a current chunk from a key with no liveliness token: not one of our actors (other versions are
-            # left to the barrier, which counts them as stale)
-            self.dropped["unknown"] += 1
+            self.dropped["unknown"] += 1  # current, but no liveliness token: not our actor (other versions: stale)
             return False
         if msg is not None and msg.kind == "chunk":
             # The chunk path on the critical path: worker encode + put -> here while this process listened
