@@ -42,10 +42,14 @@ from nav_common.transport.bus import free_port  # noqa: E402
 CTX = mp.get_context("spawn")
 
 
-def lease_config(folder: Path, lease_ms: int) -> Path:
-    """A zenoh json5 with a short lease, so a hung process leaves the live set quickly."""
+def lease_config(folder: Path, lease_ms: int, shm: bool = True) -> Path:
+    """A zenoh json5 with a short lease, so a hung process leaves the live set quickly; shm=False turns zenoh's
+    shared-memory transport off (each peer's 16 MB segment stays mapped in the router after a kill -9)."""
     p = folder / "lease.json5"
-    p.write_text(json.dumps({"transport": {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}}}))
+    t = {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}}
+    if not shm:
+        t["shared_memory"] = {"enabled": False}
+    p.write_text(json.dumps({"transport": t}))
     return p
 
 

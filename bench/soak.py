@@ -8,7 +8,8 @@ w0's RSS. Last line, JSON: updates; lost_updates (update numbers missing from lo
 update: 0); stuck_barriers (gaps between consecutive updates longer than lease + 10 s, i.e. the barrier
 waited for someone who was not coming: 0); max_gap_s; kills; rss_growth_learner / rss_growth_actor (RSS at
 the end over RSS after the warm-up, the first --warmup share of the run: < 10 %); chunks_dropped and
-rejected by reason (the learner's counters); learner_exit (0: it ended cleanly on SIGTERM).
+rejected by reason (the learner's counters); learner_exit (0: it ended cleanly on SIGTERM); shm_maps_learner
+(zenoh shared-memory segments mapped in the learner at the end: each killed actor's stays mapped, 16 MB each).
 """
 from __future__ import annotations
 
@@ -28,8 +29,8 @@ from fuzz import rss_kb  # noqa: E402
 
 
 def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int = 2, lease_ms: int = 2000,
-         warmup: float = 0.2) -> dict:
-    run = Run(folder, "--service.checkpoint_every", "50", zcfg=lease_config(folder, lease_ms))
+         warmup: float = 0.2, shm: bool = True) -> dict:
+    run = Run(folder, "--service.checkpoint_every", "50", zcfg=lease_config(folder, lease_ms, shm))
     rotating, kills, n = [], 0, 0
     samples: list[tuple[float, int, int]] = []
     try:
@@ -57,6 +58,8 @@ def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int =
                 next_kill += kill_every
             time.sleep(0.2)
         alive = run.learner.poll() is None and w0.is_alive()
+        smaps = Path(f"/proc/{run.learner.pid}/maps").read_text() if alive else ""
+        shm_maps = len({ln.split()[-1] for ln in smaps.splitlines() if ln.endswith(".zenoh")})
         run.learner.send_signal(signal.SIGTERM)
         code = run.learner.wait(60)
         rows = run.rows()
@@ -70,7 +73,7 @@ def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int =
     return {"minutes": minutes, "updates": len(rows),
             "lost_updates": (max(ups) - min(ups) + 1 - len(set(ups))) if ups else 0,
             "stuck_barriers": sum(x > lease_ms / 1000 + 10 for x in t[1:]), "max_gap_s": round(max(t[1:] or [0]), 2),
-            "kills": kills, "survived": alive, "learner_exit": code,
+            "kills": kills, "survived": alive, "shm_maps_learner": shm_maps, "shm": shm, "learner_exit": code,
             "rss_learner_kb": [base[0][1], samples[-1][1]] if samples else [],
             "rss_actor_kb": [base[0][2], samples[-1][2]] if samples else [],
             "rss_growth_learner": round(samples[-1][1] / base[0][1] - 1, 4) if samples else None,
@@ -88,11 +91,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--workers", type=int, default=2, help="w0 (never killed) + rotating ones")
     ap.add_argument("--lease-ms", type=int, default=2000)
     ap.add_argument("--warmup", type=float, default=0.2, help="share of the run before the RSS baseline")
+    ap.add_argument("--no-shm", action="store_true", help="zenoh shared memory off on every process")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     folder = Path(a.out or tempfile.mkdtemp(prefix="navsoak-"))
     folder.mkdir(parents=True, exist_ok=True)
-    r = soak(folder, a.minutes, a.kill_every, a.workers, a.lease_ms, a.warmup)
+    r = soak(folder, a.minutes, a.kill_every, a.workers, a.lease_ms, a.warmup, not a.no_shm)
     print(json.dumps(r), flush=True)
     return r
 

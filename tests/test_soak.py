@@ -11,8 +11,10 @@ import soak  # noqa: E402
 
 @pytest.mark.soak
 def test_two_minute_soak_with_actor_churn(tmp_path):
-    r = soak.soak(tmp_path, minutes=2, kill_every=40, workers=2, lease_ms=2000, warmup=0.4)
+    # zenoh shared memory off: with it on, every killed actor's 16 MB segment stays mapped in the learner
+    # (bench/soak.py reports shm_maps_learner), which is zenoh's behaviour, not a navfleet leak
+    r = soak.soak(tmp_path, minutes=2, kill_every=40, workers=2, lease_ms=2000, warmup=0.4, shm=False)
     assert r["survived"] and r["learner_exit"] == 0 and r["kills"] >= 2, r
     assert r["updates"] > 10 and r["lost_updates"] == 0 and r["stuck_barriers"] == 0, r
     assert set(r["chunks_dropped"]) <= {"stale"} and not r["rejected"], r  # a killed worker's chunk: stale, at most
-    assert r["rss_growth_actor"] < 0.10 and r["rss_growth_learner"] < 0.10, r
+    assert r["rss_growth_actor"] < 0.10 and r["rss_growth_learner"] < 0.10 and r["shm_maps_learner"] == 0, r
