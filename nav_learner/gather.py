@@ -38,7 +38,9 @@ class Gather:
 
     def add(self, worker: str, msg: Message) -> str:
         """'ok', 'ahead' (for next_version: the caller keeps it for the next gather), or why the chunk is not
-        used ('stale' = another version, 'duplicate')."""
+        used ('kind' = not a chunk, 'stale' = another version, 'duplicate')."""
+        if msg.kind != "chunk":
+            return "kind"
         if msg.version == self.version and worker not in self.chunks:
             self.chunks[worker] = msg
             return "ok"

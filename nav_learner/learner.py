@@ -172,6 +172,12 @@ class Learner:
             return False
         t0 = time.perf_counter()
         msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
+            self.rejected["sender"] += 1
+            return False
+        if msg is not None and msg.version == self.update and worker not in self.live.members:
+            self.dropped["unknown"] += 1  # current, but no liveliness token: not our actor (other versions: stale)
+            return False
         if msg is not None and msg.kind == "chunk":
             # The chunk path on the critical path: worker encode + put -> here while this process listened
             # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.
@@ -347,10 +353,12 @@ class Learner:
         finally:
             log.close()
             try:
-                self.save()
-                if self.svc.stop_actors:
-                    self.control(self.update, cmd="stop")
-                    time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
+                try:
+                    self.save()
+                finally:  # the actors are told even when the last checkpoint failed (a full disk)
+                    if self.svc.stop_actors:
+                        self.control(self.update, cmd="stop")
+                        time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
             finally:
                 self.bus.close()
         return history

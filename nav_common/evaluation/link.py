@@ -5,6 +5,8 @@ In: nav/<run>/checkpoint carries one message per saved checkpoint (kind "checkpo
 announcement queue as (update, path) items, so a new checkpoint wakes the watcher at once instead of at its next
 folder scan. An announced path that does not exist here (nav-eval on another machine, the run folder mounted
 elsewhere) is replaced by the same checkpoint's name under the watched run folder.
+Announcements that fail the checks (nav_common.transport.messages.eval_expect) are counted by reason: in every
+published eval line (rejected_<reason>) and in one stderr line at exit.
 Out: every eval.jsonl line (its scalar fields) on nav/<run>/metrics/eval with row="eval", best effort (a slow
 dashboard never stalls the evaluator), which is where nav-train's dashboard reads eval SR per split.
 """
@@ -18,7 +20,8 @@ from pathlib import Path
 from nav_common.agent.checkpoint import checkpoint_path
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, zenoh_config
-from nav_common.transport.wire import Expect, Rejections, encode
+from nav_common.transport.messages import eval_expect
+from nav_common.transport.wire import Rejections, encode
 
 
 class EvalLink:
@@ -27,7 +30,7 @@ class EvalLink:
         self.run, self.run_dir = keys.check_id(run, "--run"), Path(run_dir)
         self.announcements: queue.Queue = queue.Queue()
         self.rejected = Rejections()
-        self.expect = Expect(run, {"checkpoint": None})
+        self.expect = eval_expect(run)  # update == version, path named ckpt-<update>.pt
         self.bus = Bus.open(zenoh_config("client", endpoint, config_path), retry_s=retry_s)
         self.sub = self.bus.fifo(keys.checkpoint(run), capacity=64)
         self.pub = self.bus.publisher(keys.metrics(run, "eval"), drop=True)
@@ -44,7 +47,7 @@ class EvalLink:
                 self._stop.wait(0.02)
                 continue
             msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
-            if msg is None or not isinstance(msg.meta.get("update"), int):
+            if msg is None:
                 continue
             step, path = int(msg.meta["update"]), Path(str(msg.meta.get("path", "")))
             if not path.is_file():
@@ -54,10 +57,16 @@ class EvalLink:
     def publish(self, line: dict) -> None:
         meta = {k: v for k, v in line.items() if isinstance(v, (int, float, str)) and not isinstance(v, bool)}
         self.seq += 1
+        meta.update({f"rejected_{k}": v for k, v in self.rejected.items()})  # dropped announcements, by reason
         self.pub.put(encode("metrics", self.run, "eval", int(line.get("step", 0)), self.seq,
                             meta={"row": "eval", "update": int(line.get("step", 0)), **meta}))
 
     def close(self) -> None:
+        import sys
+
         self._stop.set()
         self._thread.join(5)
         self.bus.close()
+        if self.rejected:  # visible in the log of whoever ran nav-eval
+            print(f"nav-eval: rejected {sum(self.rejected.values())} messages on {keys.checkpoint(self.run)}: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(self.rejected.items())), file=sys.stderr, flush=True)
