@@ -175,8 +175,9 @@ class Learner:
         if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
             self.rejected["sender"] += 1
             return False
-        if msg is not None and msg.version == self.update and worker not in self.live.members:
-            self.dropped["unknown"] += 1  # current, but no liveliness token: not our actor (other versions: stale)
+        usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
+        if msg is not None and msg.version in usable and worker not in self.live.members:
+            self.dropped["unknown"] += 1  # usable, but no liveliness token: not our actor (other versions: stale)
             return False
         if msg is not None and msg.kind == "chunk":
             # The chunk path on the critical path: worker encode + put -> here while this process listened
@@ -184,6 +185,11 @@ class Learner:
             sent = float(msg.meta.get("sent_at", time.time()))
             self.chunk_path_s += max(0.0, time.time() - max(sent, self.t_listen)) + time.perf_counter() - t0
         return (worker, msg) if msg is not None else False
+
+    def want(self, u: int) -> int:
+        """The version update u + 1 trains on. Policy lag L: version u - L, never older than this incarnation's
+        first weights (which lag 1 thus trains on twice; nav_actors.worker reuses them once to match)."""
+        return max(self.start_version, u - self.svc.policy_lag)
 
     def _out_of_budget(self, t_start: float) -> bool:
         c = self.cfg
@@ -223,9 +229,7 @@ class Learner:
         self.t_listen = time.time()
         if self._out_of_budget(self.t_run):
             return Gather(self.update, set(), self.cfg.ppo.rollout_steps)  # nothing gathered: step_ppo stops
-        # Policy lag L: update k + 1 trains on version k - L's rollouts (never older than this incarnation's
-        # first weights, which lag 1 thus trains on twice; nav_actors.worker reuses them once to match).
-        want = lambda u: max(self.start_version, u - self.svc.policy_lag)  # noqa: E731 (what update u + 1 uses)
+        want = self.want
         g = Gather(want(self.update), set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
                    self.svc.min_steps_frac, next_version=want(self.update + 1) if self.svc.policy_lag else None)
         held, self.ahead = self.ahead, {}
