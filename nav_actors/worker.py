@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import signal
 import time
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,6 +66,7 @@ class Worker:
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at = -1, 0, None
         self.assigned: list[str] = []
+        self.demo_noise = 0.0  # BC: the learner's bc.demo_noise, sent with each assignment
         bus.token(keys.alive(args.run, "actor", args.worker_id))  # last: we are ready when seen alive
 
     # ---- messages from the learner ----------------------------------------------------------------------
@@ -93,6 +95,7 @@ class Worker:
                 self.preempt_at = int(msg.meta.get("min_steps", 1))
             elif cmd == "assign" and msg.meta.get("worker") == self.args.worker_id:
                 self.assigned += [str(e) for e in msg.meta.get("episodes", [])]
+                self.demo_noise = float(msg.meta.get("noise", 0.0))
 
     def _fresh(self, msg: Message | None) -> bool:
         """Newer weights than ours, or any weights from a restarted (resumed) learner."""
@@ -188,7 +191,9 @@ class Worker:
                 time.sleep(0.01)
                 continue
             ep = by_id[self.assigned.pop(0)]
-            demo = demonstrate(ep, scenes, spec.env)
+            # noisy demos: seeded by (run seed, episode id), so a demo does not depend on which worker made it
+            rng = np.random.default_rng([spec.seed, zlib.crc32(ep.episode_id.encode())])
+            demo = demonstrate(ep, scenes, spec.env, noise=self.demo_noise, rng=rng)
             arrays = {f"obs/{k}": v for k, v in demo.obs.items()}
             arrays["actions"] = np.asarray(demo.actions, np.int64)
             self.pub.put(encode("trajectory", a.run, a.worker_id, 0, self.seq, arrays,

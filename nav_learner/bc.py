@@ -25,6 +25,7 @@ class BCConfig:
     epochs: int = 10  # passes over the fixed set of expert trajectories
     batch_size: int = 16  # trajectories per gradient step
     max_grad_norm: float = 0.2
+    demo_noise: float = 0.0  # service BC: share of demo steps replaced by a random move (sub-optimal demos)
 
 
 @dataclass

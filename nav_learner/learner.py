@@ -263,7 +263,7 @@ class Learner:
                     mine = pending[i::len(workers)]
                     if mine:
                         owner.setdefault(w, []).extend(mine)
-                        self.control(0, cmd="assign", worker=w, episodes=mine)
+                        self.control(0, cmd="assign", worker=w, episodes=mine, noise=self.cfg.bc.demo_noise)
             r = self._recv()
             if r:
                 w, msg = r

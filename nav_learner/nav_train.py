@@ -46,6 +46,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--envs", type=int, default=DEFAULT.envs, help="envs per worker")
     p.add_argument("--seed", type=int, default=0, help="training seed (the benchmark's episodes are fixed)")
     p.add_argument("--data", default=None, help="benchmark dataset folder (default <out>/data; built if absent)")
+    p.add_argument("--dataset", default=None,
+                   help="a `nav-dataset build` folder used as is instead of the benchmark (nothing is built): "
+                        "training on its train split, nav-eval on its splits")
     p.add_argument("--pairs", type=int, default=DEFAULT.train, help="training pairs of the benchmark")
     p.add_argument("--eval-pairs", type=int, default=DEFAULT.unseen_pairs, help="held-out eval pairs")
     p.add_argument("--eval-every", type=int, default=20,
@@ -196,7 +199,11 @@ def _main(argv: list[str]) -> int:
     a, extra = parser().parse_known_args(argv)
     _check(a)
     out = Path(a.out)
-    data = Path(a.data) if a.data else out / "data"
+    if a.dataset and a.data:
+        raise UsageError("--dataset and --data are two dataset folders: give one")
+    data = Path(a.dataset or a.data or out / "data")
+    if a.dataset and not split_path(data, "train").is_file():
+        raise UsageError(f"--dataset {data}: no {split_path(data, 'train')} (build it with nav-dataset build)")
     bench = dataclasses.replace(DEFAULT, train=a.pairs, unseen_pairs=a.eval_pairs,
                                 seen_pairs=min(DEFAULT.seen_pairs, a.pairs))
     run = f"train-{uuid.uuid4().hex[:8]}"
@@ -208,7 +215,8 @@ def _main(argv: list[str]) -> int:
         raise UsageError(str(e)) from None
     out.mkdir(parents=True, exist_ok=True)
     try:
-        ensure_dataset(data, bench)
+        if not a.dataset:
+            ensure_dataset(data, bench)
     except ValueError as e:
         raise UsageError(str(e)) from None
 

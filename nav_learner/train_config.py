@@ -107,6 +107,8 @@ class TrainConfig:
         else:
             _at_least(1, **{"bc.epochs": self.bc.epochs, "bc.batch_size": self.bc.batch_size})
             _positive(**{"bc.lr": self.bc.lr, "bc.max_grad_norm": self.bc.max_grad_norm})
+            if not 0.0 <= self.bc.demo_noise < 1.0:
+                raise ValueError(f"--bc.demo_noise must be in [0, 1), got {self.bc.demo_noise}")
         return self
 
 

@@ -88,8 +88,15 @@ class Demo:
     yaws: np.ndarray | None = None  # [L + 1]: the env's own yaw values, so observations re-render bit for bit
 
 
-def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, render: bool = True) -> Demo:
-    """Roll the expert through `episode` in the real env (same dynamics and metrics as training)."""
+def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, render: bool = True,
+                noise: float = 0.0, rng: np.random.Generator | None = None) -> Demo:
+    """Roll the expert through `episode` in the real env (same dynamics and metrics as training).
+
+    noise > 0: at each step, with that probability (drawn from `rng`), a uniformly random move (MOVE_FORWARD,
+    TURN_LEFT or TURN_RIGHT; never STOP, which would end the episode as a failure) replaces the expert's action
+    and is what the demo records - a sub-optimal demonstration; the expert recovers from wherever it lands."""
+    if noise > 0.0 and rng is None:
+        raise ValueError("demonstrate: noise > 0 needs a seeded rng")
     cfg = env_cfg
     if not render:  # dynamics only: a 1-pixel camera makes the per-step ray cast negligible
         cfg = EnvConfig(**{**env_cfg.__dict__, "camera": CameraSpec(1, 1)})
@@ -101,6 +108,8 @@ def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, rend
     metrics: dict = {}
     while True:
         a = expert_action(grid, fld, env.pos[0], float(env.yaw[0]), cfg)
+        if noise > 0.0 and rng.random() < noise:
+            a = int(rng.integers(1, 4))
         if render:
             frames.append({k: v[0] for k, v in obs.items()})
         actions.append(a)

@@ -1,0 +1,115 @@
+"""The study's one typed config: presets tiny / small / paper, overridable by one file (--config) and flags.
+
+    nav-study --preset small --out runs/study --seeds 0 1 --arms ppo bc --ppo_steps 400000
+
+Every field is a flag (nav_common.config); `--preset` picks the starting values (the class defaults are the
+`small` preset), a JSON/TOML file overrides them, typed flags override the file. The config is saved as
+DIR/study.json; a rerun into the same DIR with a different dataset definition is refused (the dataset is part of
+every arm's result).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+ALL_ARMS = ("ppo", "bc", "bc_aug", "ppo_1scene", "bc_1scene", "ppo_maxent", "bc_noisy")
+
+
+@dataclass
+class StudyConfig:
+    PRESETS: ClassVar[dict[str, dict]] = {}
+    out: str = "runs/study"  # the study folder: data/, runs/<arm>/seed<k>/, results.json, report.md, figures/
+    seeds: list[int] = field(default_factory=lambda: [0])  # training seeds (each arm runs once per seed)
+    arms: list[str] = field(default_factory=lambda: list(ALL_ARMS))  # which arms to run (see nav_learner.study.arms)
+    # -- the dataset (the paper's splits; procedural scenes) ------------------------------------------------------
+    scene_size: float = 0.6  # procgen size factor of every scene (1 = Gibson-sized apartments)
+    scene_set_seed: int = 0  # seed of the procedural scene set
+    data_seed: int = 0  # episode sampling seed
+    num_train_scenes: int = 4  # the paper's 4 (the 1-scene arms use the first)
+    num_val_scenes: int = 3  # unseen scenes (the paper: 14 Gibson validation scenes)
+    train: int = 200  # training pairs per training scene (the paper: 2000)
+    seen_pairs: int = 50  # per training scene, drawn from train (the paper: 200)
+    unseen_pairs: int = 50  # per training scene, disjoint from train (the paper: 200)
+    train_aug: int = 200  # per training scene, augmented BC's extra pairs (the paper: 2000)
+    unseen_scenes: int = 150  # episodes over all validation scenes (the paper: 994)
+    max_geodesic: float = 5.0  # m (habitat's generator: 30; short pairs make a CPU-sized task)
+    # -- training (through nav-train: learner + actor workers + nav-eval) ----------------------------------------
+    camera: int = 32  # square depth camera (and --policy.depth)
+    hidden: int = 128  # recurrent core width
+    max_steps: int = 150  # episode step cap (the paper: 500)
+    workers: int = 2  # actor worker processes
+    envs: int = 8  # envs per worker
+    rollout_steps: int = 64  # PPO T
+    ppo_epochs: int = 4
+    ppo_lr: float = 1e-3
+    ppo_steps: int = 600_000  # env-step budget of each PPO arm
+    entropy_coef: float = 0.01  # PPO's entropy coefficient (DD-PPO's 0.01)
+    maxent_entropy_coef: float = 0.05  # the ppo_maxent arm's stronger maximum-entropy term
+    bc_epochs: int = 60  # BC passes over the fixed demonstrations
+    bc_lr: float = 1e-3
+    bc_batch: int = 16  # trajectories per BC step
+    demo_noise: float = 0.2  # bc_noisy: share of demo steps replaced by a random move
+    minutes: float = 60.0  # wall-time cap of one arm's training (the budgets above normally end it first)
+    ppo_checkpoint_every: int = 75  # updates between checkpoints (each is evaluated on every split: the curves)
+    bc_checkpoint_every: int = 5  # epochs between checkpoints
+    learner_threads: int = 1  # torch threads of the learner's update (1 on a shared 2-core box)
+    eval_workers: int = 1  # nav-eval's worker processes
+    learner_flags: list[str] = field(default_factory=list)  # extra nav-learner flags for every arm
+    # -- verdicts --------------------------------------------------------------------------------------------------
+    converged_sr: float = 0.8  # an arm below this SR on seen pairs is under-trained: its claims are inconclusive
+    margin: float = 0.05  # "about equal" means the 95 % CI of the difference lies inside +-margin
+    bootstrap: int = 2000  # bootstrap resamples of the CIs
+    progress: bool = True  # rich progress on the console
+
+    def check(self) -> "StudyConfig":
+        from nav_learner.study.arms import ARMS
+
+        bad = [a for a in self.arms if a not in ARMS]
+        if bad:
+            raise ValueError(f"--arms: unknown arm {bad[0]!r} (arms: {', '.join(ARMS)})")
+        if not self.arms or not self.seeds:
+            raise ValueError("--arms and --seeds need at least one value each")
+        if len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
+            raise ValueError(f"--seeds must be distinct and >= 0, got {self.seeds}")
+        for name in ("num_train_scenes", "train", "seen_pairs", "unseen_pairs", "camera", "hidden", "max_steps",
+                     "workers", "envs", "rollout_steps", "ppo_epochs", "ppo_steps", "bc_epochs", "bc_batch",
+                     "learner_threads", "eval_workers", "bootstrap"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
+        if self.seen_pairs > self.train:
+            raise ValueError(f"--seen_pairs {self.seen_pairs} > --train {self.train}: seen pairs are training pairs")
+        if "bc_aug" in self.arms and self.train_aug < 1:
+            raise ValueError("arm bc_aug needs --train_aug >= 1 (augmented BC's extra pairs per scene)")
+        if self.num_val_scenes < 1 or self.unseen_scenes < 1:
+            raise ValueError("--num_val_scenes and --unseen_scenes must be >= 1 (the unseen-scenes split)")
+        if not 0.0 <= self.demo_noise < 1.0:
+            raise ValueError(f"--demo_noise must be in [0, 1), got {self.demo_noise}")
+        if not (0.0 < self.converged_sr <= 1.0 and 0.0 < self.margin < 1.0):
+            raise ValueError("--converged_sr must be in (0, 1] and --margin in (0, 1)")
+        if not self.scene_size > 0 or not self.max_geodesic > 1.0 or not self.minutes > 0:
+            raise ValueError("--scene_size and --minutes must be > 0 and --max_geodesic > 1 (m)")
+        return self
+
+    def dataset_definition(self) -> dict:
+        """What the dataset depends on: a study folder built for another definition is refused."""
+        keys = ("scene_size", "scene_set_seed", "data_seed", "num_train_scenes", "num_val_scenes", "train",
+                "seen_pairs", "unseen_pairs", "train_aug", "unseen_scenes", "max_geodesic")
+        return {k: getattr(self, k) for k in keys}
+
+
+# tiny: minutes end to end (tests, first contact: the pipeline, not the verdicts). small: the class defaults, one
+# seed in a few hours on a 2-core machine. paper: the paper's sizes (4 x 2000 pairs, 994 over 14 val scenes,
+# 500-step episodes, 1-30 m) with DD-PPO's settings and network, budgets for a cluster.
+StudyConfig.PRESETS = {
+    "tiny": dict(scene_size=0.5, num_train_scenes=2, num_val_scenes=1, train=6, seen_pairs=3, unseen_pairs=3,
+                 train_aug=4, unseen_scenes=4, max_geodesic=2.5, camera=16, hidden=16, max_steps=24, workers=1,
+                 envs=2, rollout_steps=8, ppo_epochs=1, ppo_steps=32, bc_epochs=2, minutes=3.0,
+                 ppo_checkpoint_every=1, bc_checkpoint_every=1, bootstrap=200),
+    "small": {},
+    "paper": dict(scene_size=1.0, num_train_scenes=4, num_val_scenes=14, train=2000, seen_pairs=200,
+                  unseen_pairs=200, train_aug=2000, unseen_scenes=994, max_geodesic=30.0, camera=256, hidden=512,
+                  max_steps=500, workers=64, envs=4, rollout_steps=128, ppo_epochs=2, ppo_lr=2.5e-4,
+                  ppo_steps=500_000_000, bc_epochs=50, bc_lr=2.5e-4, minutes=7 * 24 * 60.0,
+                  ppo_checkpoint_every=500, bc_checkpoint_every=5, learner_threads=8, eval_workers=8,
+                  learner_flags=["--policy.preset", "paper", "--policy.hidden", "512", "--ppo.max_grad_norm", "0.2"]),
+}

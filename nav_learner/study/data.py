@@ -1,0 +1,93 @@
+"""The study's dataset (built once) and the per-arm views of it that nav-train and nav-eval read.
+
+DIR/data is a `nav-dataset build`-style folder made by the same code (nav_common.data.splits.build_splits:
+habitat layout, the paper's splits, a goal-field store), on procedural scenes of the preset's size and with its
+geodesic cap - knobs `nav-dataset build` does not expose. DIR/data/study-data.json records the definition; a
+folder built for another definition is refused.
+
+A view (DIR/views/<name>) is a dataset folder whose train split is what an arm trains on and whose seen_pairs /
+unseen_pairs hold only the pairs of the arm's training scenes (the 1-scene arms are evaluated on the pairs of
+their one scene, as in the paper's ablation); unseen_scenes is the full split, fields/ a symlink to the store.
+Views are cheap (json.gz files) and rewritten on every start from DIR/data, so they can never go stale.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+
+from nav_common.data.dataset import read_split, split_path, write_split
+from nav_common.data.fields import FIELDS_DIR
+from nav_common.data.splits import SplitSizes, build_splits
+from nav_common.sim.episode import Episode, EpisodeRules
+from nav_common.sim.procgen import default_scene_set
+from nav_learner.study.config import StudyConfig
+
+MANIFEST = "study-data.json"
+EVAL_SPLITS = ("seen_pairs", "unseen_pairs", "unseen_scenes")
+ALL_SPLITS = ("train", "train_aug", *EVAL_SPLITS)
+AUG_PREFIX = "aug-"  # train_aug episode ids are renamed in views: the learner keys BC demos by episode id
+
+
+def build_dataset(cfg: StudyConfig, log=print) -> Path:
+    """DIR/data, built unless a folder of the same definition is already there."""
+    data = Path(cfg.out) / "data"
+    manifest, want = data / MANIFEST, cfg.dataset_definition()
+    if manifest.exists():
+        got = json.loads(manifest.read_text())
+        if got != want:
+            diff = sorted(k for k in want if got.get(k) != want[k])
+            raise ValueError(f"{data} was built for another dataset ({', '.join(diff)} differ): use another --out "
+                             "or the same dataset settings")
+        if all(split_path(data, s).is_file() for s in ALL_SPLITS):
+            return data
+    scene_set = default_scene_set(cfg.scene_set_seed, cfg.num_train_scenes, cfg.num_val_scenes, size=cfg.scene_size)
+    sizes = SplitSizes(train=cfg.train, seen_pairs=cfg.seen_pairs, unseen_pairs=cfg.unseen_pairs,
+                       train_aug=cfg.train_aug, unseen_scenes=cfg.unseen_scenes,
+                       num_train_scenes=cfg.num_train_scenes, num_val_scenes=cfg.num_val_scenes)
+    log(f"building the study dataset in {data}: {cfg.num_train_scenes} training scenes x {cfg.train} pairs, "
+        f"{cfg.unseen_scenes} pairs over {cfg.num_val_scenes} unseen scenes, geodesic 1-{cfg.max_geodesic:g} m")
+    data.mkdir(parents=True, exist_ok=True)
+    splits = build_splits(scene_set, sizes, cfg.data_seed, EpisodeRules(max_geodesic=cfg.max_geodesic),
+                          workers=min(2, os.cpu_count() or 1), fields_dir=data)
+    for s in ALL_SPLITS:
+        write_split(data, s, splits[s])
+    manifest.write_text(json.dumps(want, indent=2, sort_keys=True) + "\n")
+    return data
+
+
+def train_scenes(data: Path) -> list[str]:
+    """The training scenes in dataset order (the first is the 1-scene arms' scene)."""
+    seen: dict[str, None] = {}
+    for e in read_split(data, "train"):
+        seen.setdefault(e.scene_id, None)
+    return list(seen)
+
+
+def make_view(data: Path, root: Path, name: str, num_scenes: int | None, aug: bool) -> Path:
+    """DIR/views/<name>: train (+ train_aug, renamed) of the first `num_scenes` training scenes (None: all),
+    seen/unseen pairs of those scenes, unseen_scenes as is, the field store linked."""
+    view = root / name
+    scenes = set(train_scenes(data)[:num_scenes] if num_scenes else train_scenes(data))
+    keep = lambda eps: [e for e in eps if e.scene_id in scenes]  # noqa: E731
+    train = keep(read_split(data, "train"))
+    if aug:
+        train += [dataclasses.replace(e, episode_id=AUG_PREFIX + e.episode_id) for e in keep(read_split(data, "train_aug"))]
+    write_split(view, "train", train)
+    for s in ("seen_pairs", "unseen_pairs"):
+        write_split(view, s, keep(read_split(data, s)))
+    write_split(view, "unseen_scenes", read_split(data, "unseen_scenes"))
+    link = view / FIELDS_DIR
+    if not link.exists() and (data / FIELDS_DIR).is_dir():
+        os.symlink(os.path.relpath((data / FIELDS_DIR).resolve(), view.resolve()), link)
+    return view
+
+
+def episode_keys(view: Path, split: str) -> list[str]:
+    """'scene|episode_id' per row index of a view's split: how eval rows of different views are paired."""
+    return [f"{e.scene_id}|{e.episode_id}" for e in read_split(view, split)]
+
+
+def episodes_of(view: Path, split: str) -> list[Episode]:
+    return read_split(view, split)
