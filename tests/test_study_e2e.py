@@ -1,0 +1,127 @@
+"""nav-study end to end on the tiny preset, through the real service (nav-train: learner + actors + nav-eval):
+every output with its structure, a rerun that skips finished arms, and an arm killed mid-training (its process
+groups SIGKILLed) that resumes from its last checkpoint."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from nav_common.agent.checkpoint import list_checkpoints
+from nav_learner.study.data import EVAL_SPLITS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def study(out: Path, *extra: str, popen: bool = False):
+    argv = [sys.executable, "-m", "nav_learner.study.cli", "--preset", "tiny", "--out", str(out), "--no-progress",
+            *extra]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    if popen:
+        return subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                start_new_session=True)
+    return subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    """The tiny dataset built once (by nav-study's own builder), copied into each test's study folder."""
+    from nav_learner.study.config import StudyConfig
+    from nav_learner.study.data import build_dataset
+    from nav_common.config import from_dict
+
+    out = tmp_path_factory.mktemp("tiny-data")
+    build_dataset(from_dict(StudyConfig, {"preset": "tiny", "out": str(out)}), log=lambda *a: None)
+    return out / "data"
+
+
+def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
+    out = tmp_path / "study"
+    shutil.copytree(tiny_data, out / "data", symlinks=True)
+    r = study(out, "--arms", "ppo", "bc_noisy")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((out / "results.json").read_text())
+    assert set(res["arms"]) == {"ppo", "bc_noisy"}
+    for arm in ("ppo", "bc_noisy"):
+        a = res["arms"][arm]
+        for split in EVAL_SPLITS:
+            for m in ("success", "spl"):
+                p = a["pooled"][split][m]
+                assert 0.0 <= p["ci"][0] <= p["mean"] <= p["ci"][1] <= 1.0 and p["n"] >= 3
+                assert set(a["seeds"]["0"][split][m]) == {"mean", "ci", "n"}
+            assert a["curves"]["0"]["eval"][split], f"{arm}: no learning curve on {split}"
+        run = out / "runs" / arm / "seed0"
+        done = json.loads((run / "done.json").read_text())
+        assert Path(done["checkpoint"]) == list_checkpoints(run / "checkpoints")[-1][1]
+    learner_cfg = json.loads((out / "runs" / "bc_noisy" / "seed0" / "config.json").read_text())
+    assert learner_cfg["train"]["bc"]["demo_noise"] == 0.2 and learner_cfg["train"]["algo"] == "bc"
+    assert [v["id"] for v in res["verdicts"]] == [1, 2, 3, 4, 5]
+    assert all(v["verdict"].startswith("inconclusive") for v in res["verdicts"])  # tiny: bc and co. not run
+    report = (out / "report.md").read_text()
+    for head in ("## compr", "## aug_bc", "## ablate_scenes", "## Verdicts", "## Timing", "## Learning curves"):
+        assert head in report
+    assert "0.968" in report  # the paper's number beside ours
+    for png in ("compr", "aug_bc", "ablate_scenes", "proposals", "curves-ppo", "curves-bc_noisy"):
+        assert (out / "figures" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # a rerun trains nothing: both arms are finished (nav-train's log is not touched)
+    logs = {a: (out / "runs" / a / "seed0" / "nav-train.log").stat().st_mtime_ns for a in ("ppo", "bc_noisy")}
+    r = study(out, "--arms", "ppo", "bc_noisy")
+    assert r.returncode == 0, r.stderr
+    assert logs == {a: (out / "runs" / a / "seed0" / "nav-train.log").stat().st_mtime_ns for a in logs}
+
+
+def _groups_of_run(run: Path) -> set[int]:
+    """Process groups of nav-train's children for this run (they carry its marker in their environment)."""
+    marker = f"NAVFLEET_TRAIN_RUN={run.resolve()}:".encode()
+    groups = set()
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            if marker in Path(f"/proc/{pid}/environ").read_bytes():
+                groups.add(os.getpgid(int(pid)))
+        except (OSError, ProcessLookupError):
+            pass
+    return groups
+
+
+def test_killed_arm_resumes_from_its_last_checkpoint(tmp_path, tiny_data):
+    out = tmp_path / "study"
+    shutil.copytree(tiny_data, out / "data", symlinks=True)
+    args = ("--arms", "ppo", "--ppo_steps", "192", "--ppo_checkpoint_every", "2")  # 12 updates of 16 steps
+    run = out / "runs" / "ppo" / "seed0"
+    p = study(out, *args, popen=True)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list_checkpoints(run / "checkpoints")) < 2 and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.2)
+        assert p.poll() is None, "the study ended before it could be interrupted"
+        groups = _groups_of_run(run)
+        os.killpg(p.pid, signal.SIGKILL)  # nav-study and nav-train: as if the machine had gone
+        for g in groups:
+            os.killpg(g, signal.SIGKILL)
+        p.wait(30)
+        before = len((run / "log.jsonl").read_text().splitlines())
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert not (run / "done.json").exists()
+    time.sleep(0.5)
+    last = list_checkpoints(run / "checkpoints")[-1][0]
+    assert 2 <= last < 12
+    r = study(out, *args)
+    assert r.returncode == 0, r.stderr
+    done = json.loads((run / "done.json").read_text())
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines() if x.strip()]
+    updates = [row["update"] for row in rows if "update" in row]
+    assert updates[before] == last + 1  # the second attempt continued from the newest checkpoint, not from 0
+    assert updates[before:] == list(range(last + 1, 13)) and updates[:before] == list(range(1, before + 1))
+    assert Path(done["checkpoint"]).name == "ckpt-000012.pt"
+    assert json.loads((run / "config.json").read_text())["service"]["resume"] is True
