@@ -130,3 +130,17 @@ def test_noisy_demos_are_seeded_and_sub_optimal():
     assert n1.metrics["success"] == 1.0  # the expert recovers and still stops at the goal
     with pytest.raises(ValueError, match="seeded rng"):
         demonstrate(ep, lib, cfg, render=False, noise=0.4)
+
+
+@pytest.mark.parametrize("preset", ["tiny", "small", "paper"])
+def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
+    from nav_common.config import from_dict
+    from nav_learner.learner import parse_args
+    from nav_learner.study.arms import ARMS, learner_flags
+    from nav_learner.study.config import StudyConfig
+
+    cfg = from_dict(StudyConfig, {"preset": preset}).check()
+    got = {name: parse_args(learner_flags(arm, cfg))[0] for name, arm in ARMS.items()}  # the learner's own checks
+    assert got["ppo_maxent"].ppo.entropy_coef > got["ppo"].ppo.entropy_coef
+    assert got["bc_noisy"].bc.demo_noise == cfg.demo_noise > 0 and got["bc"].bc.demo_noise == 0.0
+    assert {t.algo for t in got.values()} == {"ppo", "bc"} and got["ppo"].env.camera.width == cfg.camera
