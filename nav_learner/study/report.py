@@ -73,7 +73,15 @@ def write_report(results: dict, out: Path, title: str) -> Path:
               f"an arm with seen-pairs SR < {s['converged_sr']} is under-trained. 'beats': lo > 0 holds, hi < 0 or "
               "CI inside [-m, m] fails; 'close' (~): CI inside [-m, m] holds, outside fails; 'nearly matched by': "
               "hi <= m holds, lo > m fails; otherwise inconclusive.", "", *verdict_lines(results)]
-    lines += ["## Timing", "", "| arm | seed | wall (min) | PPO train wall to SR >= 0.9 on unseen pairs (min) | env steps "
+    lines += ["## The paper's proposals (not among its claims: reported, not judged)", ""]
+    for new, base in (("ppo_maxent", "ppo"), ("bc_noisy", "bc")):
+        for split in ("unseen_pairs", "unseen_scenes"):
+            for m in METRIC_NAMES:
+                d = results["diffs"].get(f"{m}:{new}-{base}@{split}")
+                if d is not None:
+                    lines.append(f"- {METRIC_NAMES[m]} {new} - {base} on {split}: {d['mean']:+.3f} "
+                                 f"[{d['ci'][0]:+.3f}, {d['ci'][1]:+.3f}]")
+    lines += ["", "## Timing", "", "| arm | seed | wall (min) | PPO train wall to SR >= 0.9 on unseen pairs (min) | env steps "
               "then | mean update cycle (s): gather / update / worker collect |", "|---|---|---|---|---|---|"]
     for a, r in results["arms"].items():
         for seed, w in r["wall_s"].items():
