@@ -69,6 +69,7 @@ def _main(argv: list[str]) -> int:
     out.mkdir(parents=True, exist_ok=True)
     con = _console()
     done: dict[str, dict[int, dict]] = {}
+    failed: list[str] = []
     if not a.report_only:
         try:
             data = study_data.build_dataset(cfg, log=con.print)
@@ -94,13 +95,16 @@ def _main(argv: list[str]) -> int:
                 was_done = read_done(run) is not None
                 try:
                     rec = run_arm(arm, cfg, seed, views[arm.view], tick)
-                except StudyError as e:
-                    raise UsageError(str(e)) from None  # a failed arm: one line naming its log
+                except StudyError as e:  # one arm's failure does not stop the others (a long unattended run)
+                    failed.append(str(e))
+                    prog.update(task, info="FAILED")
+                    prog.advance(total)
+                    continue
                 done.setdefault(name, {})[seed] = rec
                 prog.update(task, completed=1.0, info="skipped (finished before)" if was_done else
                             f"done in {rec['wall_s'] / 60:.1f} min")
                 prog.advance(total)
-        con.print(f"all arms finished in {(time.monotonic() - t0) / 60:.1f} min")
+        con.print(f"{len(jobs) - len(failed)} of {len(jobs)} runs finished ({(time.monotonic() - t0) / 60:.1f} min)")
     else:
         for name in cfg.arms:
             for seed in cfg.seeds:
@@ -109,6 +113,9 @@ def _main(argv: list[str]) -> int:
                     done.setdefault(name, {})[seed] = rec
         if not done:
             raise UsageError(f"--report-only: no finished run under {out / 'runs'} (run nav-study without it first)")
+    if not done:
+        print(f"nav-study: error: {failed[0]}", file=sys.stderr)
+        return 1
     results = build_results(cfg, done)
     (out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     write_figures(results, out)
@@ -116,7 +123,9 @@ def _main(argv: list[str]) -> int:
     for v in results["verdicts"]:
         con.print(f"({v['id']}) {v['claim']}: [bold]{v['verdict']}[/bold]")
     con.print(f"wrote {out / 'results.json'}, {report} and {out / 'figures'}")
-    return 0
+    for line in failed:
+        print(f"nav-study: error: {line}", file=sys.stderr)
+    return 1 if failed else 0  # a failed arm: rerun to retry it (the finished ones are kept)
 
 
 if __name__ == "__main__":
