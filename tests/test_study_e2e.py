@@ -1,6 +1,6 @@
 """nav-study end to end on the tiny preset, through the real service (nav-train: learner + actors + nav-eval):
 every output with its structure, a rerun that skips finished arms, and an arm killed mid-training (its process
-groups SIGKILLed) that resumes from its last checkpoint."""
+groups SIGKILLed) that resumes from its last checkpoint, then continues further when its budget grows."""
 from __future__ import annotations
 
 import json
@@ -125,3 +125,9 @@ def test_killed_arm_resumes_from_its_last_checkpoint(tmp_path, tiny_data):
     assert updates[before:] == list(range(last + 1, 13)) and updates[:before] == list(range(1, before + 1))
     assert Path(done["checkpoint"]).name == "ckpt-000012.pt"
     assert json.loads((run / "config.json").read_text())["service"]["resume"] is True
+    # a larger budget later continues the finished arm from its final checkpoint (budgets are cumulative)
+    r = study(out, "--arms", "ppo", "--ppo_steps", "224", "--ppo_checkpoint_every", "2")
+    assert r.returncode == 0, r.stderr
+    updates = [json.loads(x)["update"] for x in (run / "log.jsonl").read_text().splitlines() if x.strip()]
+    assert updates[-3:] == [12, 13, 14]
+    assert Path(json.loads((run / "done.json").read_text())["checkpoint"]).name == "ckpt-000014.pt"

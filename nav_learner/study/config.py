@@ -42,7 +42,7 @@ class StudyConfig:
     rollout_steps: int = 64  # PPO T
     ppo_epochs: int = 4
     ppo_lr: float = 1e-3
-    ppo_steps: int = 600_000  # env-step budget of each PPO arm
+    ppo_steps: int = 800_000  # env-step budget of each PPO arm
     entropy_coef: float = 0.01  # PPO's entropy coefficient (DD-PPO's 0.01)
     maxent_entropy_coef: float = 0.05  # the ppo_maxent arm's stronger maximum-entropy term
     bc_epochs: int = 60  # BC passes over the fixed demonstrations

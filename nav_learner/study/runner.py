@@ -4,7 +4,8 @@
                               nav-train.log (its console), study-time.json (wall seconds of every attempt) and
                               done.json (written last: the final checkpoint and its three eval files)
 
-State of a run: `done` (done.json names a final checkpoint and eval files that exist) is skipped; `partial`
+State of a run: `done` (done.json names a final checkpoint and eval files that exist) is skipped, unless
+the budget asked now is larger than the one it finished under (then it continues like `partial`); `partial`
 (checkpoints, no done.json: an interrupted attempt) continues with nav-train --service.resume from the newest
 intact checkpoint (the learner restores its update / env-step counters, so the budgets stay cumulative) - or,
 when that checkpoint already spent the budget, goes straight to the final evaluation; `new` starts fresh.
@@ -71,6 +72,16 @@ def _budget_spent(arm: Arm, cfg: StudyConfig, path: Path) -> bool:
     return ck.env_steps >= cfg.ppo_steps if arm.algo == "ppo" else ck.update >= cfg.bc_epochs
 
 
+def budget_of(arm: Arm, cfg: StudyConfig) -> dict:
+    return {"ppo_steps": cfg.ppo_steps} if arm.algo == "ppo" else {"bc_epochs": cfg.bc_epochs}
+
+
+def budget_grown(arm: Arm, cfg: StudyConfig, done: dict) -> bool:
+    """The arm finished under a smaller step / epoch budget than the one asked now (--ppo_steps, --bc_epochs)."""
+    was = done.get("budget", {})
+    return any(v > was.get(k, v) for k, v in budget_of(arm, cfg).items())
+
+
 def train_argv(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, resume: bool) -> list[str]:
     splits = [f for s in EVAL_SPLITS for f in ("--eval-split", s)]
     return [sys.executable, "-m", "nav_learner.nav_train", "--out", str(run), "--dataset", str(view),
@@ -131,8 +142,10 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None) -> dic
     """Train (or resume) and evaluate one arm for one seed; returns its done.json record."""
     run = run_dir(cfg, arm.name, seed)
     done = read_done(run)
-    if done:
+    if done and not budget_grown(arm, cfg, done):
         return done
+    if done:  # finished under a smaller budget: continue it from its final checkpoint to the new one
+        (run / DONE).unlink()
     run.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     try:
@@ -155,7 +168,7 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None) -> dic
         (run / "study-time.json").write_text(json.dumps(_times(run) + [time.monotonic() - t0]) + "\n")
     times = _times(run)
     record = {"arm": arm.name, "seed": seed, "checkpoint": str(final), "eval": evals, "view": str(view),
-              "wall_s": sum(times), "attempts": len(times)}
+              "wall_s": sum(times), "attempts": len(times), "budget": budget_of(arm, cfg)}
     tmp = run / (DONE + ".tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
     tmp.replace(run / DONE)
