@@ -62,7 +62,7 @@ def _main(argv: list[str]) -> int:
     from nav_learner.study.arms import ARMS, VIEWS
     from nav_learner.study.report import write_figures, write_report
     from nav_learner.study.results import build_results
-    from nav_learner.study.runner import StudyError, read_done, run_arm, run_dir, progress_of
+    from nav_learner.study.runner import Interrupted, StudyError, read_done, run_arm, run_dir, progress_of
 
     cfg, a = parse(argv)
     out = Path(cfg.out)
@@ -95,6 +95,9 @@ def _main(argv: list[str]) -> int:
                 was_done = read_done(run) is not None
                 try:
                     rec = run_arm(arm, cfg, seed, views[arm.view], tick)
+                except Interrupted:
+                    con.print(f"stopped during {name} seed {seed}: rerun the same command to resume it")
+                    return 130
                 except StudyError as e:  # one arm's failure does not stop the others (a long unattended run)
                     failed.append(str(e))
                     prog.update(task, info="FAILED")

@@ -39,6 +39,10 @@ class StudyError(RuntimeError):
     """An arm could not be trained or evaluated; the message says which and where its log is."""
 
 
+class Interrupted(Exception):
+    """nav-study was told to stop (SIGTERM); the arm at hand is left to resume."""
+
+
 def run_dir(cfg: StudyConfig, arm: str, seed: int) -> Path:
     return Path(cfg.out) / "runs" / arm / f"seed{seed}"
 
@@ -118,7 +122,13 @@ def progress_of(arm: Arm, cfg: StudyConfig, run: Path) -> tuple[float, float]:
 def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
     with open(log, "ab") as f:
         p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=_env())
-    old = signal.signal(signal.SIGTERM, lambda s, fr: p.send_signal(signal.SIGTERM))
+    stopped = []
+
+    def on_term(signum, frame):
+        stopped.append(signum)
+        p.send_signal(signal.SIGTERM)
+
+    old = signal.signal(signal.SIGTERM, on_term)
     try:
         while p.poll() is None:
             if tick:
@@ -133,6 +143,8 @@ def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
         raise
     finally:
         signal.signal(signal.SIGTERM, old)
+    if stopped:  # nav-train exits 0 after a SIGTERM: that is not a finished arm
+        raise Interrupted(what)
     if p.returncode != 0:
         tail = [x for x in log.read_text(errors="replace").splitlines() if x.strip()][-1:] or [""]
         raise StudyError(f"{what} exited with code {p.returncode}: {tail[0].strip()[:300]} (see {log})")
@@ -151,11 +163,16 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None) -> dic
     try:
         found = list_checkpoints(run / "checkpoints")
         if not (found and _budget_spent(arm, cfg, found[-1][1])):
+            t1 = time.monotonic()
             _run(train_argv(arm, cfg, seed, run, view, resume=bool(found)), run / "nav-train.log",
                  f"nav-train ({arm.name}, seed {seed})", tick)
-        found = list_checkpoints(run / "checkpoints")
-        if not found:
-            raise StudyError(f"{arm.name} seed {seed}: nav-train left no checkpoint in {run / 'checkpoints'}")
+            found = list_checkpoints(run / "checkpoints")
+            if not found:
+                raise StudyError(f"{arm.name} seed {seed}: nav-train left no checkpoint in {run / 'checkpoints'}")
+            # stopped before its step / epoch budget and before the wall-time cap: someone stopped it
+            if not _budget_spent(arm, cfg, found[-1][1]) and time.monotonic() - t1 < 60 * cfg.minutes:
+                raise StudyError(f"nav-train ({arm.name}, seed {seed}) stopped before its budget (see "
+                                 f"{run / 'nav-train.log'}); rerun nav-study to resume it")
         final = found[-1][1]
         evals = {}
         for split in EVAL_SPLITS:
