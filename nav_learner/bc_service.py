@@ -48,7 +48,7 @@ def collect_bc(learner) -> Trajectories:
                 mine = pending[i::len(workers)]
                 if mine:
                     owner.setdefault(w, []).extend(mine)
-                    learner.control(0, cmd="assign", worker=w, episodes=mine)
+                    learner.control(0, cmd="assign", worker=w, episodes=mine, noise=learner.cfg.bc.demo_noise)
         r = learner._recv()
         if r:
             w, msg = r
