@@ -26,8 +26,9 @@ class ServiceConfig:
     start_workers: int = 0  # the first version also waits (<= 120 s) for this many, so all start together
     worker_wait_s: float = 60.0  # fewer live actors than needed this long: say so (log, dashboard), keep waiting
     stop_actors: bool = True  # tell the actors to exit at the end
-    policy_lag: int = 1  # 0: DD-PPO's synchronous loop (update k trains on version k's rollouts, actors idle
-    #   meanwhile); 1 (a deliberate deviation from DD-PPO, chosen by bench/e2e.py and a 10-minute nav-train run):
+    policy_lag: int = 0  # 0 (default): DD-PPO's synchronous loop (update k trains on version k's rollouts, actors
+    #   idle meanwhile); 1 (opt-in, a deviation from DD-PPO; 1.7x the throughput in bench/e2e.py, but one stall
+    #   after a --resume was seen under load and is not yet understood, so it is not the default):
     #   actors collect with weights k while the learner updates on version k - 1's rollouts (Sample Factory's
     #   APPO style without V-trace): PPO's ratio and clip are taken against the behaviour policy k - 1, and GAE
     #   uses its values and bootstrap value, as collected

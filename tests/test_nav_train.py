@@ -63,7 +63,7 @@ def wait_gone(out: Path, timeout: float = 10.0) -> list[int]:
 
 def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
     out = tmp_path / "run"
-    p = start(out, "--steps", "64", "--minutes", "0")
+    p = start(out, "--steps", "64", "--minutes", "0", "--service.policy_lag", "1")
     try:
         stdout, stderr = p.communicate(timeout=240)
         assert p.returncode == 0, stderr
