@@ -12,7 +12,7 @@ def test_worker_kill9_repeated_and_sigstop_hang_then_rejoin(tmp_path):
     r = faults.workers(tmp_path, kills=2, lease_ms=1500)
     k, h = r["kill9"], r["sigstop"]
     # The lease + 2 s bound is wall-clock: bench/faults.py reports it ("ok"); a test on a noisy machine only
-    # asserts what cannot be load: training went on after each kill and while the worker hung.
+    # asserts what load cannot break: training went on after each kill and while the worker hung.
     assert len(k["next_update_after_kill_s"]) == 2, k
     assert h["updates_while_hung"] >= 5 and h["rejoined"] and h["hung_alive"], h
     assert h["stale_dropped"] >= 1  # the chunk it finished after SIGCONT was of an old version: counted, unused
