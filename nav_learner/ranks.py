@@ -234,9 +234,7 @@ class RankLearner(Learner):
                     g.leave(w)
             got = self._recv()
             if got and got[0] in mine:
-                why = g.add(*got)
-                if why != "ok":
-                    self.dropped[why] += 1
+                self._add(g, *got)  # Learner's: counts what the gather does not use
             elif got is None:
                 time.sleep(0.0005)
             if g.should_preempt():
