@@ -8,7 +8,9 @@ Episodes continue across rollouts (state carries over) as in the local trainer.
 Policy lag (the weights' meta "lag", the learner's --service.policy_lag): with lag 1 the worker starts its next
 rollout at once with the newest weights it has, as long as the learner will train on that rollout: every
 version is collected once, except the learner's first ("start"), which it trains on twice (updates 1 and 2 of
-an incarnation), so a worker may collect it twice. Otherwise it waits for newer weights, as with lag 0.
+an incarnation), so a worker collects it twice: always, even when version start + 1 has already arrived (taking
+it would leave update 2 without this worker's chunk), unless the learner restarted or is past update 2.
+Otherwise it waits for newer weights, as with lag 0.
 
 BC: replay the shortest-path expert on the episodes the learner assigns to this worker and publish one
 trajectory message per episode: its actions and poses (the learner renders the observations on demand).
@@ -113,6 +115,10 @@ class Worker:
         """Policy lag 1: the learner's first version of its incarnation is trained on twice (see the docstring)."""
         return self.version >= 0 and self.version == self.start_version and self.uses <= self.lag
 
+    def _moved_on(self, msg: Message) -> bool:
+        """The learner restarted, or already trained on the start version twice (its update 2 is done)."""
+        return msg.meta.get("incarnation") != self.incarnation or msg.version >= self.start_version + 2
+
     def next_weights(self, block: bool = True) -> Message | None:
         """Weights newer than self.version: the newest on the ring subscriber, else a query every second;
         block=False returns None at once when none has arrived."""
@@ -163,7 +169,12 @@ class Worker:
 
         while not a.max_versions or rollouts < a.max_versions:
             t_wait = time.perf_counter()
-            msg = self.next_weights(block=not self.may_reuse())
+            if self.may_reuse():  # collect the start version again, as the learner expects, unless it moved on
+                msg = self.next_weights(block=False)
+                if msg is not None and not self._moved_on(msg):
+                    msg = None  # (version start + 1: its rollout is what the next update after this one wants)
+            else:
+                msg = self.next_weights()
             if msg is not None:
                 self.take(msg)
             self.uses += 1

@@ -38,7 +38,7 @@ def collect_bc(learner) -> Trajectories:
     got: dict[str, tuple] = {}
     owner: dict[str, list[str]] = {}
     while len(got) < len(todo) and not learner.stopping:
-        _, left = learner.live.poll()
+        left = learner.poll_left()
         for w in left:
             owner.pop(w, None)
         pending = [e for e in todo if e not in got and not any(e in v for v in owner.values())]

@@ -7,6 +7,9 @@ joins meanwhile is not waited for (it takes part from the next version) but its 
 With policy lag 1 a chunk of the version the NEXT gather wants (`next_version`: version + 1, or version itself
 for the learner's first version, which lag 1 trains on twice) is not dropped: add() says "ahead" and the
 learner keeps it for the next gather (a fast worker's second rollout of the first version, a joiner's first).
+Such a chunk also ends that worker's part in this gather: a worker's chunks arrive in order, so once it has sent
+next_version it can never send this version (its chunk was lost, or it joined with newer weights); waiting for it
+would stall the barrier until the worker's lease ran out, and forever while it stays alive.
 """
 from __future__ import annotations
 
@@ -45,6 +48,8 @@ class Gather:
             self.chunks[worker] = msg
             return "ok"
         if msg.version == self.next_version:
+            if self.next_version != self.version:  # it has moved on (see the module docstring)
+                self.expected.discard(worker)
             return "ahead"
         return "stale" if msg.version != self.version else "duplicate"
 

@@ -90,6 +90,7 @@ class Learner:
         self.start_version = self.update  # this incarnation's first weights (policy lag: trained on twice)
         self.ahead: dict[str, object] = {}  # policy lag 1: chunks one version ahead, for the next gather
         self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
+        self._left: set[str] = set()  # left while _recv looked (poll_left hands them on)
         b.token(keys.alive(r, "learner", "0"))
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
@@ -177,6 +178,8 @@ class Learner:
             return False
         usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
         if msg is not None and msg.version in usable and worker not in self.live.members:
+            self._left |= self.live.poll()[1]  # its token came before the chunk but sits in another queue: look
+        if msg is not None and msg.version in usable and worker not in self.live.members:
             self.dropped["unknown"] += 1  # usable, but no liveliness token: not our actor (other versions: stale)
             return False
         if msg is not None and msg.kind == "chunk":
@@ -236,8 +239,7 @@ class Learner:
         for w, m in sorted(held.items()):
             self._add(g, w, m)
         while not g.complete() and not self.stopping:
-            joined, left = self.live.poll()
-            for w in left:
+            for w in self.poll_left():
                 g.leave(w)
             if not g.expected and not g.chunks:
                 g.expected |= self.live.members  # nobody was there when the version started
@@ -250,6 +252,11 @@ class Learner:
                 g.preempted = True
                 self.control(g.version, cmd="preempt", min_steps=g.min_steps)
         return g
+
+    def poll_left(self) -> set[str]:
+        """Apply pending liveliness changes; the workers that left since the last call (_recv's look included)."""
+        left, self._left = self._left | self.live.poll()[1], set()
+        return left
 
     def _add(self, g: Gather, worker: str, msg) -> None:
         why = g.add(worker, msg)

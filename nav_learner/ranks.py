@@ -226,7 +226,7 @@ class RankLearner(Learner):
         g = Gather(self.update, set(mine), self.cfg.ppo.rollout_steps, self.svc.preempt_frac, self.svc.min_steps_frac)
         since = time.monotonic()
         while g.expected - set(g.chunks) and not self.stopping:
-            _, left = self.live.poll()
+            left = self.poll_left()
             for w in left:
                 g.leave(w)
             if time.monotonic() - since > _UNSEEN_S:  # assigned by rank 0 but gone before this rank saw it join

@@ -321,3 +321,22 @@ def test_resume_skips_a_torn_newest_checkpoint(tmp_path, episodes, capfd):
     assert torch.equal(torch.get_rng_state(), rng1)
     assert len(err) == 1 and "ckpt-000002.pt" in err[0] and "truncated" in err[0], err
     assert checkpoint_path(svc["out"], 1).exists()
+
+
+def test_policy_lag_1_joiners_with_newer_weights_do_not_stall_the_barrier(cluster_factory):
+    """Lag 1: a worker that joins mid-run takes the newest weights (k) while the gather in progress wants k - 1
+    and may already count it as expected (it was live when the gather started). Its version-k chunk must end
+    its part in that gather (held over for the next one), or the barrier waits for it and it for weights.
+    Joiners are started one after another at different phases of the update cycle."""
+    c = cluster_factory(train_cfg(num_updates=400), checkpoint_every=0, min_workers=1, policy_lag=1)
+    c.thread.start()
+    c.start_worker("w0", 0)
+    h = c.learner.history
+    c.wait(lambda: len(h) >= 3, what="3 updates")
+    for i in (1, 2, 3):
+        c.start_worker(f"w{i}", i)
+        c.wait(lambda: any(f"w{i}" in r["worker_ids"] for r in h), what=f"joiner w{i}'s first chunk")
+        n = len(h)
+        c.wait(lambda: len(h) >= n + 3, what=f"3 updates after w{i} joined")
+    both = [r for r in h if r["worker_ids"] == "w0,w1,w2,w3"]
+    assert both and all(r["policy_lag_max"] <= 1 for r in h[1:])
