@@ -51,6 +51,7 @@ class WorkerArgs:
     connect_timeout: float = 30.0  # keep retrying the router this long at start
     max_versions: int = 0  # exit after this many rollouts (0 = until told to stop)
     step_delay_s: float = 0.0  # sleep before every env step: makes this worker a straggler (tests, benchmarks)
+    lose_chunks: tuple[int, ...] = ()  # fault injection: these rollouts (0-based) are collected but never sent
 
 
 class _Stop(Exception):
@@ -70,7 +71,7 @@ class Worker:
         torch.manual_seed(self.spec.seed)
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
         self.expect = actor_expect(args.run, self.policy.state_dict())
-        self.version, self.seq, self.preempt_at = -1, 0, None
+        self.version, self.seq, self.preempt_at, self.recollect = -1, 0, None, False
         self.lag, self.start_version, self.uses = 0, -1, 0  # policy lag; rollouts collected with self.version
         self.assigned: list[str] = []
         self.demo_noise = 0.0  # BC: the learner's bc.demo_noise, sent with each assignment
@@ -100,6 +101,9 @@ class Worker:
                 self.stop = True
             elif cmd == "preempt" and msg.version == self.version:
                 self.preempt_at = int(msg.meta.get("min_steps", 1))
+            elif (cmd == "recollect" and msg.version == self.version
+                  and self.args.worker_id in msg.meta.get("workers", [])):
+                self.recollect = True  # the learner never got our chunk of this version: collect it again
             elif cmd == "assign" and msg.meta.get("worker") == self.args.worker_id:
                 self.assigned += [str(e) for e in msg.meta.get("episodes", [])]
                 self.demo_noise = float(msg.meta.get("noise", 0.0))
@@ -127,6 +131,8 @@ class Worker:
             self.poll_control()
             if self.stop:
                 raise _Stop
+            if self.recollect and block:
+                return None  # collect again with the weights we have
             s = self.weights_sub.try_recv()
             if s is not None:
                 msg = self.rejections.decode_or_count(s.payload.to_bytes(), self.expect)
@@ -192,9 +198,11 @@ class Worker:
             # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)
             meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
                     "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time()}
-            self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
-                                storage_arrays(storage, bootstrap), meta))
+            if rollouts not in a.lose_chunks:
+                self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
+                                    storage_arrays(storage, bootstrap), meta))
             self.seq += 1
+            self.recollect = False  # a request that came during the rollout asked for the chunk just sent
             rollouts += 1
             self.publish_metrics(ended, returns, storage.step * spec.num_envs, collect_s)
 

@@ -10,6 +10,9 @@ learner keeps it for the next gather (a fast worker's second rollout of the firs
 Such a chunk also ends that worker's part in this gather: a worker's chunks arrive in order, so once it has sent
 next_version it can never send this version (its chunk was lost, or it joined with newer weights); waiting for it
 would stall the barrier until the worker's lease ran out, and forever while it stays alive.
+A deadline bounds what liveliness cannot see (a live worker whose chunk was lost, a token that never sends):
+past `timeout_s` the barrier goes on with the chunks it has (overdue(): the workers it stops waiting for); with
+none at all, the learner asks the missing workers to collect the version again (see Learner.gather).
 """
 from __future__ import annotations
 
@@ -34,6 +37,9 @@ class Gather:
     chunks: dict[str, Message] = field(default_factory=dict)
     preempted: bool = False
     next_version: int | None = None  # policy lag 1: the next gather's version; its chunks are kept, not dropped
+    started: float = 0.0  # time.monotonic() when the barrier opened
+    timeout_s: float | None = None  # stop waiting for the missing workers this long after `started` (None: never)
+    timed_out: set[str] = field(default_factory=set)  # the workers it stopped waiting for
 
     @property
     def min_steps(self) -> int:
@@ -63,6 +69,12 @@ class Gather:
         n = len(self.expected)
         return (not self.preempted and n > 0 and self.delivered() < n
                 and self.delivered() >= self.preempt_frac * n)
+
+    def overdue(self, now: float) -> set[str]:
+        """The expected workers still missing once the deadline has passed (empty before it)."""
+        if self.timeout_s is None or now - self.started <= self.timeout_s:
+            return set()
+        return self.expected - set(self.chunks)
 
     def complete(self) -> bool:
         return bool(self.chunks) and self.expected <= set(self.chunks)

@@ -2,8 +2,9 @@
 
 One PPO update (DD-PPO's loop):
     put weights(k) on nav/<run>/weights (and keep them for the queryable late joiners ask)
-    -> gather version-k chunks from the live workers (liveliness), with straggler preemption on the control
-       key -> drop + count other versions and malformed messages -> pad partial columns (valid mask)
+    -> gather version-k chunks from the live workers (liveliness; nav_learner.barrier), with straggler
+       preemption on the control key and a deadline for chunks that never come (--service.barrier_timeout_s)
+       -> drop + count other versions and malformed messages -> pad partial columns (valid mask)
     -> ppo_update (nav_learner.ppo, the same pure function as the local trainer) -> k + 1 -> put weights(k+1)
        at once, so workers collect k + 1 while this process logs, checkpoints and evaluates.
 --service.policy_lag 1 (the default) overlaps collection with the update: update k + 1 trains on version
@@ -27,7 +28,7 @@ import signal
 import sys
 import time
 import uuid
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 # Before torch loads OpenMP: its default (active) wait policy spins threads at every barrier; on a machine
@@ -47,14 +48,15 @@ from nav_common.transport.bus import Bus, LiveSet, zenoh_config
 from nav_common.transport.messages import learner_expect, obs_spec_of, weights_arrays
 from nav_common.transport.runspec import RunSpec, encode_spec
 from nav_common.transport.wire import Rejections, encode
-from nav_learner.gather import Gather, assemble
+from nav_learner.barrier import Barrier
+from nav_learner.gather import assemble
 from nav_learner.local_trainer import Logger, _episode_stats, make_policy
 from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
 
 
-class Learner:
+class Learner(Barrier):
     def __init__(self, cfg: TrainConfig, svc: ServiceConfig, episodes: list[Episode]):
         self.cfg, self.svc, self.episodes = cfg, svc, episodes
         self.out = Path(svc.out)
@@ -91,6 +93,9 @@ class Learner:
         self.ahead: dict[str, object] = {}  # policy lag 1: chunks one version ahead, for the next gather
         self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
         self._left: set[str] = set()  # left while _recv looked (poll_left hands them on)
+        self.silent: set[str] = set()  # live, but overdue at the last barrier and silent since: not waited for
+        self.recent_collect_s: deque[float] = deque(maxlen=32)  # rollout times: the barrier's auto deadline
+        self.recollects = 0
         b.token(keys.alive(r, "learner", "0"))
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
@@ -161,34 +166,6 @@ class Learner:
         self.metrics_pub.put(encode("metrics", self.svc.run, "learner", self.update, self.seq,
                                     meta={"row": what, **meta}))
 
-    def _recv(self):
-        """(worker, Message) for the next valid message, None when none waits; malformed ones are counted."""
-        s = self.chunks.try_recv()
-        if s is None:
-            return None
-        try:
-            worker = keys.worker_of_chunk(str(s.key_expr))
-        except ValueError:
-            self.rejected["key"] += 1
-            return False
-        t0 = time.perf_counter()
-        msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
-        if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
-            self.rejected["sender"] += 1
-            return False
-        usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
-        if msg is not None and msg.version in usable and worker not in self.live.members:
-            self._left |= self.live.poll()[1]  # its token came before the chunk but sits in another queue: look
-        if msg is not None and msg.version in usable and worker not in self.live.members:
-            self.dropped["unknown"] += 1  # usable, but no liveliness token: not our actor (other versions: stale)
-            return False
-        if msg is not None and msg.kind == "chunk":
-            # The chunk path on the critical path: worker encode + put -> here while this process listened
-            # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.
-            sent = float(msg.meta.get("sent_at", time.time()))
-            self.chunk_path_s += max(0.0, time.time() - max(sent, self.t_listen)) + time.perf_counter() - t0
-        return (worker, msg) if msg is not None else False
-
     def want(self, u: int) -> int:
         """The version update u + 1 trains on. Policy lag L: version u - L, never older than this incarnation's
         first weights (which lag 1 thus trains on twice; nav_actors.worker reuses them once to match)."""
@@ -202,71 +179,7 @@ class Learner:
             return self.env_steps >= c.total_env_steps if c.total_env_steps > 0 else self.update >= c.num_updates
         return self.update >= c.bc.epochs
 
-    # ---- PPO -------------------------------------------------------------------------------------------------
-    def await_workers(self) -> None:
-        """Block until --service.min_workers actors are live (the first version also waits <= 120 s for
-        --service.start_workers), or the budget ends; past --service.worker_wait_s say once, in the log and on
-        the dashboard, what is missing and what to change."""
-        first = not self.history and time.monotonic() < self.t_run + 120
-        need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
-        t0, warned = time.monotonic(), False
-        while len(self.live.members) < need and not self._out_of_budget(self.t_run):
-            self.live.poll()
-            time.sleep(0.01)
-            if first and time.monotonic() > self.t_run + 120:
-                need = self.svc.min_workers
-            if not warned and time.monotonic() - t0 > self.svc.worker_wait_s:
-                warned = True
-                flag = "--service.min_workers" if need <= self.svc.min_workers else "--service.start_workers"
-                self.warn(f"{len(self.live.members)} of {need} actor workers live after {self.svc.worker_wait_s:g} s "
-                          f"and the update waits for {flag} {need}: start more (nav-actor --workers N --connect "
-                          f"{self.svc.connect or self.svc.endpoint} --run {self.svc.run}) or lower {flag}")
-
-    def warn(self, text: str) -> None:
-        """One line on stderr (learner.log under nav-train) and a note on the dashboard (metrics key)."""
-        print(f"nav-learner: warning: {text}", file=sys.stderr, flush=True)
-        self.publish_metrics({"text": text}, "note")
-
-    def gather(self) -> Gather:
-        self.await_workers()
-        self.t_listen = time.time()
-        if self._out_of_budget(self.t_run):
-            return Gather(self.update, set(), self.cfg.ppo.rollout_steps)  # nothing gathered: step_ppo stops
-        want = self.want
-        g = Gather(want(self.update), set(self.live.members), self.cfg.ppo.rollout_steps, self.svc.preempt_frac,
-                   self.svc.min_steps_frac, next_version=want(self.update + 1) if self.svc.policy_lag else None)
-        held, self.ahead = self.ahead, {}
-        for w, m in sorted(held.items()):
-            self._add(g, w, m)
-        while not g.complete() and not self.stopping:
-            for w in self.poll_left():
-                g.leave(w)
-            if not g.expected and not g.chunks:
-                g.expected |= self.live.members  # nobody was there when the version started
-            got = self._recv()
-            if got:
-                self._add(g, *got)
-            elif got is None:
-                time.sleep(0.0005)
-            if g.should_preempt():
-                g.preempted = True
-                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
-        return g
-
-    def poll_left(self) -> set[str]:
-        """Apply pending liveliness changes; the workers that left since the last call (_recv's look included)."""
-        left, self._left = self._left | self.live.poll()[1], set()
-        return left
-
-    def _add(self, g: Gather, worker: str, msg) -> None:
-        why = g.add(worker, msg)
-        if why == "ahead":
-            if worker in self.ahead:
-                self.dropped["duplicate"] += 1
-            self.ahead[worker] = msg
-        elif why != "ok":
-            self.dropped[why] += 1
-
+    # ---- PPO (the barrier: nav_learner.barrier) --------------------------------------------------------
     def step_ppo(self) -> dict:
         """Gather version k, update, publish weights(k + 1) at once (workers start collecting k + 1 while this
         process logs, checkpoints and evaluates), return the update's row."""
@@ -293,12 +206,14 @@ class Learner:
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
         collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
         idle = [float(m.meta.get("wait_s", 0.0)) for m in chunks]  # actors waiting for weights before it
+        self.recent_collect_s.extend(collect)
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
                 "collect_s": float(np.mean(collect)), "actor_wait_s": float(np.mean(idle)),
                 "chunk_path_s": self.chunk_path_s / len(chunks), "policy_lag": float(np.mean(lags)),
                 "policy_lag_max": max(lags), "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
                 "live_workers": len(self.live.members), "preempted": int(g.preempted),
+                "timed_out": len(g.timed_out), "recollects": self.recollects,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},

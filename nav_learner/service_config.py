@@ -26,12 +26,14 @@ class ServiceConfig:
     start_workers: int = 0  # the first version also waits (<= 120 s) for this many, so all start together
     worker_wait_s: float = 60.0  # fewer live actors than needed this long: say so (log, dashboard), keep waiting
     stop_actors: bool = True  # tell the actors to exit at the end
-    policy_lag: int = 0  # 0 (default): DD-PPO's synchronous loop (update k trains on version k's rollouts, actors
-    #   idle meanwhile); 1 (opt-in, a deviation from DD-PPO; 1.7x the throughput in bench/e2e.py, but one stall
-    #   after a --resume was seen under load and is not yet understood, so it is not the default):
-    #   actors collect with weights k while the learner updates on version k - 1's rollouts (Sample Factory's
-    #   APPO style without V-trace): PPO's ratio and clip are taken against the behaviour policy k - 1, and GAE
-    #   uses its values and bootstrap value, as collected
+    policy_lag: int = 1  # 1 (default; a deviation from DD-PPO, 1.7x the throughput in bench/e2e.py): actors
+    #   collect with weights k while the learner updates on version k - 1's rollouts (Sample Factory's APPO style
+    #   without V-trace): PPO's ratio and clip are taken against the behaviour policy k - 1, and GAE uses its
+    #   values and bootstrap value, as collected. 0: DD-PPO's synchronous loop (update k trains on version k's
+    #   rollouts; actors idle during the update)
+    barrier_timeout_s: float = 0.0  # stop waiting for a live worker's chunk after this long (a lost chunk, a hung
+    #   or silent worker the lease does not catch); 0 = auto: 10 s + 3x the median rollout time of recent chunks
+    #   (none on an incarnation's first version); < 0 = never (wait for the lease)
     eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
     eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
     eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless

@@ -340,3 +340,38 @@ def test_policy_lag_1_joiners_with_newer_weights_do_not_stall_the_barrier(cluste
         c.wait(lambda: len(h) >= n + 3, what=f"3 updates after w{i} joined")
     both = [r for r in h if r["worker_ids"] == "w0,w1,w2,w3"]
     assert both and all(r["policy_lag_max"] <= 1 for r in h[1:])
+
+
+@pytest.mark.parametrize("lag", [0, 1])
+def test_a_lost_chunk_is_collected_again_when_nothing_else_came(cluster_factory, lag):
+    """Fault injected: the only worker's rollout 3 is collected but never sent (lag 0: version 3, lag 1:
+    version 2). The barrier has nothing to train on and the worker waits for newer weights: past the deadline
+    the learner asks for that version again, the worker collects it, and training goes on."""
+    c = cluster_factory(train_cfg(num_updates=6), checkpoint_every=0, min_workers=1, policy_lag=lag,
+                        barrier_timeout_s=1.0)
+    c.thread.start()
+    c.start_worker("w0", 0, lose_chunks=(3,))
+    c.wait(lambda: not c.thread.is_alive(), what="6 updates past a lost chunk")
+    h = c.learner.history
+    assert [r["update"] for r in h] == [1, 2, 3, 4, 5, 6]
+    # (>= 1: a first rollout slower than the 1 s deadline, numba's compile under load, is also asked again)
+    assert h[-1]["recollects"] >= 1 and all(r["timed_out"] == 0 for r in h)
+
+
+def test_a_live_worker_that_never_sends_is_waited_for_once(cluster_factory):
+    """A liveliness token with no worker behind it (a hung process whose session lives on, or a token-only
+    intruder): preemption cannot end the barrier (1 of 2 < 60 %), the lease never ends it; the deadline does,
+    once: the silent one is not waited for again until it sends something."""
+    c = cluster_factory(train_cfg(num_updates=6), checkpoint_every=0, min_workers=2, policy_lag=0,
+                        barrier_timeout_s=1.0)
+    ghost = Bus.open(zenoh_config("client", c.endpoint))
+    try:
+        ghost.token(keys.alive(c.run_id, "actor", "ghost"))
+        c.thread.start()
+        c.start_worker("w0", 0)
+        c.wait(lambda: not c.thread.is_alive(), what="6 updates beside a silent token")
+    finally:
+        ghost.close()
+    h = c.learner.history
+    assert [r["worker_ids"] for r in h] == ["w0"] * 6 and all(r["live_workers"] == 2 for r in h)
+    assert [r["timed_out"] for r in h] == [1, 0, 0, 0, 0, 0]  # (a slow first rollout may also be asked again)

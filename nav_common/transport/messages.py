@@ -13,7 +13,8 @@ weights (learner -> actors): "w/<state-dict name>" arrays of the policy, version
 spec (learner queryable): no arrays; meta {"spec": RunSpec as a dict, "episodes": [habitat episode dicts]}
 control (learner -> actors): no arrays; meta {"cmd": "preempt", "min_steps": m} (stop version `version`'s
     rollout once >= m steps are done), {"cmd": "stop"} (exit), {"cmd": "assign", "worker": id,
-    "episodes": [ids]} (BC: replay these)
+    "episodes": [ids]} (BC: replay these), {"cmd": "recollect", "workers": [ids]} (the learner never got their
+    chunk of `version`: collect it again)
 checkpoint (learner -> evaluator): meta {"path": str, "update": k, "env_steps": n}
 metrics: meta {name: number}
 """
@@ -98,6 +99,9 @@ def check_control_meta(msg: Message) -> None:
         if not isinstance(m.get("worker"), str) or not all(isinstance(e, str) for e in _numbers(
                 m.get("episodes"), "assign episodes", 1 << 20)):
             raise WireError("meta", "assign needs worker (str) and episodes (list of str)")
+    elif cmd == "recollect":
+        if not all(isinstance(w, str) for w in _numbers(m.get("workers"), "recollect workers", 1 << 16)):
+            raise WireError("meta", "recollect needs workers (list of str)")
     elif cmd != "stop":
         raise WireError("meta", f"unknown control cmd {str(cmd)[:30]}")
 

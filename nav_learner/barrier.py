@@ -1,0 +1,146 @@
+"""The learner's side of the PPO barrier: chunks in (validated, from live workers only), liveliness, and the
+gather loop of one policy version with DD-PPO's preemption, policy lag 1's held-over chunks, and the deadline
+(nav_learner.gather has the barrier's rules, pure). A mixin of nav_learner.learner.Learner, which owns the
+state it reads: bus subscribers (chunks, live), svc/cfg, ahead, silent, _left, recent_collect_s, recollects.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from nav_common.transport import keys
+from nav_learner.gather import Gather
+
+
+class Barrier:
+    def _recv(self):
+        """(worker, Message) for the next valid message, None when none waits; malformed ones are counted."""
+        s = self.chunks.try_recv()
+        if s is None:
+            return None
+        try:
+            worker = keys.worker_of_chunk(str(s.key_expr))
+        except ValueError:
+            self.rejected["key"] += 1
+            return False
+        t0 = time.perf_counter()
+        msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
+            self.rejected["sender"] += 1
+            return False
+        usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
+        if msg is not None and msg.version in usable and worker not in self.live.members:
+            self._left |= self.live.poll()[1]  # its token came before the chunk but sits in another queue: look
+        if msg is not None and msg.version in usable and worker not in self.live.members:
+            self.dropped["unknown"] += 1  # usable, but no liveliness token: not our actor (other versions: stale)
+            return False
+        if msg is not None and msg.kind == "chunk":
+            # The chunk path on the critical path: worker encode + put -> here while this process listened
+            # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.
+            sent = float(msg.meta.get("sent_at", time.time()))
+            self.chunk_path_s += max(0.0, time.time() - max(sent, self.t_listen)) + time.perf_counter() - t0
+        return (worker, msg) if msg is not None else False
+
+    def await_workers(self) -> None:
+        """Block until --service.min_workers actors are live (the first version also waits <= 120 s for
+        --service.start_workers), or the budget ends; past --service.worker_wait_s say once, in the log and on
+        the dashboard, what is missing and what to change."""
+        first = not self.history and time.monotonic() < self.t_run + 120
+        need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
+        t0, warned = time.monotonic(), False
+        while len(self.live.members) < need and not self._out_of_budget(self.t_run):
+            self.live.poll()
+            time.sleep(0.01)
+            if first and time.monotonic() > self.t_run + 120:
+                need = self.svc.min_workers
+            if not warned and time.monotonic() - t0 > self.svc.worker_wait_s:
+                warned = True
+                flag = "--service.min_workers" if need <= self.svc.min_workers else "--service.start_workers"
+                self.warn(f"{len(self.live.members)} of {need} actor workers live after {self.svc.worker_wait_s:g} s "
+                          f"and the update waits for {flag} {need}: start more (nav-actor --workers N --connect "
+                          f"{self.svc.connect or self.svc.endpoint} --run {self.svc.run}) or lower {flag}")
+
+    def warn(self, text: str) -> None:
+        """One line on stderr (learner.log under nav-train) and a note on the dashboard (metrics key)."""
+        print(f"nav-learner: warning: {text}", file=sys.stderr, flush=True)
+        self.publish_metrics({"text": text}, "note")
+
+    def gather(self) -> Gather:
+        self.await_workers()
+        self.t_listen = time.time()
+        if self._out_of_budget(self.t_run):
+            return Gather(self.update, set(), self.cfg.ppo.rollout_steps)  # nothing gathered: step_ppo stops
+        want = self.want
+        g = Gather(want(self.update), set(self.live.members) - self.silent, self.cfg.ppo.rollout_steps,
+                   self.svc.preempt_frac, self.svc.min_steps_frac,
+                   next_version=want(self.update + 1) if self.svc.policy_lag else None, started=time.monotonic(),
+                   timeout_s=self.barrier_timeout())
+        held, self.ahead = self.ahead, {}
+        for w, m in sorted(held.items()):
+            self._add(g, w, m)
+        while not g.complete() and not self.stopping:
+            for w in self.poll_left():
+                g.leave(w)
+            if not g.expected and not g.chunks:
+                if self.ahead and g.next_version != g.version:
+                    self._restart_pipeline(g)
+                else:
+                    g.expected |= self.live.members  # nobody was there when the version started
+            got = self._recv()
+            if got:
+                self._add(g, *got)
+            elif got is None:
+                time.sleep(0.0005)
+            if g.should_preempt():
+                g.preempted = True
+                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
+            if late := g.overdue(time.monotonic()):
+                self._overdue(g, late)
+        return g
+
+    def _restart_pipeline(self, g: Gather) -> None:
+        """Lag 1, and version k - 1 cannot come (every worker that owed it has sent k: its chunk was lost): train
+        this update on k and the next one on k again, as at a start; the workers that sent k collect it again."""
+        self.start_version = g.version = g.next_version  # want(): k for this update and the next
+        held, self.ahead = self.ahead, {}
+        g.expected = set(self.live.members) - self.silent
+        for w, m in sorted(held.items()):
+            self._add(g, w, m)
+        self.control(g.version, cmd="recollect", workers=sorted(held))
+        self.recollects += 1
+
+    def barrier_timeout(self) -> float | None:
+        """--service.barrier_timeout_s; auto: 10 s + 3x the median rollout time of recent chunks."""
+        t = self.svc.barrier_timeout_s
+        if t != 0:
+            return t if t > 0 else None
+        return 10.0 + 3.0 * float(np.median(self.recent_collect_s)) if self.recent_collect_s else None
+
+    def _overdue(self, g: Gather, late: set[str]) -> None:
+        if g.chunks:  # go on without them; they are not waited for again until they deliver something
+            for w in late:
+                g.leave(w)
+            g.timed_out |= late
+            self.silent |= late
+        else:  # nothing to train on: a lost chunk, most likely; ask for this version again
+            self.control(g.version, cmd="recollect", workers=sorted(late))
+            self.recollects += 1
+            g.started = time.monotonic()
+
+    def poll_left(self) -> set[str]:
+        """Apply pending liveliness changes; the workers that left since the last call (_recv's look included)."""
+        left, self._left = self._left | self.live.poll()[1], set()
+        self.silent -= left
+        return left
+
+    def _add(self, g: Gather, worker: str, msg) -> None:
+        self.silent.discard(worker)
+        why = g.add(worker, msg)
+        if why == "ahead":
+            if worker in self.ahead:
+                self.dropped["duplicate"] += 1
+            self.ahead[worker] = msg
+        elif why != "ok":
+            self.dropped[why] += 1
