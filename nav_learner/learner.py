@@ -53,6 +53,8 @@ from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
 
+HISTORY_ROWS = 1000  # rows kept in memory (history, eval_history): log.jsonl / eval.jsonl keep them all
+
 
 class Learner:
     def __init__(self, cfg: TrainConfig, svc: ServiceConfig, episodes: list[Episode]):
@@ -95,7 +97,7 @@ class Learner:
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
         self.seq = 0
-        self.history: list[dict] = []  # one row per update / epoch, as logged
+        self.history: list[dict] = []  # the newest HISTORY_ROWS rows, one per update / epoch, as logged
         self.evaluator = None
         if svc.eval_every and svc.eval_data:
             from nav_learner.periodic_eval import PeriodicEval, load_eval_splits
@@ -316,6 +318,7 @@ class Learner:
         with open(self.out / "log.jsonl", "a") as f:
             f.write(json.dumps({k: v for k, v in row.items() if isinstance(v, (int, float, str))}) + "\n")
         self.history.append(row)
+        del self.history[:-HISTORY_ROWS]  # a row per update for days would grow RSS for ever
         every = self.svc.checkpoint_every
         if every and self.update % every == 0:
             self.save()
@@ -330,6 +333,7 @@ class Learner:
             log.log(self.env_steps, {k: v for k, v in row.items() if k != "split"}, prefix=f"eval_{row['split']}")
             self.publish_metrics(row, "eval")
             self.eval_history.append(row)
+            del self.eval_history[:-HISTORY_ROWS]
         self.policy.train()
         self.last_eval = self.update
 
@@ -353,7 +357,7 @@ class Learner:
             while self.cfg.algo == "ppo" and not self._out_of_budget(t_start):
                 row = self.step_ppo()
                 if row:
-                    history.append(self._log(log, row))
+                    self._log(log, row)  # kept in self.history (bounded), not in a second list
                     self.publish_metrics(row, "train")
                     if self.svc.eval_every and self.update % self.svc.eval_every == 0:
                         self.evaluate(log)
@@ -372,7 +376,7 @@ class Learner:
                         time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
             finally:
                 self.bus.close()
-        return history
+        return history or self.history  # BC: its epochs; PPO: the newest HISTORY_ROWS updates
 
 
 def main(argv: list[str] | None = None) -> int:

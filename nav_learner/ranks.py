@@ -38,7 +38,7 @@ import torch.nn as nn
 
 from nav_common.agent.rollout import RolloutBatch
 from nav_learner.gather import Gather, assemble
-from nav_learner.learner import Learner
+from nav_learner.learner import HISTORY_ROWS, Learner
 from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
 
 _UNSEEN_S = 15.0  # past zenoh's default 10 s lease
@@ -201,6 +201,7 @@ class RankLearner(Learner):
         if self.rank == 0:
             return super()._log(log, row)
         self.history.append(row)
+        del self.history[:-HISTORY_ROWS]  # as Learner._log: a bounded tail
         return row
 
     def _out_of_budget(self, t_start: float) -> bool:
