@@ -1,6 +1,6 @@
 """Soak: a tiny real run for --minutes with an actor killed (SIGKILL) and a new one started every --kill-every s.
 
-    python bench/soak.py --minutes 60 [--kill-every 120] [--workers 2] [--lease-ms 2000] [--out DIR]
+    python bench/soak.py --minutes 60 [--kill-every 120] [--workers 2] [--lease-ms 2000] [--shm | --no-shm] [--out DIR]
 
 nav-learner (the router) runs in a subprocess, workers are spawned processes: one long-lived worker ("w0",
 never killed: its RSS is the actor's) plus --workers - 1 rotating ones. Sampled every 2 s: the learner's and
@@ -9,7 +9,8 @@ update: 0); stuck_barriers (gaps between consecutive updates longer than lease +
 waited for someone who was not coming: 0); max_gap_s; kills; rss_growth_learner / rss_growth_actor (RSS at
 the end over RSS after the warm-up, the first --warmup share of the run: < 10 %); chunks_dropped and
 rejected by reason (the learner's counters); learner_exit (0: it ended cleanly on SIGTERM); shm_maps_learner
-(zenoh shared-memory segments mapped in the learner at the end: each killed actor's stays mapped, 16 MB each).
+(zenoh shared-memory segments mapped in the learner at the end: 0 with navfleet's default, shared memory off;
+with --shm each actor that ever sent stays mapped, ~17 MB each: nav_common/transport/bus.py).
 """
 from __future__ import annotations
 
@@ -29,7 +30,7 @@ from fuzz import rss_kb  # noqa: E402
 
 
 def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int = 2, lease_ms: int = 2000,
-         warmup: float = 0.2, shm: bool = True) -> dict:
+         warmup: float = 0.2, shm: bool | None = None) -> dict:
     run = Run(folder, "--service.checkpoint_every", "50", zcfg=lease_config(folder, lease_ms, shm))
     rotating, kills, n = [], 0, 0
     samples: list[tuple[float, int, int]] = []
@@ -91,12 +92,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--workers", type=int, default=2, help="w0 (never killed) + rotating ones")
     ap.add_argument("--lease-ms", type=int, default=2000)
     ap.add_argument("--warmup", type=float, default=0.2, help="share of the run before the RSS baseline")
-    ap.add_argument("--no-shm", action="store_true", help="zenoh shared memory off on every process")
+    ap.add_argument("--shm", action="store_true", help="zenoh shared memory on (navfleet's default: off)")
+    ap.add_argument("--no-shm", action="store_true", help="zenoh shared memory off, written in the config file")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     folder = Path(a.out or tempfile.mkdtemp(prefix="navsoak-"))
     folder.mkdir(parents=True, exist_ok=True)
-    r = soak(folder, a.minutes, a.kill_every, a.workers, a.lease_ms, a.warmup, not a.no_shm)
+    shm = True if a.shm else False if a.no_shm else None
+    r = soak(folder, a.minutes, a.kill_every, a.workers, a.lease_ms, a.warmup, shm)
     print(json.dumps(r), flush=True)
     return r
 

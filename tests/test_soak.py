@@ -11,9 +11,9 @@ import soak  # noqa: E402
 
 @pytest.mark.soak
 def test_two_minute_soak_with_actor_churn(tmp_path):
-    # zenoh shared memory off: with it on, every killed actor's 16 MB segment stays mapped in the learner
-    # (bench/soak.py reports shm_maps_learner), which is zenoh's behaviour, not a navfleet leak
-    r = soak.soak(tmp_path, minutes=2, kill_every=40, workers=2, lease_ms=2000, warmup=0.4, shm=False)
+    # navfleet's default config (zenoh shared memory off: with it on, every killed actor's 16 MB segment would
+    # stay mapped in the learner, zenoh's behaviour; nav_common/transport/bus.py)
+    r = soak.soak(tmp_path, minutes=2, kill_every=40, workers=2, lease_ms=2000, warmup=0.4)
     assert r["survived"] and r["learner_exit"] == 0 and r["kills"] >= 2, r
     assert r["updates"] > 10 and r["lost_updates"] == 0 and r["stuck_barriers"] == 0, r
     assert set(r["chunks_dropped"]) <= {"stale"} and not r["rejected"], r  # a killed worker's chunk: stale, at most

@@ -9,6 +9,10 @@ Facts this module encodes (see shared/DESIGN.md):
   default): we raise it to 60 s, above any learner update, unless the config file sets it.
 - Multicast scouting is off unless the config file turns it on: on a shared machine a session must not
   discover another run's router; endpoints are explicit.
+- Shared memory is off unless the config file has a `transport/shared_memory` block: a zenoh reader maps each
+  sending process's segment (16 MB pool + ~1.3 MB metadata) on first use and never unmaps it, even after
+  that process dies (zenoh issues #1700, #2787, open in 1.10), so a learner whose actors are replaced keeps
+  growing by ~17 MB per actor it ever heard from. Over TCP a 4 MB chunk costs a few ms (DESIGN.md).
 - Sessions must be opened in the process that uses them (spawn, never fork after open) and closed
   explicitly: Bus.close undeclares everything it declared, then closes the session.
 """
@@ -45,6 +49,7 @@ def zenoh_config(mode: str, endpoint: str | None = None, path: str | Path | None
     """A zenoh Config: the json5 file at `path` if given (its settings win), else zenoh's defaults; then
     `mode` unless the file sets one; `endpoint` ("router" listens on it, "client" connects to it) when given
     and the file names no endpoints of its own, and without a file the loopback default port; no multicast scouting unless the file turns it on;
+    no shared memory unless the file has a shared_memory block;
     wait_before_close 60 s unless the file changes it; usr/pwd credentials (plus the router's user:password
     dictionary file) when given."""
     if mode not in ("router", "client", "peer"):
@@ -68,6 +73,8 @@ def zenoh_config(mode: str, endpoint: str | None = None, path: str | Path | None
         cfg.insert_json5(key, json.dumps([endpoint]))
     if json.loads(cfg.get_json("scouting/multicast/enabled")) is None:
         cfg.insert_json5("scouting/multicast/enabled", "false")
+    if path is None or "shared_memory" not in Path(path).read_text():  # see the module docstring
+        cfg.insert_json5("transport/shared_memory/enabled", "false")
     wbc = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if json.loads(cfg.get_json(wbc)) == _ZENOH_DEFAULT_WBC:
         cfg.insert_json5(wbc, str(WAIT_BEFORE_CLOSE_US))
