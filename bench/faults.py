@@ -1,6 +1,6 @@
 """Injected faults against real processes on loopback: hangs, deaths, torn writes, a full disk.
 
-    python bench/faults.py [--only workers,ckpt_kill9,eval_restart,disk_full] [--kills 5] [--lease-ms 2000]
+    python bench/faults.py [--only workers,ckpt_kill9,eval_restart,eval_reconnect,disk_full] [--kills 5] [--lease-ms 2000]
 
 Each scenario starts its own tiny run (nav-learner = the router, in a subprocess; spawned actor workers) and
 returns a dict; the last line is one JSON object {scenario: result}. tests/test_faults.py runs each briefly.
@@ -14,6 +14,8 @@ returns a dict; the last line is one JSON object {scenario: result}. tests/test_
   checkpoint file always loads (checksum) and --resume's choice is the newest intact one.
 - eval_restart: checkpoints keep arriving while nav-eval --watch is killed with SIGKILL and restarted: every
   checkpoint is evaluated exactly once, in step order.
+- eval_reconnect: nav-eval --watch --connect runs while the learner (its router) is killed with SIGKILL and
+  restarted with --resume: nav-eval stays up, reconnects, and evaluates each new checkpoint exactly once.
 - disk_full: the learner's run folder on a small tmpfs mounted under the scenario's temp folder (root only;
   the result says why it was skipped otherwise), filled while training: nav-learner stops with one line
   naming the problem, exit 2, tells the actors to stop, and the newest checkpoint is intact.
@@ -42,13 +44,14 @@ from nav_common.transport.bus import free_port  # noqa: E402
 CTX = mp.get_context("spawn")
 
 
-def lease_config(folder: Path, lease_ms: int, shm: bool = True) -> Path:
-    """A zenoh json5 with a short lease, so a hung process leaves the live set quickly; shm=False turns zenoh's
-    shared-memory transport off (each peer's 16 MB segment stays mapped in the router after a kill -9)."""
+def lease_config(folder: Path, lease_ms: int, shm: bool | None = None) -> Path:
+    """A zenoh json5 with a short lease, so a hung process leaves the live set quickly; shm: zenoh's shared-memory
+    transport on / off explicitly (None: navfleet's default, off; on, each peer's 16 MB segment stays mapped in
+    the router after it dies: nav_common/transport/bus.py)."""
     p = folder / "lease.json5"
     t = {"link": {"tx": {"lease": lease_ms, "keep_alive": 4}}}
-    if not shm:
-        t["shared_memory"] = {"enabled": False}
+    if shm is not None:
+        t["shared_memory"] = {"enabled": shm}
     p.write_text(json.dumps({"transport": t}))
     return p
 
@@ -213,6 +216,64 @@ def eval_restart(folder: Path, checkpoints: int = 8, kill_after: int = 2, **_) -
         run.close()
 
 
+def eval_reconnect(folder: Path, after: int = 4, **_) -> dict:
+    """nav-eval --watch --connect follows a run whose learner (the router) is killed with SIGKILL and restarted with
+    --resume: the evaluator keeps running, its session reconnects (its liveliness token is back on the new
+    router), and every checkpoint of the new incarnation is evaluated exactly once. --poll is an hour, so the
+    new checkpoints reach it through the reconnected announcements, not a folder scan."""
+    from nav_common.agent.checkpoint import list_checkpoints
+    from nav_common.data.dataset import write_split
+    from nav_common.sim.scenes import SceneLibrary
+    from nav_common.transport import keys
+    from nav_common.transport.bus import Bus, LiveSet, zenoh_config
+    from nav_learner.local_trainer import sample_episodes
+
+    data = folder / "data"
+    write_split(data, "unseen_pairs", sample_episodes(SceneLibrary(), [ROOM], 1, seed=1))
+    flags = ("--service.checkpoint_every", "2")
+    run = Run(folder, *flags)
+    cmd = [sys.executable, "-m", "nav_common.evaluation.cli", "--dataset", str(data), "--split", "unseen_pairs",
+           "--watch", str(run.out), "--connect", run.endpoint, "--run", run.run, "--poll", "3600", "--no-progress",
+           "--bootstrap", "10", "--num-envs", "1"]
+    steps = lambda: [r["step"] for r in rows(run.out / "eval.jsonl")]  # noqa: E731
+    ev, spy = None, None
+    try:
+        run.worker("w0", 0, step_delay_s=0.01)  # it reconnects too and feeds the resumed learner
+        run.out.mkdir(parents=True, exist_ok=True)
+        ev = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=open(folder / "eval.err", "w"))
+        run.wait(lambda: len(steps()) >= 2, 120, "2 evaluated checkpoints")
+        run.learner.kill()  # SIGKILL: the router goes with it, mid-update
+        run.learner.wait(10)
+        resumed = list_checkpoints(run.out / "checkpoints")[-1][0]
+        run.learner = subprocess.Popen(learner_cmd(run.endpoint, run.run, run.out, *flags, "--service.resume",
+                                                   "--num_updates", str(resumed + after)),
+                                       env=ENV, stdout=run.err, stderr=run.err)
+        spy = Bus.open(zenoh_config("client", run.endpoint), retry_s=60)
+        live = LiveSet(spy, keys.all_alive(run.run, "eval"), lambda k: keys.parse_alive(k)[2])
+        run.wait(lambda: live.poll() is not None and bool(live.members), 60, "nav-eval's token on the new router")
+        code = run.learner.wait(120)
+        new = [k for k, _ in list_checkpoints(run.out / "checkpoints") if k > resumed]
+        deadline = time.monotonic() + 60
+        while not set(new) <= set(steps()) and time.monotonic() < deadline and ev.poll() is None:
+            time.sleep(0.05)
+        time.sleep(0.5)  # room for a duplicate to show up
+        got = steps()
+        return {"resumed_from": resumed, "learner_exit": code, "eval_alive": ev.poll() is None,
+                "eval_reconnected": True, "new_checkpoints": new, "evaluated_steps": got,
+                "new_evaluated_once": all(got.count(k) == 1 for k in new), "none_twice": len(got) == len(set(got)),
+                "in_order": got == sorted(got)}
+    finally:
+        if spy is not None:
+            spy.close()
+        if ev is not None and ev.poll() is None:
+            ev.send_signal(signal.SIGTERM)
+            try:
+                ev.wait(30)
+            except subprocess.TimeoutExpired:
+                ev.kill()
+        run.close()
+
+
 def disk_full(folder: Path, size_kb: int = 4096, **_) -> dict:
     mnt = folder / "tmpfs"
     mnt.mkdir(exist_ok=True)
@@ -249,7 +310,7 @@ def disk_full(folder: Path, size_kb: int = 4096, **_) -> dict:
 
 
 SCENARIOS = {"workers": workers, "ckpt_kill9": ckpt_kill9, "eval_restart": eval_restart,
-             "disk_full": disk_full}
+             "eval_reconnect": eval_reconnect, "disk_full": disk_full}
 
 
 def main(argv=None) -> dict:

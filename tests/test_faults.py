@@ -30,6 +30,13 @@ def test_evaluator_killed_and_restarted_evaluates_every_checkpoint_once(tmp_path
     assert r["exactly_once_in_order"], r
 
 
+def test_evaluator_reconnects_after_learner_kill9_and_resume(tmp_path):
+    r = faults.eval_reconnect(tmp_path, after=2)
+    assert r["learner_exit"] == 0 and r["eval_alive"] and r["eval_reconnected"], r  # nav-eval rode it out
+    assert r["new_checkpoints"] and r["new_evaluated_once"], r  # each new incarnation's checkpoint, once
+    assert r["none_twice"] and r["in_order"], r
+
+
 def test_disk_full_one_line_error_previous_checkpoint_intact(tmp_path):
     r = faults.disk_full(tmp_path)
     if "skipped" in r:
