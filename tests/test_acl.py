@@ -137,3 +137,45 @@ def test_short_training_under_the_acl_with_role_credentials(tmp_path, episodes, 
             path = write_json5(tmp_path / "intruder.json5", client_config(ep, "actor", PW["actor"], tls=tls))
             with pytest.raises(BusError):
                 Bus.open(zenoh_config("client", None, path))
+
+
+def test_per_actor_users_put_only_on_their_own_chunk_key(tmp_path):
+    """make-acl's one user per actor: a0 (worker w0) cannot put on w1's chunk or metrics key (never arrives,
+    neither at the router nor at the learner), while its own puts and w1's own arrive."""
+    from nav_common.transport.security import main, read_credentials
+
+    assert main(["make-acl", str(tmp_path / "acl"), "--actors", "2", "--run", RUN]) == 0
+    users = tmp_path / "acl" / "credentials.txt"
+    pw = read_credentials(users)
+    assert sorted(pw) == ["actor-w0", "actor-w1", "eval", "learner", "viewer"] and users.stat().st_mode & 0o077 == 0
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg = router_config(ep, users, tmp_path / "acl" / "acl.json5")
+    opened = [Bus.open(zenoh_config("router", None, write_json5(tmp_path / "router.json5", cfg)))]
+    try:
+        for user in ("learner", "actor-w0", "actor-w1"):
+            path = write_json5(tmp_path / f"{user}.json5", client_config(ep, user, pw[user]))
+            opened.append(Bus.open(zenoh_config("client", None, path)))
+        router, learner, a0, a1 = opened
+        spy_local, spy = router.fifo(f"nav/{RUN}/**", 64), learner.fifo(f"nav/{RUN}/**", 64)
+        time.sleep(0.8)  # declarations reach the router
+        a0.put(keys.chunk(RUN, "w1"), b"denied a0")
+        a0.put(keys.metrics(RUN, "w1"), b"denied a0")
+        a0.put(keys.chunk(RUN, "w0"), b"allowed a0")
+        a1.put(keys.chunk(RUN, "w1"), b"allowed a1")
+        time.sleep(0.8)
+        for s in (spy_local, spy):
+            assert sorted(drain(s)) == [(keys.chunk(RUN, "w0"), b"allowed a0"), (keys.chunk(RUN, "w1"), b"allowed a1")]
+    finally:
+        for b in reversed(opened):
+            b.close()
+
+
+def test_short_training_under_the_per_actor_acl(tmp_path, episodes):
+    """The per-actor rules are not too tight: worker w0 trains two updates as user actor-w0."""
+    from nav_common.transport.security import make_acl, read_credentials
+
+    acl, users = make_acl(tmp_path / "acl", actors=1)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    actor_cfg = client_config(ep, "actor-w0", read_credentials(users)["actor-w0"])
+    h = _train(tmp_path, episodes, router_config(ep, users, acl), actor_cfg, ep)
+    assert [r["update"] for r in h] == [1, 2] and all(r["worker_ids"] == "w0" for r in h)

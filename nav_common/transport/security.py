@@ -22,6 +22,8 @@ from pathlib import Path
 
 import zenoh
 
+from nav_common.transport import keys
+
 ROLES = ("learner", "actor", "eval", "viewer")
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 ACL_FILE = DEPLOY / "acl.json5"
@@ -120,6 +122,57 @@ def read_credentials(path: str | Path) -> dict[str, str]:
     return out
 
 
+SHARED_ACTOR_RULES = ("actor-routes", "actor-read", "actor-receive", "actor-query", "actor-reply")
+
+
+def actor_ids(actors: int, per_actor: int = 1, prefix: str = "w") -> list[list[str]]:
+    """The worker ids of each actor user: nav-actor --workers per_actor --id-prefix prefix --first-index i*per_actor
+    names its workers <prefix><i*per_actor> ... <prefix><i*per_actor + per_actor - 1>."""
+    if actors < 1 or per_actor < 1:
+        raise SecurityError(f"--actors {actors} and --workers-per-actor {per_actor} must be >= 1")
+    return [[keys.check_id(f"{prefix}{i * per_actor + j}", "--id-prefix") for j in range(per_actor)]
+            for i in range(actors)]
+
+
+def per_actor_acl(actors: int, per_actor: int = 1, prefix: str = "w", run: str = "*",
+                  base: str | Path = ACL_FILE) -> tuple[dict, list[str]]:
+    """deploy/zenoh/acl.json5 with one user per actor (actor-<first worker id>) instead of the shared "actor":
+    each may put only on nav/<run>/chunk/<its ids> and nav/<run>/metrics/<its ids> and declare only its own
+    liveliness tokens; reading weights/control and querying spec/weights stay as for the shared role.
+    Returns (the access_control block, the actor user names)."""
+    acl = read_block(base, "access_control")
+    r = "*" if run == "*" else keys.check_id(run, "--run")
+    rules = [x for x in acl["rules"] if x["id"] not in ("actor-put", "actor-alive")]
+    subjects = [x for x in acl["subjects"] if x["id"] != "actor"]
+    policies = [x for x in acl["policies"] if x["subjects"] != ["actor"]]
+    users = []
+    for ids in actor_ids(actors, per_actor, prefix):
+        user = f"actor-{ids[0]}"
+        users.append(user)
+        own = [f"nav/{r}/{what}/{i}" for i in ids for what in ("chunk", "metrics")]
+        rules += [{"id": f"{user}-put", "permission": "allow", "flows": ["ingress"], "messages": ["put"], "key_exprs": own},
+                  {"id": f"{user}-alive", "permission": "allow", "flows": ["ingress"], "messages": ["liveliness_token"],
+                   "key_exprs": [f"nav/{r}/alive/actor/{i}" for i in ids]}]
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"subjects": [user], "rules": [f"{user}-put", f"{user}-alive", *SHARED_ACTOR_RULES]})
+    return {**acl, "rules": rules, "subjects": subjects, "policies": policies}, users
+
+
+def make_acl(folder: str | Path, actors: int, per_actor: int = 1, prefix: str = "w", run: str = "*") -> tuple[Path, Path]:
+    """folder/acl.json5 (per_actor_acl) and folder/credentials.txt (user:password, random passwords, mode 600)
+    for learner, eval, viewer and every actor user. Returns their paths."""
+    import secrets
+
+    acl, users = per_actor_acl(actors, per_actor, prefix, run)
+    d = Path(folder)
+    path = write_json5(d / "acl.json5", {"access_control": acl})
+    creds = d / "credentials.txt"
+    creds.touch()
+    creds.chmod(0o600)  # passwords: the owner only
+    creds.write_text("".join(f"{u}:{secrets.token_urlsafe(18)}\n" for u in ("learner", "eval", "viewer", *users)))
+    return path, creds
+
+
 def _openssl(*args: str) -> None:
     p = subprocess.run(["openssl", *args], capture_output=True, text=True)
     if p.returncode != 0:
@@ -151,23 +204,38 @@ def make_test_pki(folder: str | Path, server_names=("localhost", "127.0.0.1"), c
 
 
 def main(argv: list[str] | None = None) -> int:
-    """python -m nav_common.transport.security make-pki DIR [--names HOST ...] [--clients ROLE ...]"""
+    """python -m nav_common.transport.security make-pki DIR [--names HOST ...] [--clients ROLE ...]
+    python -m nav_common.transport.security make-acl DIR --actors N [--workers-per-actor K] [--run ID]"""
     import argparse
     import sys
 
     ap = argparse.ArgumentParser(prog="python -m nav_common.transport.security",
-                                 description="Make a CA and certificates for a navfleet test cluster (openssl).")
+                                 description="Make a CA and certificates for a navfleet test cluster (openssl), or "
+                                             "an ACL with one zenoh user per actor.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("make-pki", help="ca.pem, router.pem/-key.pem and <client>.pem/-key.pem under DIR")
     p.add_argument("dir")
     p.add_argument("--names", nargs="+", default=["localhost", "127.0.0.1"], help="the router's host names / IPs")
     p.add_argument("--clients", nargs="+", default=list(ROLES), help="one client certificate per name")
     p.add_argument("--days", type=int, default=30)
+    q = sub.add_parser("make-acl", help="DIR/acl.json5 + DIR/credentials.txt: one zenoh user per actor")
+    q.add_argument("dir")
+    q.add_argument("--actors", type=int, required=True, help="actor users (one nav-actor process each)")
+    q.add_argument("--workers-per-actor", type=int, default=1, help="that nav-actor's --workers")
+    q.add_argument("--id-prefix", default="w", help="nav-actor's --id-prefix")
+    q.add_argument("--run", default="*", help="the run id the keys are limited to (default: any run)")
     a = ap.parse_args(argv)
     try:
+        if a.cmd == "make-acl":
+            acl, creds = make_acl(a.dir, a.actors, a.workers_per_actor, a.id_prefix, a.run)
+            k = a.workers_per_actor
+            print(f"{acl}: one user per actor; {creds}: their passwords (keep it private). Actor i runs "
+                  f"nav-actor --workers {k} --id-prefix {a.id_prefix} --first-index <i*{k}> "
+                  f"--user actor-{a.id_prefix}<i*{k}> --password <its line>")
+            return 0
         made = make_test_pki(a.dir, a.names, a.clients, a.days)
-    except (SecurityError, OSError) as e:
-        print(f"make-pki: error: {e}", file=sys.stderr)
+    except (SecurityError, ValueError, OSError) as e:
+        print(f"{a.cmd}: error: {e}", file=sys.stderr)
         return 2
     for name, t in made.items():
         print(f"{name}: cert {t.cert} key {t.key} (CA {t.ca})")
