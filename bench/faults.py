@@ -216,7 +216,7 @@ def eval_restart(folder: Path, checkpoints: int = 8, kill_after: int = 2, **_) -
         run.close()
 
 
-def eval_reconnect(folder: Path, after: int = 4, **_) -> dict:
+def eval_reconnect(folder: Path, after: int = 4, evaluated_before: int = 2, **_) -> dict:
     """nav-eval --watch --connect follows a run whose learner (the router) is killed with SIGKILL and restarted with
     --resume: the evaluator keeps running, its session reconnects (its liveliness token is back on the new
     router), and every checkpoint of the new incarnation is evaluated exactly once. --poll is an hour, so the
@@ -236,14 +236,15 @@ def eval_reconnect(folder: Path, after: int = 4, **_) -> dict:
            "--watch", str(run.out), "--connect", run.endpoint, "--run", run.run, "--poll", "3600", "--no-progress",
            "--bootstrap", "10", "--num-envs", "1"]
     steps = lambda: [r["step"] for r in rows(run.out / "eval.jsonl")]  # noqa: E731
-    ev, spy = None, None
+    ev, spy, t0 = None, None, time.monotonic()
     try:
         run.worker("w0", 0, step_delay_s=0.01)  # it reconnects too and feeds the resumed learner
         run.out.mkdir(parents=True, exist_ok=True)
         ev = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=open(folder / "eval.err", "w"))
-        run.wait(lambda: len(steps()) >= 2, 120, "2 evaluated checkpoints")
+        run.wait(lambda: len(steps()) >= evaluated_before, 120, "checkpoints evaluated before the kill")
         run.learner.kill()  # SIGKILL: the router goes with it, mid-update
         run.learner.wait(10)
+        t_kill = time.monotonic()
         resumed = list_checkpoints(run.out / "checkpoints")[-1][0]
         run.learner = subprocess.Popen(learner_cmd(run.endpoint, run.run, run.out, *flags, "--service.resume",
                                                    "--num_updates", str(resumed + after)),
@@ -251,6 +252,7 @@ def eval_reconnect(folder: Path, after: int = 4, **_) -> dict:
         spy = Bus.open(zenoh_config("client", run.endpoint), retry_s=60)
         live = LiveSet(spy, keys.all_alive(run.run, "eval"), lambda k: keys.parse_alive(k)[2])
         run.wait(lambda: live.poll() is not None and bool(live.members), 60, "nav-eval's token on the new router")
+        t_back = time.monotonic()
         code = run.learner.wait(120)
         new = [k for k, _ in list_checkpoints(run.out / "checkpoints") if k > resumed]
         deadline = time.monotonic() + 60
@@ -258,7 +260,9 @@ def eval_reconnect(folder: Path, after: int = 4, **_) -> dict:
             time.sleep(0.05)
         time.sleep(0.5)  # room for a duplicate to show up
         got = steps()
-        return {"resumed_from": resumed, "learner_exit": code, "eval_alive": ev.poll() is None,
+        return {"killed_after_s": round(t_kill - t0, 1), "eval_back_after_s": round(t_back - t_kill, 1),
+                "done_after_s": round(time.monotonic() - t_back, 1),
+                "resumed_from": resumed, "learner_exit": code, "eval_alive": ev.poll() is None,
                 "eval_reconnected": True, "new_checkpoints": new, "evaluated_steps": got,
                 "new_evaluated_once": all(got.count(k) == 1 for k in new), "none_twice": len(got) == len(set(got)),
                 "in_order": got == sorted(got)}

@@ -31,7 +31,7 @@ def test_evaluator_killed_and_restarted_evaluates_every_checkpoint_once(tmp_path
 
 
 def test_evaluator_reconnects_after_learner_kill9_and_resume(tmp_path):
-    r = faults.eval_reconnect(tmp_path, after=2)
+    r = faults.eval_reconnect(tmp_path, after=2, evaluated_before=1)
     assert r["learner_exit"] == 0 and r["eval_alive"] and r["eval_reconnected"], r  # nav-eval rode it out
     assert r["new_checkpoints"] and r["new_evaluated_once"], r  # each new incarnation's checkpoint, once
     assert r["none_twice"] and r["in_order"], r
