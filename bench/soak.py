@@ -7,7 +7,8 @@ never killed: its RSS is the actor's) plus --workers - 1 rotating ones. Sampled 
 w0's RSS. Last line, JSON: updates; lost_updates (update numbers missing from log.jsonl, which has one row per
 update: 0); stuck_barriers (gaps between consecutive updates longer than lease + 10 s, i.e. the barrier
 waited for someone who was not coming: 0); max_gap_s; kills; rss_growth_learner / rss_growth_actor (RSS at
-the end over RSS after the warm-up, the first --warmup share of the run: < 10 %); chunks_dropped and
+the end over RSS after the warm-up, the first --warmup share of the run: < 10 %); rss_slope_*_mb_per_h (the
+least-squares slope after the warm-up); chunks_dropped and
 rejected by reason (the learner's counters); learner_exit (0: it ended cleanly on SIGTERM); shm_maps_learner
 (zenoh shared-memory segments mapped in the learner at the end: 0 with navfleet's default, shared memory off;
 with --shm each actor that ever sent stays mapped, ~17 MB each: nav_common/transport/bus.py).
@@ -27,6 +28,16 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from faults import Run, lease_config  # noqa: E402
 from fuzz import rss_kb  # noqa: E402
+
+
+def _slope(samples: list[tuple[float, int, int]], col: int) -> float | None:
+    """Least-squares RSS slope after the warm-up, MB per hour: linear growth shows here, a warm-up step does not."""
+    if len(samples) < 3:
+        return None
+    t = [s[0] for s in samples]
+    y = [s[col] / 1024 for s in samples]
+    tm, ym = sum(t) / len(t), sum(y) / len(y)
+    return round(3600 * sum((a - tm) * (b - ym) for a, b in zip(t, y)) / sum((a - tm) ** 2 for a in t), 1)
 
 
 def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int = 2, lease_ms: int = 2000,
@@ -79,6 +90,7 @@ def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int =
             "rss_actor_kb": [base[0][2], samples[-1][2]] if samples else [],
             "rss_growth_learner": round(samples[-1][1] / base[0][1] - 1, 4) if samples else None,
             "rss_growth_actor": round(samples[-1][2] / base[0][2] - 1, 4) if samples else None,
+            "rss_slope_learner_mb_per_h": _slope(base, 1), "rss_slope_actor_mb_per_h": _slope(base, 2),
             "chunks_dropped": {k[8:]: v for k, v in last.items() if k.startswith("dropped_")},
             "rejected": {k[9:]: v for k, v in last.items() if k.startswith("rejected_")},
             "sps_mean": round(sum(r.get("sps", 0) for r in rows) / max(len(rows), 1), 1),
