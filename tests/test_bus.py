@@ -148,6 +148,11 @@ def test_config_file_and_one_line_errors(tmp_path):
     cfg = zenoh_config("router", path=f)  # the file's mode and endpoints win
     assert '"client"' in cfg.get_json("mode") and "127.0.0.1:1" in cfg.get_json("connect/endpoints")
     assert cfg.get_json("transport/link/tx/queue/congestion_control/block/wait_before_close") == "60000000"
+    # shared memory off by default (a reader never unmaps a dead sender's segment); a file can turn it on
+    assert cfg.get_json("transport/shared_memory/enabled") == "false"
+    assert zenoh_config("client").get_json("transport/shared_memory/enabled") == "false"
+    (tmp_path / "shm.json5").write_text("{ transport: { shared_memory: { enabled: true } } }")
+    assert zenoh_config("client", path=tmp_path / "shm.json5").get_json("transport/shared_memory/enabled") == "true"
     (tmp_path / "bad.json5").write_text("{ mode: ")
     with pytest.raises(BusError) as e:
         zenoh_config("client", path=tmp_path / "bad.json5")
