@@ -6,7 +6,7 @@
 Measured in one run, in this order: component costs on one core each (t_sim: s per env step of the batched
 env; t_infer: s per env step of Policy.act at batch B; t_train: s per sample of ppo_update, epochs included),
 (a) nav_learner.local_trainer.train_ppo with workers x B envs in one process (torch threads 1), (b) the
-service: the Learner (router, torch threads = --learner-threads, default all cores) in this process and
+service: the Learner (router, torch threads = --learner-threads, default 1 as nav-train) in this process and
 `--workers` spawned nav-actor workers of B envs each. Both do --warmup + --updates updates of T x workers x B
 steps; the warm-up ones (spawn, imports, cold distance-field caches) are not timed.
 
@@ -161,7 +161,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=4)
     ap.add_argument("--res", type=int, default=32)
     ap.add_argument("--hidden", type=int, default=128)
-    ap.add_argument("--learner-threads", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--learner-threads", type=int, default=1, help="the learner's torch threads (nav-train's 1)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the JSON gives medians")
     ap.add_argument("--policy-lag", type=int, default=None, choices=(0, 1),
                     help="the service's --service.policy_lag (default: nav-learner's default)")

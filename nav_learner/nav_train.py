@@ -60,8 +60,10 @@ def parser() -> argparse.ArgumentParser:
                    help="seconds to wait at the end for nav-eval to evaluate the final checkpoint")
     p.add_argument("--learner-eval-every", type=int, default=0,
                    help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it)")
-    p.add_argument("--learner-threads", type=int, default=os.cpu_count() or 1,
-                   help="torch threads of the learner's update (default: all cores)")
+    # 1: the default model's update was fastest on one thread on the 2-core box (0.55 s vs 0.69 s an update with
+    # 2; bench/e2e.py's t_train vs t_train_learner: 0.52 vs 1.17 ms a sample). Raise it for big models, many cores.
+    p.add_argument("--learner-threads", type=int, default=1,
+                   help="torch threads of the learner's update (default 1)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
     return p
 
