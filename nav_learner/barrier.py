@@ -33,9 +33,9 @@ class Barrier:
         usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
         if msg is not None and msg.version in usable and worker not in self.live.members:
             self._left |= self.live.poll()[1]  # its token came before the chunk but sits in another queue: look
-        if msg is not None and msg.version in usable and worker not in self.live.members:
-            self.dropped["unknown"] += 1  # usable, but no liveliness token: not our actor (other versions: stale)
-            return False
+            if worker not in self.live.members:
+                self.dropped["unknown"] += 1  # usable, but no liveliness token: not our actor (others: stale)
+                return False
         if msg is not None and msg.kind == "chunk":
             # The chunk path on the critical path: worker encode + put -> here while this process listened
             # (a chunk that arrived while it evaluated or updated cost nobody a wait), plus decoding.

@@ -12,7 +12,7 @@ next_version it can never send this version (its chunk was lost, or it joined wi
 would stall the barrier until the worker's lease ran out, and forever while it stays alive.
 A deadline bounds what liveliness cannot see (a live worker whose chunk was lost, a token that never sends):
 past `timeout_s` the barrier goes on with the chunks it has (overdue(): the workers it stops waiting for); with
-none at all, the learner asks the missing workers to collect the version again (see Learner.gather).
+none at all, the learner asks the missing workers to collect the version again (nav_learner.barrier).
 """
 from __future__ import annotations
 

@@ -170,7 +170,8 @@ class Learner(Barrier):
 
     def want(self, u: int) -> int:
         """The version update u + 1 trains on. Policy lag L: version u - L, never older than this incarnation's
-        first weights (which lag 1 thus trains on twice; nav_actors.worker reuses them once to match)."""
+        first weights, or the version a lag-1 pipeline restarted at (which lag 1 thus trains on twice;
+        nav_actors.worker reuses first weights once to match, a recollect request the restart version)."""
         return max(self.start_version, u - self.svc.policy_lag)
 
     def _out_of_budget(self, t_start: float) -> bool:

@@ -26,7 +26,7 @@ class ServiceConfig:
     start_workers: int = 0  # the first version also waits (<= 120 s) for this many, so all start together
     worker_wait_s: float = 60.0  # fewer live actors than needed this long: say so (log, dashboard), keep waiting
     stop_actors: bool = True  # tell the actors to exit at the end
-    policy_lag: int = 1  # 1 (default; a deviation from DD-PPO, 1.7x the throughput in bench/e2e.py): actors
+    policy_lag: int = 1  # 1 (default; a deviation from DD-PPO; bench/e2e.py: 1.23x lag 0's steps/s idle): actors
     #   collect with weights k while the learner updates on version k - 1's rollouts (Sample Factory's APPO style
     #   without V-trace): PPO's ratio and clip are taken against the behaviour policy k - 1, and GAE uses its
     #   values and bootstrap value, as collected. 0: DD-PPO's synchronous loop (update k trains on version k's

@@ -153,6 +153,8 @@ def test_config_file_and_one_line_errors(tmp_path):
     assert zenoh_config("client").get_json("transport/shared_memory/enabled") == "false"
     (tmp_path / "shm.json5").write_text("{ transport: { shared_memory: { enabled: true } } }")
     assert zenoh_config("client", path=tmp_path / "shm.json5").get_json("transport/shared_memory/enabled") == "true"
+    (tmp_path / "note.json5").write_text("// shared_memory: left off on purpose\n{ /* shared_memory */ mode: 'client' }")
+    assert zenoh_config("client", path=tmp_path / "note.json5").get_json("transport/shared_memory/enabled") == "false"
     (tmp_path / "bad.json5").write_text("{ mode: ")
     with pytest.raises(BusError) as e:
         zenoh_config("client", path=tmp_path / "bad.json5")

@@ -19,6 +19,7 @@ Facts this module encodes (see shared/DESIGN.md):
 from __future__ import annotations
 
 import json
+import re
 import socket
 import threading
 import time
@@ -41,6 +42,13 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _json5_code(text: str) -> str:
+    """json5 text without its // and /* */ comments (a comment naming a setting does not set it); strings that
+    contain // (tcp/... endpoints have none; a URL would) are kept whole."""
+    return re.sub(r'"(?:\\.|[^"\\])*"|\'(?:\\.|[^\'\\])*\'|//[^\n]*|/\*.*?\*/',
+                  lambda m: m.group(0) if m.group(0)[0] in "\"'" else "", text, flags=re.S)
 
 
 def zenoh_config(mode: str, endpoint: str | None = None, path: str | Path | None = None,
@@ -73,7 +81,7 @@ def zenoh_config(mode: str, endpoint: str | None = None, path: str | Path | None
         cfg.insert_json5(key, json.dumps([endpoint]))
     if json.loads(cfg.get_json("scouting/multicast/enabled")) is None:
         cfg.insert_json5("scouting/multicast/enabled", "false")
-    if path is None or "shared_memory" not in Path(path).read_text():  # see the module docstring
+    if path is None or "shared_memory" not in _json5_code(Path(path).read_text()):  # see the module docstring
         cfg.insert_json5("transport/shared_memory/enabled", "false")
     wbc = "transport/link/tx/queue/congestion_control/block/wait_before_close"
     if json.loads(cfg.get_json(wbc)) == _ZENOH_DEFAULT_WBC:
