@@ -8,6 +8,11 @@ import trimesh
 torch.set_num_threads(1)  # the suite runs on 2 cores; keep torch from oversubscribing them
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+# PPO's first-minibatch ratio is exactly 1 in exact arithmetic. An actor's [1, N] forward and the learner's [T, n]
+# forward may pick different BLAS/oneDNN kernels on another CPU (AMD vs Intel), so "actors and learner agree" means
+# agreement to float32 rounding, never bit equality.
+RATIO_TOL = 1e-5
+
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 HABITAT_DATA = SHARED / "data" / "habitat"
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import RATIO_TOL
 
 from nav_common.agent.policy import Policy, PolicyConfig
 from nav_common.agent.rollout import RolloutBatch
@@ -119,7 +120,7 @@ def test_nav_learner_two_ranks_end_to_end(tmp_path):
     assert [x["update"] for x in r] == [1, 2, 3]
     assert all(x["ranks"] == 2 and x["workers"] == 2 and x["num_valid"] == 2 * 2 * 16 for x in r)
     assert all(x["rank_worker_ids"] == "w0" for x in r)  # rank 0's shard; w1 is rank 1's
-    assert r[0]["first_ratio_max_abs_dev"] == 0.0
+    assert r[0]["first_ratio_max_abs_dev"] <= RATIO_TOL
     assert (out / "checkpoints").exists() and not (out / "rank1" / "checkpoints").exists()
 
 

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import RATIO_TOL
 
 from nav_actors.worker import WorkerArgs, worker_main
 from nav_common.agent.policy import PolicyConfig
@@ -137,7 +138,7 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
     h = c.learner.history
     assert [r["update"] for r in h] == [1, 2, 3]
     assert all(r["workers"] == 2 and r["num_valid"] == 2 * T * B for r in h)
-    assert h[0]["first_ratio_max_abs_dev"] == 0.0  # actors and learner agree exactly through the wire
+    assert h[0]["first_ratio_max_abs_dev"] <= RATIO_TOL  # actors and learner agree through the wire
     last = h[-1]
     assert last["rejected_garbage"] == 1 and last["rejected_truncated"] == 1 and last["rejected_run"] == 1
     assert last["rejected_nonfinite"] == 1
@@ -164,7 +165,7 @@ def test_preemption_partial_chunks_worker_killed_and_joiner(cluster_factory):
         [(r["preempted"], r["partial_chunks"], r["worker_ids"], r["collect_s"]) for r in pre]
     # The straggler stopped after >= 25 % of T: between ceil(0.25 T) and T - 1 of its steps are valid.
     assert all(T * B + 4 * B <= r["num_valid"] < 2 * T * B for r in pre)
-    assert all(r["first_ratio_max_abs_dev"] == 0.0 for r in pre)  # padding does not touch valid steps
+    assert all(r["first_ratio_max_abs_dev"] <= RATIO_TOL for r in pre)  # padding does not touch valid steps
     os.kill(c.procs["w1"].pid, signal.SIGKILL)  # dies mid-rollout (it is always mid-rollout)
     n_before = len(h)
     c.start_worker("w2", 2)
@@ -186,7 +187,7 @@ def test_policy_lag_1_trains_on_the_previous_version_and_drops_nothing(cluster_f
     h = c.learner.history
     assert [r["update"] for r in h] == [1, 2, 3, 4, 5] and all(r["workers"] == 2 for r in h)
     assert [(r["policy_lag"], r["policy_lag_max"]) for r in h] == [(0, 0)] + [(1, 1)] * 4
-    assert h[0]["first_ratio_max_abs_dev"] == 0.0 and h[1]["first_ratio_max_abs_dev"] > 0.0  # behaviour = k - 1
+    assert h[0]["first_ratio_max_abs_dev"] <= RATIO_TOL and h[1]["first_ratio_max_abs_dev"] > 0.0  # behaviour = k - 1
     assert h[-1]["dropped"] == 0 and h[-1]["rejected"] == 0
     assert all(np.isfinite(r["policy_loss"]) for r in h)
 
