@@ -47,8 +47,11 @@ class PPOConfig:
     bootstrap_truncation: bool = True
 
 
-def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5) -> torch.optim.Optimizer:
-    return torch.optim.Adam(policy.parameters(), lr=lr, eps=eps)
+def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5,
+                   reference: bool = False) -> torch.optim.Optimizer:
+    """Adam; the multi-tensor (foreach) kernels unless `reference` (the per-parameter loop, torch's CPU default):
+    the same update rule, one pass over all ~20 parameter tensors per op instead of ~10 ops per tensor."""
+    return torch.optim.Adam(policy.parameters(), lr=lr, eps=eps, foreach=not reference)
 
 
 def masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -62,10 +65,15 @@ def minibatch_env_indices(num_envs: int, num_minibatches: int, generator: torch.
 
 
 def ppo_loss(policy: nn.Module, mb: RolloutBatch, advantages: torch.Tensor, returns: torch.Tensor,
-             cfg: PPOConfig):
+             cfg: PPOConfig, reference: bool = False):
     """Clipped-surrogate PPO loss on one minibatch of whole env sequences [T, n].
     Returns (loss scalar, dict of detached scalar tensors)."""
     valid = mb.valid_mask()
+    masks = mb.masks
+    if not reference and mb.valid is not None:
+        # Padded steps come after each column's valid prefix and the RNN is causal, so their mask cannot change a
+        # valid output: 1 there keeps the reference RNN path from cutting the sequence at every padded step.
+        masks = torch.where(valid, masks, torch.ones_like(masks))
     # Zero the padded per-step targets first: a masked-out inf there would still turn gradients into 0*inf=NaN.
     zero = torch.zeros_like(mb.old_log_probs)
     old_log_probs = torch.where(valid, mb.old_log_probs, zero)
@@ -73,7 +81,7 @@ def ppo_loss(policy: nn.Module, mb: RolloutBatch, advantages: torch.Tensor, retu
     advantages = torch.where(valid, advantages, zero)
     returns = torch.where(valid, returns, zero)
 
-    logits, values, _ = policy(mb.obs, mb.prev_actions, mb.masks, mb.hidden)
+    logits, values, _ = policy(mb.obs, mb.prev_actions, masks, mb.hidden)
     logp_all = torch.log_softmax(logits, dim=-1)
     new_log_probs = logp_all.gather(-1, mb.actions.long().unsqueeze(-1)).squeeze(-1)
     entropy = -(logp_all.exp() * logp_all).sum(-1)
@@ -131,33 +139,60 @@ def advantages_and_returns(batch: RolloutBatch, cfg: PPOConfig) -> tuple[torch.T
 
 
 def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch, cfg: PPOConfig,
-               generator: torch.Generator | None = None) -> dict[str, float]:
+               generator: torch.Generator | None = None, reference: bool = False) -> dict[str, float]:
     """epochs x minibatches PPO steps on one rollout; returns metrics averaged over the gradient steps plus
-    explained_variance (of the actors' values), first_ratio_max_abs_dev and num_valid."""
+    explained_variance (of the actors' values), first_ratio_max_abs_dev and num_valid.
+
+    `reference=True` switches every speed-up of the update off (the policy's fast RNN / conv paths, the
+    padded-mask trick, the batched metrics; pass an optimizer from make_optimizer(reference=True) too): the
+    same algorithm, what bench/e2e.py's t_train_reference times and tests/test_fast_update.py compares to."""
     if getattr(policy, "critic", None) is None:
         raise ValueError("ppo_update needs a policy with a critic (PolicyConfig(critic=True))")
+    was_fast = getattr(policy, "fast", None)
+    if was_fast is not None:
+        policy.set_fast(not reference)
+    try:
+        return _update(policy, optimizer, batch, cfg, generator, reference)
+    finally:
+        if was_fast is not None:
+            policy.set_fast(was_fast)
+
+
+def _update(policy, optimizer, batch, cfg, generator, reference):
     valid = batch.valid_mask()
     advantages, returns = advantages_and_returns(batch, cfg)
 
     sums: dict[str, float] = {}
+    steps: list[dict[str, torch.Tensor]] = []
     n_steps = 0
     first_dev = None
+    params = [p for p in policy.parameters() if p.requires_grad]
     for _epoch in range(cfg.epochs):
         for idx in minibatch_env_indices(batch.num_envs, cfg.num_minibatches, generator):
             idx = idx.to(batch.actions.device)
             mb = batch.select_envs(idx)
-            loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg)
+            loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg, reference)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             # clip_grad_norm_ returns the norm BEFORE clipping: the number worth logging.
-            m["grad_norm"] = nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)
+            m["grad_norm"] = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm,
+                                                      foreach=None if reference else True)
             optimizer.step()
-            if first_dev is None:
-                first_dev = float(m["ratio_max_abs_dev"])
-            for k, v in m.items():
-                if k != "ratio_max_abs_dev":
-                    sums[k] = sums.get(k, 0.0) + float(v)
+            if reference:  # one host sync per metric per step (a GPU waits for each)
+                if first_dev is None:
+                    first_dev = float(m["ratio_max_abs_dev"])
+                for k, v in m.items():
+                    if k != "ratio_max_abs_dev":
+                        sums[k] = sums.get(k, 0.0) + float(v)
+            else:
+                steps.append(m)
             n_steps += 1
+    if steps:  # one stack and one transfer for all steps' metrics
+        keys = list(steps[0])
+        table = torch.stack([torch.stack([s[k].float().reshape(()) for k in keys]) for s in steps]).double()
+        total, first = table.sum(0).tolist(), table[0].tolist()
+        first_dev = first[keys.index("ratio_max_abs_dev")]
+        sums = {k: v for k, v in zip(keys, total) if k != "ratio_max_abs_dev"}
 
     out = {k: v / max(n_steps, 1) for k, v in sums.items()}
     out["explained_variance"] = explained_variance(batch.old_values, returns, valid)

@@ -26,6 +26,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from nav_common.agent.fast_conv import as_linear, covers
+from nav_common.agent.fast_rnn import masked_gru
 
 MIN_HW, MAX_HW = 16, 256  # camera sizes every encoder is built and tested for (H and W independently)
 RESNET50_MIN_HW = 64  # resnet50 downsamples by 64: below this its last stages only see padding
@@ -107,12 +109,19 @@ class SimpleCNN(nn.Module):
             layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(),
             nn.Flatten(),
         )
-        with torch.no_grad():  # flattened size for this resolution
+        with torch.no_grad():  # flattened size for this resolution, and the map the last conv sees
             n_flat = self.convs(torch.zeros(1, in_channels, *hw)).shape[1]
+            last_hw = tuple(self.convs[:4](torch.zeros(1, in_channels, *hw)).shape[2:])
         self.fc = layer_init(nn.Linear(n_flat, out_features))
+        self.last_as_linear = covers(self.convs[4], last_hw)
+        self.fast = True  # Policy.set_fast(False): the reference path (bench/e2e.py's t_train_reference)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.fc(self.convs(x)))
+        if not self.fast:
+            return F.relu(self.fc(self.convs(x)))
+        h = self.convs[:4](x.contiguous(memory_format=torch.channels_last))  # see fast_conv.py: measured
+        h = as_linear(h, self.convs[4]) if self.last_as_linear else self.convs[4](h)
+        return F.relu(self.fc(F.relu(h).flatten(1)))
 
 
 class BasicBlock(nn.Module):
@@ -239,6 +248,16 @@ class Policy(nn.Module):
         self.actor = layer_init(nn.Linear(cfg.hidden, cfg.num_actions), gain=0.01)  # near-uniform at start
         # Registered last and only for PPO, so a BC state dict is exactly the PPO one minus "critic.*".
         self.critic = layer_init(nn.Linear(cfg.hidden, 1), gain=1.0) if cfg.critic else None
+        self.fast = True
+
+    def set_fast(self, on: bool = True) -> "Policy":
+        """The optimised forward/backward (masked GRU that does not cut the sequence, the last conv as a Linear
+        where it covers its input) or the reference one; same function, float32 rounding apart. Weights unchanged."""
+        self.fast = bool(on)
+        for m in self.modules():
+            if isinstance(m, SimpleCNN):
+                m.fast = self.fast
+        return self
 
     # ---- recurrent state -------------------------------------------------------------------------------------
     @property
@@ -257,8 +276,10 @@ class Policy(nn.Module):
         Semantics are those of a per-step loop `h = rnn_cell(x[t], h * masks[t])`. For speed we use habitat's
         trick: split time at every step where ANY env has mask 0, and run the fused RNN over each segment,
         zeroing the state of the resetting envs at the segment start. Inside a segment no mask is 0, so this is
-        exactly the per-step loop.
+        exactly the per-step loop. The fast path (GRU) runs that loop itself, without segments (fast_rnn.py).
         """
+        if self.fast and self.cfg.rnn == "gru":
+            return masked_gru(self.rnn, x, hidden, masks)
         T = x.shape[0]
         # Steps t >= 1 where some env starts a new episode; t = 0 is always a segment start.
         starts = ((masks[1:] == 0).any(dim=1).nonzero().squeeze(-1) + 1).tolist()
