@@ -11,6 +11,7 @@ service: the Learner (router, torch threads = --learner-threads, default 1 as na
 steps; the warm-up ones (spawn, imports, cold distance-field caches) are not timed.
 
 Runs --rounds interleaved rounds of (components, single, service) and reports medians. Last line, JSON:
+t_train, t_train_reference (the same update, same data, every speed-up off) and update_speedup (their ratio),
 sps_single, sps_distributed, pipeline_bound_sps = cores / (t_sim + t_infer + t_train),
 ratio = sps_distributed / pipeline_bound_sps, chunk_path_share (per update: one chunk's worker-put -> learner
 receive + decode seconds, over the update's wall time; chunks of the workers travel in parallel), where
@@ -24,6 +25,7 @@ update, the learner idle during collection), t_train_learner being t_train with 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import os
 import sys
@@ -74,7 +76,9 @@ def components(a, episodes, scenes) -> dict:
     """t_sim, t_infer, t_train on one thread (the per-process setting of workers), measured in the real
     acting loop (collect_rollout, the initial policy, the run's episodes and resets) after a warm-up rollout:
     t_sim = env.step seconds per env step, t_infer = the rest of the loop (Policy.act, storage, truncation
-    values) per env step, t_train = ppo_update seconds per sample of a workers x B batch."""
+    values) per env step, t_train = ppo_update seconds per sample of a workers x B batch, t_train_reference = the same
+    update on the same batch with every speed-up off (ppo_update(reference=True), per-parameter Adam), timed
+    interleaved with t_train; update_speedup = t_train_reference / t_train."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
@@ -97,18 +101,27 @@ def components(a, episodes, scenes) -> dict:
     storage = RolloutStorage.like(a.T, state.obs, state.hidden)
     _, boot, _, _ = collect_rollout(policy, env, storage, state, gen)
     batch, opt = storage.to_batch(boot), make_optimizer(policy, 1e-3)
+    ref_policy = copy.deepcopy(policy)
+    ref_opt = make_optimizer(ref_policy, 1e-3, reference=True)
     ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(2):
+    ppo_update(ref_policy, ref_opt, batch, big.ppo, torch.Generator().manual_seed(0), reference=True)
+    fast_s, ref_s = 0.0, 0.0
+    for _ in range(2):  # interleaved, so a drift in the box's load hits both alike
+        t0 = time.perf_counter()
         ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))
-    t_train = (time.perf_counter() - t0) / (2 * a.T * big.num_envs)
+        t1 = time.perf_counter()
+        ppo_update(ref_policy, ref_opt, batch, big.ppo, torch.Generator().manual_seed(0), reference=True)
+        fast_s, ref_s = fast_s + t1 - t0, ref_s + time.perf_counter() - t1
+    t_train = fast_s / (2 * a.T * big.num_envs)
+    t_train_reference = ref_s / (2 * a.T * big.num_envs)
     torch.set_num_threads(a.learner_threads)  # the same update with the learner's threads
     t0 = time.perf_counter()
     for _ in range(2):
         ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))
     t_learner = (time.perf_counter() - t0) / (2 * a.T * big.num_envs)
     torch.set_num_threads(1)
-    return {"t_sim": t_sim, "t_infer": t_infer, "t_train": t_train, "t_train_learner": t_learner}
+    return {"t_sim": t_sim, "t_infer": t_infer, "t_train": t_train, "t_train_reference": t_train_reference,
+            "update_speedup": t_train_reference / t_train, "t_train_learner": t_learner}
 
 
 def single(a, episodes, scenes) -> float:
@@ -196,7 +209,8 @@ def main() -> None:
         rounds.append(r)
     med = lambda k: float(np.median([r[k] for r in rounds]))  # noqa: E731
     keys_ = [k for k in rounds[0] if not k.startswith("split")]
-    row = {k: med(k) for k in ("sps_single", "sps_distributed", "pipeline_bound_sps", "ratio", "chunk_path_share")}
+    row = {k: med(k) for k in ("sps_single", "sps_distributed", "pipeline_bound_sps", "ratio", "chunk_path_share",
+                               "t_train", "t_train_reference", "update_speedup")}
     row.update({k: med(k) for k in keys_ if k not in row})
     row["speedup_vs_single"] = row["sps_distributed"] / row["sps_single"]
     row["ratio_to_sync_bound"] = row["sps_distributed"] / row["sync_bound_sps"]

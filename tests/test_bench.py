@@ -44,3 +44,6 @@ def test_e2e_bench_prints_json_last_line():
     assert {"sps_single", "sps_distributed", "pipeline_bound_sps", "ratio", "chunk_path_share"} <= set(row)
     assert row["sps_single"] > 0 and row["sps_distributed"] > 0 and 0 < row["chunk_path_share"] < 1
     assert abs(row["ratio"] - row["sps_distributed"] / row["pipeline_bound_sps"]) < 1e-3 * row["ratio"] + 1e-6
+    # The update's speed-up is the quotient of the two timings of the same update in the same run.
+    assert row["t_train"] > 0 and row["t_train_reference"] > 0
+    assert row["update_speedup"] == pytest.approx(row["t_train_reference"] / row["t_train"], rel=1e-3)
