@@ -26,6 +26,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from nav_common.agent import depth_codec
 from nav_common.agent.fast_conv import as_linear, covers
 from nav_common.agent.fast_rnn import masked_gru
 
@@ -46,6 +47,9 @@ class PolicyConfig:
     visual_features: int = 256  # width of the encoder output; DD-PPO uses 512
     goal_features: int = 32
     action_features: int = 32
+    # What the network sees of depth and what a chunk carries: float32 | float16 | uint8 (nav_common.agent.
+    # depth_codec; uint8 cuts a 32x32 chunk's depth 4x). Part of the model's input, so checkpoints record it.
+    depth_dtype: str = "float32"
 
     # Named starting points, applied before the other settings (`--policy.preset paper --policy.hidden 256`).
     # "paper" is DD-PPO's PointNav net, habitat-lab habitat_baselines/config/pointnav/ddppo_pointnav.yaml:
@@ -71,6 +75,7 @@ class PolicyConfig:
             raise ValueError(f"{where}encoder=resnet50 (the paper preset) needs a camera of at least "
                              f"{RESNET50_MIN_HW}x{RESNET50_MIN_HW}, got {h}x{w}: use a larger camera or "
                              f"{where}encoder cnn / resnet")
+        depth_codec.check(self.depth_dtype, where)
         for name in ("hidden", "rnn_layers", "visual_features", "goal_features", "action_features", "num_actions"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{where}{name} must be >= 1, got {getattr(self, name)}")
@@ -301,7 +306,7 @@ class Policy(nn.Module):
     # ---- the one code path ---------------------------------------------------------------------------------
     def forward(self, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor, masks: torch.Tensor,
                 hidden: torch.Tensor):
-        """obs["depth"] float [T,N,H,W,1] in [0,1]; obs["rgb"] uint8 [T,N,H,W,3] if cfg.rgb;
+        """obs["depth"] [T,N,H,W,1] in [0,1], float or already in cfg.depth_dtype (see depth_codec); obs["rgb"] uint8 [T,N,H,W,3] if cfg.rgb;
         obs["pointgoal"] (or habitat's "pointgoal_with_gps_compass") float [T,N,2] = [rho, -phi]; prev_actions int64 [T,N] (the raw previous action;
         its value at a mask-0 step is ignored); masks float [T,N] (0 = first step of an episode);
         hidden [L,N,H] = state BEFORE step 0.
@@ -310,7 +315,7 @@ class Policy(nn.Module):
         T, N = depth.shape[:2]
         masks = masks.to(torch.float32)
         # Visual: fold time into batch, channels first.
-        img = depth.reshape(T * N, *depth.shape[2:]).to(torch.float32)
+        img = depth_codec.to_float(depth.reshape(T * N, *depth.shape[2:]), self.cfg.depth_dtype)
         if self.cfg.rgb:
             rgb = obs["rgb"].reshape(T * N, *obs["rgb"].shape[2:]).to(torch.float32) / 255.0
             img = torch.cat([img, rgb], dim=-1)

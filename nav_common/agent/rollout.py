@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from nav_common.agent.depth_codec import quantize_obs
 
 
 @dataclass
@@ -163,9 +164,17 @@ class ActorState:
 
     @classmethod
     def initial(cls, policy, obs: dict[str, np.ndarray]) -> "ActorState":
+        obs = _wire_obs(policy, obs)
         n = next(iter(obs.values())).shape[0]
         return cls(obs, torch.zeros(n, dtype=torch.int64), torch.zeros(n), policy.initial_hidden(n),
                    np.zeros(n, np.float64))
+
+
+def _wire_obs(policy, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The observation as the chunk will carry it (depth in the policy's depth_dtype): what is acted on, stored
+    and sent are the same bytes (depth_codec)."""
+    cfg = getattr(policy, "cfg", None)
+    return quantize_obs(obs, getattr(cfg, "depth_dtype", "float32"))
 
 
 @torch.no_grad()
@@ -201,6 +210,7 @@ def collect_rollout(policy, env, storage: RolloutStorage, state: ActorState,
         if cut:
             tv[cut] = truncation_values(policy, [infos[b]["final_observation"] for b in cut], cut, actions,
                                         new_hidden).numpy()
+        next_obs = _wire_obs(policy, next_obs)
         done = terminated | truncated
         storage.insert(obs, prev_actions, masks, actions, log_probs, values, rewards, done, truncated, tv)
         returns_acc += rewards

@@ -1,7 +1,7 @@
 """The navfleet message kinds on top of wire.py: what each carries and the Expect a receiver checks it with.
 
 chunk (actor -> learner, PPO), policy version k, T' <= T steps of B envs (T' < T after preemption):
-    obs/<key> [T',B,...] (depth <f4 [T',B,H,W,1], pointgoal_with_gps_compass <f4 [T',B,2], rgb |u1 ...), prev_actions <i8,
+    obs/<key> [T',B,...] (depth <f4, <f2 or |u1 [T',B,H,W,1] (PolicyConfig.depth_dtype), pointgoal_with_gps_compass <f4 [T',B,2], rgb |u1 ...), prev_actions <i8,
     masks <f4, actions <i8, log_probs <f4, values <f4, rewards <f4, dones |b1, truncated |b1,
     truncation_values <f4 (all [T',B]), hidden <f4 [L,B,H] (RNN state before step 0), bootstrap_value <f4 [B];
     meta {"steps": T', "episodes": [ended-episode metrics], "returns": [their returns], "collect_s": s}
@@ -24,6 +24,7 @@ import numpy as np
 
 import math
 
+from nav_common.agent.depth_codec import WIRE_DTYPE
 from nav_common.transport.wire import ArraySpec, Expect, Message, WireError
 
 STEP_FIELDS = ("prev_actions", "masks", "actions", "log_probs", "values", "rewards", "dones", "truncated",
@@ -32,10 +33,13 @@ _STEP_DTYPES = {"prev_actions": "<i8", "masks": "<f4", "actions": "<i8", "log_pr
                 "rewards": "<f4", "dones": "|b1", "truncated": "|b1", "truncation_values": "<f4"}
 
 
-def obs_spec_of(depth_hw: tuple[int, int], rgb: bool) -> dict[str, tuple[tuple[int, ...], str]]:
-    """Per-env observation shapes and wire dtypes of the env/policy config."""
+def obs_spec_of(depth_hw: tuple[int, int], rgb: bool, depth_dtype: str = "float32"
+                ) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Per-env observation shapes and wire dtypes of the env/policy config (depth_dtype: PolicyConfig's,
+    nav_common.agent.depth_codec: float32 <f4, float16 <f2, uint8 |u1)."""
     h, w = depth_hw
-    out = {"depth": ((h, w, 1), "<f4"), "pointgoal_with_gps_compass": ((2,), "<f4")}  # habitat's key, as the env
+    out = {"depth": ((h, w, 1), WIRE_DTYPE[depth_dtype]),
+           "pointgoal_with_gps_compass": ((2,), "<f4")}  # habitat's key, as the env
     if rgb:
         out["rgb"] = ((h, w, 3), "|u1")
     return out
