@@ -36,14 +36,16 @@ class Costs:
     t_sim: float = 620e-6  # s per env step, one core (batched env, B envs)
     t_infer: float = 250e-6  # s per env step inside the acting loop
     t_train: float = 680e-6  # s per sample of ppo_update, one CPU core, all epochs
-    chunk_bytes_per_step: float = 16_500.0  # encoded chunk / (T * B)
+    chunk_bytes_per_step: float = 4_150.0  # encoded chunk / (T * B): 64x64 uint8 depth (16,500 as float32)
     weights_bytes: float = 4.0e6
     grad_bytes: float = 4.0e6
     grad_steps: int = 4  # epochs x minibatches per update
 
 
-def wire_sizes(res: int, hidden: int, T: int, B: int, epochs: int, minibatches: int) -> dict:
-    """Encoded sizes of one real chunk (T x B, float32 depth res x res) and of the weights message."""
+def wire_sizes(res: int, hidden: int, T: int, B: int, epochs: int, minibatches: int,
+               depth_dtype: str = "uint8") -> dict:
+    """Encoded sizes of one real chunk (T x B, depth res x res in `depth_dtype`, the run's --policy.depth_dtype)
+    and of the weights message."""
     import numpy as np
     import torch
 
@@ -54,7 +56,7 @@ def wire_sizes(res: int, hidden: int, T: int, B: int, epochs: int, minibatches: 
 
     torch.manual_seed(0)
     policy = Policy(PolicyConfig(depth=(res, res), hidden=hidden, critic=True))
-    spec = {"depth": ((res, res, 1), np.dtype(np.float32)), "pointgoal_with_gps_compass": ((2,), np.dtype(np.float32))}
+    spec = {"depth": ((res, res, 1), np.dtype(depth_dtype)), "pointgoal_with_gps_compass": ((2,), np.dtype(np.float32))}
     st = RolloutStorage(T, B, spec, (policy.num_recurrent_layers, hidden))
     st.step = T
     chunk = encode("chunk", "run", "w0", 0, 0, storage_arrays(st, np.zeros(B, np.float32)), {"steps": T})
@@ -116,11 +118,13 @@ def main() -> int:
     ap.add_argument("--hidden", type=int, default=256)
     ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--minibatches", type=int, default=2)
+    ap.add_argument("--depth-dtype", default="uint8", choices=("float32", "float16", "uint8"),
+                    help="depth on the wire (--policy.depth_dtype); uint8 cuts a 64x64 chunk ~3.6x")
     ap.add_argument("--measure", action="store_true", help="measure t_sim, t_infer, t_train here (bench/e2e.py)")
     for f in ("t-sim", "t-infer", "t-train"):
         ap.add_argument(f"--{f}", type=float, help="seconds (overrides the default / measured value)")
     a = ap.parse_args()
-    c = Costs(**wire_sizes(a.res, a.hidden, a.T, a.envs, a.epochs, a.minibatches))
+    c = Costs(**wire_sizes(a.res, a.hidden, a.T, a.envs, a.epochs, a.minibatches, a.depth_dtype))
     source = "DESIGN.md (64x64, CNN + GRU-256)"
     if a.measure:
         for k, v in measure(a.res, a.hidden, a.envs, min(a.T, 64), a.epochs).items():
@@ -134,7 +138,7 @@ def main() -> int:
     target = predict(c, a.actor_cores, ranks=a.ranks, gpu_speedup=a.gpu_speedup, **kw)
     sweep = [predict(c, n, ranks=a.ranks, gpu_speedup=a.gpu_speedup, **kw) for n in (2, 16, 64, 256, 1024)]
     gpus = [predict(c, a.actor_cores, ranks=a.ranks, gpu_speedup=g, **kw)["sps"] for g in (10, 30, 100)]
-    print(json.dumps({"costs": {**asdict(c), "source": source}, "prediction": target, "sweep": sweep,
+    print(json.dumps({"costs": {**asdict(c), "source": source, "depth_dtype": a.depth_dtype}, "prediction": target, "sweep": sweep,
                       "sps_at_gpu_speedup_10_30_100": gpus}))
     return 0
 

@@ -17,6 +17,8 @@ def test_model_terms_and_bends():
 
 
 def test_wire_sizes_are_the_encoded_messages():
-    s = wire_sizes(res=16, hidden=32, T=4, B=2, epochs=2, minibatches=2)
+    s = wire_sizes(res=16, hidden=32, T=4, B=2, epochs=2, minibatches=2, depth_dtype="float32")
     assert 16 * 16 * 4 < s["chunk_bytes_per_step"] < 16 * 16 * 4 + 600  # float32 depth dominates a step
+    u8 = wire_sizes(res=16, hidden=32, T=4, B=2, epochs=2, minibatches=2)  # the default: uint8 depth
+    assert s["chunk_bytes_per_step"] - u8["chunk_bytes_per_step"] == pytest.approx(16 * 16 * 3, abs=64)
     assert s["weights_bytes"] >= s["grad_bytes"] > 0 and s["grad_steps"] == 4
