@@ -13,6 +13,7 @@ import sys
 import time
 
 from nav_common.cli import env as envvars
+from nav_common.agent.device import resolve as resolve_device
 from nav_common.cli.errors import UsageError, run_cli
 from nav_actors.worker import WorkerArgs, worker_main
 from nav_common.transport import keys
@@ -60,6 +61,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--password", default=None)
     ap.add_argument("--id-prefix", default="w", help="worker ids are <prefix><index>; unique per run")
     ap.add_argument("--first-index", type=int, default=0, help="index of the first worker (seeds its streams)")
+    ap.add_argument("--device", default="cpu", help="the workers' policy: cpu (default) | cuda | cuda:N | auto")
     ap.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to wait for the learner")
     return ap
 
@@ -71,10 +73,11 @@ def _main(argv: list[str] | None = None) -> int:
             raise ValueError("--workers must be >= 1")
         keys.check_id(args.run, "--run")
         keys.check_id(f"{args.id_prefix}{args.first_index}", "--id-prefix")
+        resolve_device(args.device)  # MERGE(h19): cuda where torch sees none is one line here, not in each worker
     except ValueError as e:
         raise UsageError(str(e)) from None
     base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,
-                      args.connect_timeout)
+                      args.connect_timeout, device=args.device)
     stop = {"flag": False}
 
     def on_signal(signum, frame):

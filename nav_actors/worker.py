@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from nav_common.agent.device import resolve as resolve_device
 from nav_common.agent.policy import Policy, import_weights
 from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_common.sim.env import PointNavBatchEnv
@@ -52,6 +53,7 @@ class WorkerArgs:
     max_versions: int = 0  # exit after this many rollouts (0 = until told to stop)
     step_delay_s: float = 0.0  # sleep before every env step: makes this worker a straggler (tests, benchmarks)
     lose_chunks: tuple[int, ...] = ()  # fault injection: these rollouts (0-based) are collected but never sent
+    device: str = "cpu"  # MERGE(h19): --device of the actor's policy (cuda for GPU simulator nodes)
 
 
 class _Stop(Exception):
@@ -70,6 +72,7 @@ class Worker:
         self.spec, self.episodes = self._fetch_spec()
         torch.manual_seed(self.spec.seed)
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
+        self.policy.to(resolve_device(args.device))  # MERGE(h19): weights are imported onto it (import_weights)
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at, self.recollect = -1, 0, None, False
         self.lag, self.start_version, self.uses = 0, -1, 0  # policy lag; rollouts collected with self.version

@@ -75,7 +75,7 @@ class Learner(Barrier):
         self.t_listen = time.time()  # when gather() started listening for the current version
         self.t_cycle = time.perf_counter()
         cam = cfg.env.camera
-        self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb)
+        self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb, cfg.policy.depth_dtype)  # MERGE(h19)
         self.spec = RunSpec(svc.run, cfg.algo, cfg.seed, cfg.num_envs, cfg.ppo.rollout_steps, cfg.scene_dir,
                             cfg.env, self.policy.cfg)
         if svc.resume:
@@ -197,7 +197,8 @@ class Learner(Barrier):
         if self.cfg.anneal_lr:
             for grp in self.optimizer.param_groups:
                 grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
-        metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen,
+                             amp=self.cfg.amp)  # MERGE(h19): batch -> the policy's device inside
         lags = [self.update - m.version for m in chunks]  # --service.policy_lag in steady state
         self.update += 1
         self.publish_weights()

@@ -129,7 +129,9 @@ def _periodic_eval(cfg: TrainConfig, log: Logger, k: int, step: int, policy, epi
 
 def make_policy(cfg: TrainConfig, critic: bool) -> Policy:
     torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
-    return Policy(replace(cfg.policy, critic=critic))
+    # MERGE(h19, issue 19): --device / --compile: the policy lives on cfg.device (init on the CPU, then moved).
+    from nav_common.agent.device import prepare
+    return prepare(Policy(replace(cfg.policy, critic=critic)), cfg.device, cfg.compile)
 
 
 # ---- PPO ---------------------------------------------------------------------------------------------------------
@@ -161,7 +163,8 @@ def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
             t0 = time.perf_counter()
             state, bootstrap, ended, returns = collect_rollout(policy, env, storage, state, act_gen)
             t1 = time.perf_counter()
-            metrics = ppo_update(policy, optimizer, storage.to_batch(bootstrap), cfg.ppo, mb_gen)
+            metrics = ppo_update(policy, optimizer, storage.to_batch(bootstrap), cfg.ppo, mb_gen,
+                                 amp=cfg.amp)  # MERGE(h19): bf16 autocast on CUDA
             t2 = time.perf_counter()
             env_steps += storage.step * cfg.num_envs
             row = {"update": update, "env_steps": env_steps, **_episode_stats(ended, returns), **metrics,

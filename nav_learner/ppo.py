@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
+from nav_common.agent.device import of as device_of
 from nav_common.agent.rollout import RolloutBatch
 from nav_learner.returns import gae
 
@@ -65,8 +66,9 @@ def minibatch_env_indices(num_envs: int, num_minibatches: int, generator: torch.
 
 
 def ppo_loss(policy: nn.Module, mb: RolloutBatch, advantages: torch.Tensor, returns: torch.Tensor,
-             cfg: PPOConfig, reference: bool = False):
-    """Clipped-surrogate PPO loss on one minibatch of whole env sequences [T, n].
+             cfg: PPOConfig, reference: bool = False, amp: bool = False):
+    """Clipped-surrogate PPO loss on one minibatch of whole env sequences [T, n]. `amp`: the forward under
+    bfloat16 autocast (the RNN stays float32, fast_rnn.py); PPO's first ratio then deviates by bf16 rounding.
     Returns (loss scalar, dict of detached scalar tensors)."""
     valid = mb.valid_mask()
     masks = mb.masks
@@ -81,7 +83,9 @@ def ppo_loss(policy: nn.Module, mb: RolloutBatch, advantages: torch.Tensor, retu
     advantages = torch.where(valid, advantages, zero)
     returns = torch.where(valid, returns, zero)
 
-    logits, values, _ = policy(mb.obs, mb.prev_actions, masks, mb.hidden)
+    with torch.autocast(mb.actions.device.type, dtype=torch.bfloat16, enabled=amp):
+        logits, values, _ = policy(mb.obs, mb.prev_actions, masks, mb.hidden)
+    logits, values = logits.float(), values.float()  # the loss in float32 whatever the forward ran in
     logp_all = torch.log_softmax(logits, dim=-1)
     new_log_probs = logp_all.gather(-1, mb.actions.long().unsqueeze(-1)).squeeze(-1)
     entropy = -(logp_all.exp() * logp_all).sum(-1)
@@ -139,26 +143,28 @@ def advantages_and_returns(batch: RolloutBatch, cfg: PPOConfig) -> tuple[torch.T
 
 
 def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch, cfg: PPOConfig,
-               generator: torch.Generator | None = None, reference: bool = False) -> dict[str, float]:
+               generator: torch.Generator | None = None, reference: bool = False,
+               amp: bool = False) -> dict[str, float]:
     """epochs x minibatches PPO steps on one rollout; returns metrics averaged over the gradient steps plus
     explained_variance (of the actors' values), first_ratio_max_abs_dev and num_valid.
 
     `reference=True` switches every speed-up of the update off (the policy's fast RNN / conv paths, the
     padded-mask trick, the batched metrics; pass an optimizer from make_optimizer(reference=True) too): the
-    same algorithm, what bench/e2e.py's t_train_reference times and tests/test_fast_update.py compares to."""
+    same algorithm, what bench/e2e.py's t_train_reference times and tests/test_fast_update.py compares to.
+    The batch is moved to the policy's device (once per update; a no-op on CPU); `amp`: see ppo_loss."""
     if getattr(policy, "critic", None) is None:
         raise ValueError("ppo_update needs a policy with a critic (PolicyConfig(critic=True))")
     was_fast = getattr(policy, "fast", None)
     if was_fast is not None:
         policy.set_fast(not reference)
     try:
-        return _update(policy, optimizer, batch, cfg, generator, reference)
+        return _update(policy, optimizer, batch.to(device_of(policy)), cfg, generator, reference, amp)
     finally:
         if was_fast is not None:
             policy.set_fast(was_fast)
 
 
-def _update(policy, optimizer, batch, cfg, generator, reference):
+def _update(policy, optimizer, batch, cfg, generator, reference, amp):
     valid = batch.valid_mask()
     advantages, returns = advantages_and_returns(batch, cfg)
 
@@ -171,7 +177,7 @@ def _update(policy, optimizer, batch, cfg, generator, reference):
         for idx in minibatch_env_indices(batch.num_envs, cfg.num_minibatches, generator):
             idx = idx.to(batch.actions.device)
             mb = batch.select_envs(idx)
-            loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg, reference)
+            loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg, reference, amp)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             # clip_grad_norm_ returns the norm BEFORE clipping: the number worth logging.

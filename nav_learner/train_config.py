@@ -11,6 +11,7 @@ from typing import Literal
 
 from nav_common.sim.env import EnvConfig
 from nav_common.sim.episode import EpisodeRules
+from nav_common.agent.device import resolve as resolve_device
 from nav_common.agent.policy import PolicyConfig
 from nav_common.data.splits import SPLITS
 from nav_learner.bc import BCConfig
@@ -45,6 +46,9 @@ class TrainConfig:
     demo_cache: str | None = None  # BC expert-trajectory cache folder; None: {dataset}/demos with dataset, else none
     rules: EpisodeRules = field(default_factory=EpisodeRules)  # habitat's sampling rules for new pairs
     torch_threads: int = 1  # intra-op threads of this process; 1 in actor workers
+    device: str = "auto"  # auto | cpu | cuda | cuda:N: where the policy and the update live (auto: cuda if seen)
+    amp: bool = False  # bfloat16 autocast of the update's forward, CUDA only (measured slower on this CPU box)
+    compile: bool = False  # torch.compile the policy's visual encoder (the update's largest cost)
     log_dir: str | None = None  # tensorboard events + config.json here when set
     log_every: int = 10  # console line every k updates (PPO) or epochs (BC)
     progress: bool = True  # rich progress bar on the console
@@ -68,6 +72,10 @@ class TrainConfig:
         if pol.rgb != cam.rgb:
             raise ValueError(f"--policy.rgb is {pol.rgb} but --env.camera.rgb is {cam.rgb}: set both or neither")
         pol.check(where="--policy.")
+        resolve_device(self.device)  # the spelling, and cuda where torch sees none: one line
+        if self.amp and resolve_device(self.device).type != "cuda":
+            raise ValueError("--amp is bfloat16 autocast for a CUDA learner (on this CPU it measured slower, "
+                             "docs/benchmarks.md): drop --amp or use --device cuda")
         if not 0.0 < cam.hfov < 180.0:
             raise ValueError(f"--env.camera.hfov {cam.hfov} must be in (0, 180) degrees")
         if not 0.0 <= cam.min_depth < cam.max_depth:

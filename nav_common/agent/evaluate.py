@@ -34,8 +34,9 @@ class PolicyActor:
         self.policy, self.deterministic, self.seed = policy, deterministic, seed
 
     def reset(self, n: int) -> None:
-        self.hidden = self.policy.initial_hidden(n)
-        self.masks, self.prev = torch.zeros(n), torch.zeros(n, dtype=torch.int64)
+        self.hidden = self.policy.initial_hidden(n)  # on the policy's device: every tensor below follows it
+        self.dev = self.hidden.device
+        self.masks, self.prev = torch.zeros(n, device=self.dev), torch.zeros(n, dtype=torch.int64, device=self.dev)
         self.gens = [torch.Generator() for _ in range(n)]
 
     def begin(self, b: int, index: int) -> None:
@@ -43,20 +44,20 @@ class PolicyActor:
 
     @torch.no_grad()
     def act(self, obs: dict, env: PointNavBatchEnv) -> np.ndarray:
-        o = {k: v.unsqueeze(0) for k, v in obs_to_torch(obs).items()}
+        o = {k: v.unsqueeze(0) for k, v in obs_to_torch(obs, self.dev).items()}
         logits, _, self.hidden = self.policy(o, self.prev.unsqueeze(0), self.masks.unsqueeze(0), self.hidden)
-        logits = logits[0]
+        logits = logits[0].float()
         if self.deterministic:
-            return logits.argmax(-1).numpy()
-        probs = torch.softmax(logits, -1)
+            return logits.argmax(-1).cpu().numpy()
+        probs = torch.softmax(logits, -1).cpu()  # the per-episode generators are CPU ones
         actions = np.zeros(len(probs), np.int64)
         for b in np.flatnonzero(env.active):  # idle rows draw nothing
             actions[b] = int(torch.multinomial(probs[b], 1, generator=self.gens[b]))
         return actions
 
     def end_step(self, actions: np.ndarray, done: np.ndarray) -> None:
-        done_t = torch.from_numpy(done)
-        a = torch.from_numpy(actions)
+        done_t = torch.from_numpy(done).to(self.dev)
+        a = torch.from_numpy(actions).to(self.dev)
         self.masks = (~done_t).float()
         self.prev = torch.where(done_t, torch.zeros_like(a), a)
 
@@ -130,10 +131,12 @@ def _dedup(path: list) -> list:
 
 def evaluate(policy: Policy, episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvConfig,
              deterministic: bool = False, seed: int = 0, num_envs: int = 8,
-             return_episodes: bool = False, fields=None):
+             return_episodes: bool = False, fields=None, device: torch.device | str | None = None):
     """Run every episode of `episodes` exactly once and summarise (habitat metrics: success, spl, soft_spl, ...).
     Actions are sampled unless `deterministic`. With return_episodes, returns (summary, per-episode metrics
-    in episode order)."""
+    in episode order). `device`: move the policy there first (default: where it is)."""
+    if device is not None:
+        policy = policy.to(device)
     rows = run_episodes(PolicyActor(policy, deterministic, seed), episodes, scenes, env_cfg, num_envs, fields=fields)
     summary = summarize(rows)
     return (summary, rows) if return_episodes else summary

@@ -346,7 +346,10 @@ class Policy(nn.Module):
         if deterministic:
             actions = logp_all.argmax(dim=-1)
         else:
-            actions = torch.multinomial(logp_all.exp(), 1, generator=generator).squeeze(-1)
+            probs = logp_all.exp()
+            if generator is not None and generator.device != probs.device:  # a CPU generator drives a GPU policy
+                probs = probs.cpu()
+            actions = torch.multinomial(probs, 1, generator=generator).squeeze(-1).to(logp_all.device)
         log_probs = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
         return actions, log_probs, (value[0] if value is not None else None), hidden
 

@@ -148,8 +148,8 @@ class RolloutStorage:
 
 
 # ---- acting ------------------------------------------------------------------------------------------------------
-def obs_to_torch(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    return {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in obs.items()}
+def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str | None = None) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(np.ascontiguousarray(v)).to(device or "cpu") for k, v in obs.items()}
 
 
 @dataclass
@@ -182,9 +182,10 @@ def truncation_values(policy, final_obs: list[dict], envs: list[int], actions: t
                       hidden: torch.Tensor) -> torch.Tensor:
     """V(final observation) for the envs cut by the time limit: one more policy step continuing the cut episode
     (previous action = its last action, mask 1, the hidden state after that action)."""
-    idx = torch.as_tensor(envs, dtype=torch.long)
-    obs = {k: torch.from_numpy(np.stack([o[k] for o in final_obs]))[None] for k in final_obs[0]}
-    _, value, _ = policy(obs, actions[idx][None], torch.ones(1, len(envs)), hidden[:, idx])
+    dev = hidden.device
+    idx = torch.as_tensor(envs, dtype=torch.long, device=dev)
+    obs = {k: torch.from_numpy(np.stack([o[k] for o in final_obs]))[None].to(dev) for k in final_obs[0]}
+    _, value, _ = policy(obs, actions[idx][None], torch.ones(1, len(envs), device=dev), hidden[:, idx])
     return value[0]
 
 
@@ -196,20 +197,21 @@ def collect_rollout(policy, env, storage: RolloutStorage, state: ActorState,
     preemption in the actors); storage.step says how many were taken.
     Returns (new state, bootstrap_value [N], metrics of the episodes that ended, their returns)."""
     storage.start(state.hidden)
-    obs, prev_actions, masks, hidden = state.obs, state.prev_actions, state.masks, state.hidden
+    dev = state.hidden.device  # the policy's (ActorState.initial); numpy stays on the CPU
+    obs, prev_actions, masks, hidden = state.obs, state.prev_actions.to(dev), state.masks.to(dev), state.hidden
     returns_acc = state.episode_returns if state.episode_returns is not None else np.zeros(env.num_envs)
     ended, ended_returns = [], []
     for t in range(storage.num_steps):
         if should_stop is not None and t > 0 and should_stop(t):
             break
-        actions, log_probs, values, new_hidden = policy.act(obs_to_torch(obs), prev_actions, masks, hidden,
+        actions, log_probs, values, new_hidden = policy.act(obs_to_torch(obs, dev), prev_actions, masks, hidden,
                                                             generator=generator)
-        next_obs, rewards, terminated, truncated, infos = env.step(actions.numpy())
+        next_obs, rewards, terminated, truncated, infos = env.step(actions.cpu().numpy())
         tv = np.zeros(env.num_envs, np.float32)
         cut = [b for b in range(env.num_envs) if truncated[b] and "final_observation" in infos[b]]
         if cut:
             tv[cut] = truncation_values(policy, [infos[b]["final_observation"] for b in cut], cut, actions,
-                                        new_hidden).numpy()
+                                        new_hidden).cpu().numpy()
         next_obs = _wire_obs(policy, next_obs)
         done = terminated | truncated
         storage.insert(obs, prev_actions, masks, actions, log_probs, values, rewards, done, truncated, tv)
@@ -219,10 +221,10 @@ def collect_rollout(policy, env, storage: RolloutStorage, state: ActorState,
                 ended.append(infos[b]["metrics"])
                 ended_returns.append(float(returns_acc[b]))
             returns_acc[b] = 0.0
-        done_t = torch.from_numpy(done)
+        done_t = torch.from_numpy(done).to(dev)
         masks = (~done_t).float()
         prev_actions = torch.where(done_t, torch.zeros_like(actions), actions)  # habitat: 0 at episode starts
         obs, hidden = next_obs, new_hidden
     # V(obs after the last step), from the state the next rollout will start in.
-    _, _, bootstrap, _ = policy.act(obs_to_torch(obs), prev_actions, masks, hidden, deterministic=True)
+    _, _, bootstrap, _ = policy.act(obs_to_torch(obs, dev), prev_actions, masks, hidden, deterministic=True)
     return ActorState(obs, prev_actions, masks, hidden, returns_acc), bootstrap, ended, ended_returns

@@ -53,6 +53,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--chunk", type=int, default=32, help="episodes per work unit (results depend on it, not on --workers)")
     ap.add_argument("--seed", type=int, default=0, help="seeds action sampling and the bootstrap")
     ap.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
+    ap.add_argument("--device", default="cpu", help="where the policy runs: cpu (default) | cuda | cuda:N | auto")
     ap.add_argument("--episodes", type=int, default=0, help="only the first N episodes of each split (0: all)")
     ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs")
     ap.add_argument("--viz", type=int, default=0, metavar="K", help="top-down PNGs of the first K episodes per split")
@@ -169,7 +170,8 @@ class Evaluator:
             ckpt = load_checkpoint(path)
             env_cfg = self.env_config(ckpt.env_config)
             policy_from_checkpoint(ckpt, camera=env_cfg.camera, policy=self.policy_flags)  # checks, one line
-            spec, name = ActorSpec("checkpoint", str(Path(path).resolve()), a.greedy, a.seed), Path(path).stem
+            spec, name = ActorSpec("checkpoint", str(Path(path).resolve()), a.greedy, a.seed,
+                                   a.device), Path(path).stem  # MERGE(h19): --device
             header = {"checkpoint": str(Path(path).resolve()), "step": ckpt.update, "env_steps": ckpt.env_steps, "algo": ckpt.algo}
         header.update(tag=self.tag, settings=self.settings)
         lines = []
@@ -224,6 +226,11 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
         raise EvalError("--connect / --zenoh-config need --run ID (the learner's --service.run)")
     if a.run and not connected:
         raise EvalError("--run needs --connect ENDPOINT or --zenoh-config FILE")
+    try:  # MERGE(h19): a --device torch cannot use is one line, before any worker starts
+        from nav_common.agent.device import resolve
+        resolve(a.device)
+    except ValueError as e:
+        raise EvalError(str(e)) from None
     splits = load_splits(a.dataset, parse_splits(a.split), a.episodes)
     link = None
     if connected:
