@@ -47,3 +47,23 @@ def test_e2e_bench_prints_json_last_line():
     # The update's speed-up is the quotient of the two timings of the same update in the same run.
     assert row["t_train"] > 0 and row["t_train_reference"] > 0
     assert row["update_speedup"] == pytest.approx(row["t_train_reference"] / row["t_train"], rel=1e-3)
+
+
+def test_gpu_bench_runs_on_cpu_and_prints_json_last_line():
+    """bench/gpu.py on the CPU with tiny counts: both models (the paper preset at its smallest camera), stages,
+    peak memory; samples_per_s is samples / update_s."""
+    out = subprocess.run([sys.executable, str(ROOT / "bench" / "gpu.py"), "--device", "cpu", "--T", "4", "--envs",
+                          "2", "--paper-T", "2", "--paper-envs", "2", "--paper-res", "64", "--epochs", "1",
+                          "--minibatches", "1", "--reps", "1"], capture_output=True, text=True, timeout=600,
+                         check=True).stdout
+    row = json.loads(out.strip().splitlines()[-1])
+    assert row["device"] == "cpu" and set(row["models"]) == {"bench", "paper"}
+    assert row["models"]["paper"]["policy"]["encoder"] == "resnet50" and row["models"]["paper"]["policy"]["rnn"] == "lstm"
+    for m in row["models"].values():
+        assert m["samples_per_s"] == pytest.approx(m["samples"] / m["update_s"], rel=1e-2)
+        assert set(m["stages_ms"]) == {"h2d", "forward", "backward", "optimizer", "export"}
+        assert all(v >= 0 for v in m["stages_ms"].values()) and m["stages_ms"]["backward"] > 0
+        assert m["peak_rss_mib"] > 0
+    bad = subprocess.run([sys.executable, str(ROOT / "bench" / "gpu.py"), "--device", "tpu"], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "--device 'tpu'" in bad.stderr and "Traceback" not in bad.stderr
