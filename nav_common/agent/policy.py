@@ -26,6 +26,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from nav_common.agent import depth_codec
+from nav_common.agent.fast_conv import as_linear, covers
+from nav_common.agent.fast_rnn import masked_gru
 
 MIN_HW, MAX_HW = 16, 256  # camera sizes every encoder is built and tested for (H and W independently)
 RESNET50_MIN_HW = 64  # resnet50 downsamples by 64: below this its last stages only see padding
@@ -44,6 +47,9 @@ class PolicyConfig:
     visual_features: int = 256  # width of the encoder output; DD-PPO uses 512
     goal_features: int = 32
     action_features: int = 32
+    # What the network sees of depth and what a chunk carries: float32 | float16 | uint8 (nav_common.agent.
+    # depth_codec; uint8 cuts a 32x32 chunk's depth 4x). Part of the model's input, so checkpoints record it.
+    depth_dtype: str = "float32"
 
     # Named starting points, applied before the other settings (`--policy.preset paper --policy.hidden 256`).
     # "paper" is DD-PPO's PointNav net, habitat-lab habitat_baselines/config/pointnav/ddppo_pointnav.yaml:
@@ -69,6 +75,7 @@ class PolicyConfig:
             raise ValueError(f"{where}encoder=resnet50 (the paper preset) needs a camera of at least "
                              f"{RESNET50_MIN_HW}x{RESNET50_MIN_HW}, got {h}x{w}: use a larger camera or "
                              f"{where}encoder cnn / resnet")
+        depth_codec.check(self.depth_dtype, where)
         for name in ("hidden", "rnn_layers", "visual_features", "goal_features", "action_features", "num_actions"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{where}{name} must be >= 1, got {getattr(self, name)}")
@@ -107,12 +114,19 @@ class SimpleCNN(nn.Module):
             layer_init(nn.Conv2d(64, 64, 3, stride=1)), nn.ReLU(),
             nn.Flatten(),
         )
-        with torch.no_grad():  # flattened size for this resolution
+        with torch.no_grad():  # flattened size for this resolution, and the map the last conv sees
             n_flat = self.convs(torch.zeros(1, in_channels, *hw)).shape[1]
+            last_hw = tuple(self.convs[:4](torch.zeros(1, in_channels, *hw)).shape[2:])
         self.fc = layer_init(nn.Linear(n_flat, out_features))
+        self.last_as_linear = covers(self.convs[4], last_hw)
+        self.fast = True  # Policy.set_fast(False): the reference path (bench/e2e.py's t_train_reference)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.relu(self.fc(self.convs(x)))
+        if not self.fast:
+            return F.relu(self.fc(self.convs(x)))
+        h = self.convs[:4](x.contiguous(memory_format=torch.channels_last))  # see fast_conv.py: measured
+        h = as_linear(h, self.convs[4]) if self.last_as_linear else self.convs[4](h)
+        return F.relu(self.fc(F.relu(h).flatten(1)))
 
 
 class BasicBlock(nn.Module):
@@ -239,6 +253,16 @@ class Policy(nn.Module):
         self.actor = layer_init(nn.Linear(cfg.hidden, cfg.num_actions), gain=0.01)  # near-uniform at start
         # Registered last and only for PPO, so a BC state dict is exactly the PPO one minus "critic.*".
         self.critic = layer_init(nn.Linear(cfg.hidden, 1), gain=1.0) if cfg.critic else None
+        self.fast = True
+
+    def set_fast(self, on: bool = True) -> "Policy":
+        """The optimised forward/backward (masked GRU that does not cut the sequence, the last conv as a Linear
+        where it covers its input) or the reference one; same function, float32 rounding apart. Weights unchanged."""
+        self.fast = bool(on)
+        for m in self.modules():
+            if isinstance(m, SimpleCNN):
+                m.fast = self.fast
+        return self
 
     # ---- recurrent state -------------------------------------------------------------------------------------
     @property
@@ -257,8 +281,10 @@ class Policy(nn.Module):
         Semantics are those of a per-step loop `h = rnn_cell(x[t], h * masks[t])`. For speed we use habitat's
         trick: split time at every step where ANY env has mask 0, and run the fused RNN over each segment,
         zeroing the state of the resetting envs at the segment start. Inside a segment no mask is 0, so this is
-        exactly the per-step loop.
+        exactly the per-step loop. The fast path (GRU) runs that loop itself, without segments (fast_rnn.py).
         """
+        if self.fast and self.cfg.rnn == "gru":
+            return masked_gru(self.rnn, x, hidden, masks)
         T = x.shape[0]
         # Steps t >= 1 where some env starts a new episode; t = 0 is always a segment start.
         starts = ((masks[1:] == 0).any(dim=1).nonzero().squeeze(-1) + 1).tolist()
@@ -280,7 +306,7 @@ class Policy(nn.Module):
     # ---- the one code path ---------------------------------------------------------------------------------
     def forward(self, obs: dict[str, torch.Tensor], prev_actions: torch.Tensor, masks: torch.Tensor,
                 hidden: torch.Tensor):
-        """obs["depth"] float [T,N,H,W,1] in [0,1]; obs["rgb"] uint8 [T,N,H,W,3] if cfg.rgb;
+        """obs["depth"] [T,N,H,W,1] in [0,1], float or already in cfg.depth_dtype (see depth_codec); obs["rgb"] uint8 [T,N,H,W,3] if cfg.rgb;
         obs["pointgoal"] (or habitat's "pointgoal_with_gps_compass") float [T,N,2] = [rho, -phi]; prev_actions int64 [T,N] (the raw previous action;
         its value at a mask-0 step is ignored); masks float [T,N] (0 = first step of an episode);
         hidden [L,N,H] = state BEFORE step 0.
@@ -289,7 +315,7 @@ class Policy(nn.Module):
         T, N = depth.shape[:2]
         masks = masks.to(torch.float32)
         # Visual: fold time into batch, channels first.
-        img = depth.reshape(T * N, *depth.shape[2:]).to(torch.float32)
+        img = depth_codec.to_float(depth.reshape(T * N, *depth.shape[2:]), self.cfg.depth_dtype)
         if self.cfg.rgb:
             rgb = obs["rgb"].reshape(T * N, *obs["rgb"].shape[2:]).to(torch.float32) / 255.0
             img = torch.cat([img, rgb], dim=-1)
@@ -320,7 +346,10 @@ class Policy(nn.Module):
         if deterministic:
             actions = logp_all.argmax(dim=-1)
         else:
-            actions = torch.multinomial(logp_all.exp(), 1, generator=generator).squeeze(-1)
+            probs = logp_all.exp()
+            if generator is not None and generator.device != probs.device:  # a CPU generator drives a GPU policy
+                probs = probs.cpu()
+            actions = torch.multinomial(probs, 1, generator=generator).squeeze(-1).to(logp_all.device)
         log_probs = logp_all.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
         return actions, log_probs, (value[0] if value is not None else None), hidden
 
