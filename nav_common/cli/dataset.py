@@ -1,6 +1,8 @@
 """nav-dataset: build, show and check PointNav episode datasets (habitat's json.gz format).
 
   nav-dataset build --out DIR [--preset paper|small] [--seed N] [--num-train-scenes K] [--train N ...]
+                    [--train-scenes A.glb dir/ ... --val-scenes ...] [--split-from unseen_scenes=val.json.gz]
+                    (nav_common.cli.dataset_build)
   nav-dataset show DIR --out PNGDIR [--split S] [--episodes N]      (or --scene ID instead of DIR)
   nav-dataset check DIR|FILE [--scene-dir D] [--snap M]
   show and check read scenes with [--up-axis y|z|auto] [--drop-stray] [--max-grid-cells N] (cli/scene_args.py)
@@ -11,26 +13,21 @@ Errors are one line on stderr: exit 2 for bad input, 1 for an internal error (na
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from nav_common.data.dataset import (_atomic_write, attach_shortest_paths, read_split, scene_name, split_path,
-                                write_split)
+from nav_common.data.dataset import (read_split, scene_name, split_path)
 from nav_common.cli.errors import run_cli
 from nav_common.sim.episode import EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError
-from nav_common.data.splits import PRESETS, SPLITS, check_episodes, check_splits
+from nav_common.data.splits import SPLITS, check_episodes, check_splits
 from nav_common.cli.scene_args import add_scene_args, scene_library
 from nav_common.sim.navgrid import SNAP_TOLERANCE
 
-MANIFEST = "dataset.json"
-FORMAT = "navfleet-pointnav-v1"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -57,69 +54,8 @@ def _console(stderr: bool = False):
     return Console(stderr=stderr, width=max(100, int(os.environ.get("COLUMNS", "0") or 0)))
 
 
-# -- build ----------------------------------------------------------------------------------------------
-def cmd_build(a) -> int:
-    from nav_common.sim.procgen import default_scene_set
-    from nav_common.data.splits import build_splits
-
-    sizes = PRESETS[a.preset]
-    over = {"train": a.train, "seen_pairs": a.seen, "unseen_pairs": a.unseen, "train_aug": a.aug,
-            "unseen_scenes": a.unseen_scenes, "num_train_scenes": a.num_train_scenes, "num_val_scenes": a.num_val_scenes}
-    sizes = dataclasses.replace(sizes, **{k: v for k, v in over.items() if v is not None})
-    try:
-        sizes.validate()
-    except ValueError as e:
-        raise DatasetError(str(e)) from None
-    scene_set = default_scene_set(a.scene_set_seed)
-    rules = EpisodeRules()
-    out = Path(a.out)
-    from nav_common.data.fields import FIELDS_DIR
-    for old in (out / FIELDS_DIR).glob("*") if (out / FIELDS_DIR).is_dir() else ():
-        if old.suffix in (".u16", ".npz"):  # an earlier build's store: stale for these episodes
-            old.unlink()
-    t0 = time.perf_counter()
-    with _progress() as prog:
-        task = prog.add_task("sampling episodes" + (" and storing their fields" if a.fields else ""), total=None)
-        splits = build_splits(scene_set, sizes, a.seed, rules, workers=a.jobs, fields_dir=out if a.fields else None,
-                              progress=lambda done, total: prog.update(task, completed=done, total=total))
-        if a.with_shortest_paths:
-            from nav_common.sim.env import EnvConfig
-            from nav_common.sim.scenes import SceneLibrary
-            lib, cfg = SceneLibrary(), EnvConfig()
-            task = prog.add_task("expert shortest paths", total=None)
-            n_all = sum(len(v) for v in splits.values())
-            base = 0
-            for s in SPLITS:
-                splits[s] = attach_shortest_paths(splits[s], lib, cfg, progress=lambda d, t, b=base: prog.update(
-                    task, completed=b + d, total=n_all))
-                base += len(splits[s])
-    elapsed = time.perf_counter() - t0
-    train_ids = scene_set.scene_ids("train")[: sizes.num_train_scenes]
-    val_ids = scene_set.scene_ids("val")[: sizes.num_val_scenes]
-    manifest = {"format": FORMAT, "navfleet_version": _version(), "preset": a.preset, "seed": a.seed,
-                "scene_set": {"name": scene_set.name, "seed": a.scene_set_seed}, "scenes": {"train": train_ids,
-                                                                                         "val": val_ids},
-                "sizes": dataclasses.asdict(sizes), "rules": dataclasses.asdict(rules), "per_scene": a.per_scene,
-                "with_shortest_paths": a.with_shortest_paths, "splits": {}}
-    if a.fields:
-        files = sorted((out / FIELDS_DIR).glob("*.u16"))
-        manifest["fields"] = {"path": FIELDS_DIR, "scenes": len(files), "bytes": sum(f.stat().st_size for f in files)}
-    for s in SPLITS:
-        p = write_split(out, s, splits[s], per_scene=a.per_scene)
-        manifest["splits"][s] = {"path": str(p.relative_to(out)), "episodes": len(splits[s])}
-    if a.export_glb:
-        from nav_common.sim.mesh_io import export_glb
-        from nav_common.sim.procgen import generate_scene
-        (out / "scenes").mkdir(parents=True, exist_ok=True)
-        for sid in train_ids + val_ids:
-            export_glb(generate_scene(sid), out / "scenes" / f"{scene_name(sid)}.glb")
-    # No timestamps: the same arguments must give the same bytes.
-    _atomic_write(out / MANIFEST, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
-    _table("dataset " + str(out), splits, {}, extra_col=("bytes", lambda s: _size(out / s)))
-    _console().print(f"built in {elapsed:.1f} s: {len(train_ids)} training and {len(val_ids)} validation scenes"
-                     + (f"; goal fields {manifest['fields']['bytes'] / 2**20:.1f} MiB in {out / FIELDS_DIR}"
-                        if a.fields else ""))
-    return 0
+# -- build (nav_common.cli.dataset_build) ------------------------------------------------------------------
+from nav_common.cli.dataset_build import FORMAT, MANIFEST, cmd_build  # noqa: E402,F401  (old imports keep working)
 
 
 def _size(split_dir: Path) -> str:
@@ -174,6 +110,11 @@ def cmd_check(a) -> int:
 
     files, manifest = _find_splits(Path(a.path))
     splits = {s: read_split(p) for s, p in files.items()}  # DatasetError on any corrupt file
+    if manifest and manifest.get("scene_files"):  # a changed scene file: every stored measurement is stale
+        from nav_common.data.scene_files import verify_scenes
+        if a.scene_dir is None:
+            a.scene_dir = manifest.get("scene_dir")
+        verify_scenes(manifest["scene_files"], a.scene_dir, where=str(a.path))
     rules = EpisodeRules(**manifest["rules"]) if manifest and isinstance(manifest.get("rules"), dict) else EpisodeRules()
     lib, cache = scene_library(a, "nav-dataset"), FieldCache()
     problems = check_splits(splits)
@@ -274,23 +215,10 @@ def cmd_show(a) -> int:
 def parser() -> argparse.ArgumentParser:
     ap = _Parser(prog="nav-dataset", description="Build, show and check PointNav episode datasets.")
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
-    b = sub.add_parser("build", help="sample the paper's splits for procedural scenes")
-    b.add_argument("--out", required=True, help="output folder")
-    b.add_argument("--preset", choices=sorted(PRESETS), default="paper")
-    b.add_argument("--seed", type=int, default=0, help="episode sampling seed")
-    b.add_argument("--scene-set-seed", type=int, default=0, help="seed of the procedural scene set")
-    b.add_argument("--num-train-scenes", type=int)
-    b.add_argument("--num-val-scenes", type=int)
-    for flag, what in (("--train", "train pairs per training scene"), ("--seen", "seen pairs per training scene"),
-                       ("--unseen", "unseen pairs per training scene"), ("--aug", "train_aug pairs per training scene"),
-                       ("--unseen-scenes", "unseen-scene pairs in total")):
-        b.add_argument(flag, type=int, help=what)
-    b.add_argument("--per-scene", action="store_true", help="habitat's content/{scene}.json.gz layout")
-    b.add_argument("--with-shortest-paths", action="store_true", help="store the expert's actions (shortest_paths)")
-    b.add_argument("--export-glb", action="store_true", help="also write each scene mesh to DIR/scenes/*.glb")
-    b.add_argument("--jobs", type=int, default=1, help="worker processes (one scene each at a time)")
-    b.add_argument("--no-fields", dest="fields", action="store_false",
-                   help="do not store the goals' geodesic fields in DIR/fields (the env then computes them)")
+    from nav_common.cli.dataset_build import add_build_args
+
+    b = sub.add_parser("build", help="sample the paper's splits on procedural scenes or scene files")
+    add_build_args(b)
     s = sub.add_parser("show", help="draw top-down maps, episodes and start frames as PNGs")
     s.add_argument("path", nargs="?", help="dataset folder or episode file")
     s.add_argument("--scene", help="draw freshly sampled episodes of this scene id instead")

@@ -68,7 +68,7 @@ def scene_name(scene_id: str) -> str:
     "Pablo"), a sanitised id for procedural scenes ("proc://train/3?seed=0" -> "train_3_seed_0")."""
     if scene_id.startswith("proc://"):
         return re.sub(r"[^A-Za-z0-9.-]+", "_", scene_id[len("proc://"):]).strip("_")
-    return Path(scene_id).stem
+    return Path(scene_id.partition("?")[0]).stem  # file ids may carry loading options: "a.glb?up=z"
 
 
 def split_path(root: str | Path, split: str) -> Path:

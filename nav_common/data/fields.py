@@ -135,6 +135,9 @@ class FieldStore:
         for p in sorted((self.root / FIELDS_DIR).glob("*.npz")):
             sf = _SceneFields(p)
             self.scenes[sf.scene_id] = sf
+        # A view may name a scene by another path (nav_learner.study.data makes relative ids absolute): the file
+        # stem finds it; the grid fingerprint still decides whether the stored fields apply.
+        self.by_name = {scene_name(sid): sf for sid, sf in self.scenes.items()}
 
     def __len__(self) -> int:
         return sum(len(s.index) for s in self.scenes.values())
@@ -144,10 +147,10 @@ class FieldStore:
         return sum(s.data.nbytes for s in self.scenes.values())
 
     def get(self, scene_id: str, grid: NavGrid, goal) -> GoalField | None:
-        sf = self.scenes.get(scene_id)
+        sf = self.scenes.get(scene_id) or self.by_name.get(scene_name(scene_id))
         if sf is None:
             return None
-        k = sf.index.get(goal_key(scene_id, goal))
+        k = sf.index.get(goal_key(sf.scene_id, goal))
         if k is None:
             return None
         ok = sf.checked.get(id(grid))
@@ -164,8 +167,33 @@ class FieldStore:
 
 
 def open_field_store(dataset_dir: str | Path) -> FieldStore | None:
-    """The field store a dataset build wrote under DIR/fields/, or None when there is none."""
+    """The field store a dataset build wrote under DIR/fields/, or None when there is none. A dataset built on
+    scene files is refused (DatasetError) when one of them changed since (nav_common.data.scene_files)."""
     root = Path(dataset_dir)
     if not (root / FIELDS_DIR).is_dir() or not any((root / FIELDS_DIR).glob("*.npz")):
         return None
+    check_scene_files(root)
     return FieldStore(root)
+
+
+def check_scene_files(root: str | Path) -> None:
+    """Refuse a dataset whose recorded scene files changed; scenes not found where the build found them are
+    left to the scene loader (a consumer may pass another scene dir)."""
+    from nav_common.data.scene_files import verify_scenes
+    from nav_common.errors import SceneError
+    from nav_common.sim.scenes import resolve_scene_file
+
+    mpath = Path(root) / "dataset.json"
+    try:
+        manifest = json.loads(mpath.read_text()) if mpath.is_file() else {}
+    except (OSError, ValueError):
+        return  # not ours to judge here: nav-dataset check reports a damaged manifest
+    records, scene_dir = manifest.get("scene_files") or {}, manifest.get("scene_dir")
+    present = {}
+    for sid, files in records.items():
+        try:
+            resolve_scene_file(sid, scene_dir)
+        except SceneError:
+            continue
+        present[sid] = files
+    verify_scenes(present, scene_dir, where=str(root))

@@ -4,6 +4,9 @@ scene_id forms:
   proc://FAMILY/INDEX?seed=S[&size=..&clutter=..]   procedural, rebuilt bit-for-bit from the id
   path/to/scene.glb|.gltf|.obj|.ply                  a mesh file; a sibling .navmesh decides navigability
   path/to/scene.navmesh                              navmesh only: walls are extruded around it
+  path/to/scene.glb?up=z[&stray=drop]                a mesh file with its loading options fixed by the id
+                                                     (nav-dataset build --up-axis/--drop-stray writes these, so
+                                                     every consumer loads the scene the build measured)
 Relative paths resolve against `scene_dir` (habitat episode files store paths like
 "data/scene_datasets/gibson/Pablo.glb"; only the file name is tried as a fallback).
 
@@ -33,6 +36,33 @@ class SceneAsset:
     grid: NavGrid
 
 
+_OPTIONS = {"up": ("y", "z"), "stray": ("drop",)}
+
+
+def file_scene_options(scene_id: str) -> tuple[str, dict[str, str]]:
+    """(path part, {option: value}) of a file scene id; "a.glb?up=z&stray=drop" -> ("a.glb", {up: z, stray: drop})."""
+    path, sep, query = scene_id.partition("?")
+    opts: dict[str, str] = {}
+    for part in query.split("&") if sep else ():
+        k, _, v = part.partition("=")
+        if k not in _OPTIONS or v not in _OPTIONS[k] or k in opts:
+            raise SceneError(f"bad scene id {scene_id!r}: unknown or repeated option {part!r} "
+                             "(file scene ids take ?up=y|z and &stray=drop)")
+        opts[k] = v
+    return path, opts
+
+
+def with_options(scene_id: str, up_axis: str = "auto", drop_stray: bool = False) -> str:
+    """The file scene id that loads with these options whatever the consumer's defaults ("auto", keep strays)."""
+    q = ([f"up={up_axis}"] if up_axis != "auto" else []) + (["stray=drop"] if drop_stray else [])
+    return scene_id + ("?" + "&".join(q) if q else "")
+
+
+def resolve_scene_file(scene_id: str, scene_dir: str | Path | None = None) -> Path:
+    """The file a (non-procedural) scene id names; SceneError when it is not found."""
+    return _resolve(file_scene_options(scene_id)[0], scene_dir)
+
+
 def _resolve(scene_id: str, scene_dir: str | Path | None) -> Path:
     p = Path(scene_id)
     candidates = [p] if p.is_absolute() else []
@@ -55,11 +85,13 @@ def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str 
 
         mesh = generate_scene(parse_scene_id(scene_id))
         return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent, max_cells=max_cells))
-    suffix = Path(scene_id).suffix.lower()
+    file_id, opts = file_scene_options(scene_id)
+    up_axis, drop_stray = opts.get("up", up_axis), drop_stray or "stray" in opts
+    suffix = Path(file_id).suffix.lower()
     if suffix not in MESH_SUFFIXES + (".navmesh",):
         raise SceneError(f"unknown scene id {scene_id!r}: expected proc://FAMILY/INDEX?seed=S or a "
                          f"{'/'.join(MESH_SUFFIXES + ('.navmesh',))} file")
-    path = _resolve(scene_id, scene_dir)
+    path = _resolve(file_id, scene_dir)
     from nav_common.sim.navmesh import read_navmesh
 
     if suffix == ".navmesh":

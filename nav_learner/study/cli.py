@@ -30,6 +30,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="JSON or TOML file of StudyConfig fields (flags override it)")
     p.add_argument("--report-only", action="store_true", help="no training: report the finished runs in --out")
     add_dataclass_args(p, StudyConfig)
+    p.add_argument("--dataset", metavar="DIR", help="run on this nav-dataset build folder instead of building DIR/data "
+                                                    "(scene files, habitat episode files, another scene-set seed)")
     return p
 
 
@@ -72,7 +74,7 @@ def _main(argv: list[str]) -> int:
     failed: list[str] = []
     if not a.report_only:
         try:
-            data = study_data.build_dataset(cfg, log=con.print)
+            data = study_data.use_dataset(a.dataset) if a.dataset else study_data.build_dataset(cfg, log=con.print)
         except ValueError as e:
             raise UsageError(str(e)) from None
         (out / CONFIG_FILE).write_text(json.dumps(to_dict(cfg), indent=2) + "\n")

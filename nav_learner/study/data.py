@@ -9,6 +9,11 @@ A view (DIR/views/<name>) is a dataset folder whose train split is what an arm t
 unseen_pairs hold only the pairs of the arm's training scenes (the 1-scene arms are evaluated on the pairs of
 their one scene, as in the paper's ablation); unseen_scenes is the full split, fields/ a symlink to the store.
 Views are cheap (json.gz files) and rewritten on every start from DIR/data, so they can never go stale.
+
+`nav-study --dataset D` uses any built folder instead of DIR/data (`use_dataset`: procedural with another
+scene-set seed, scene files, habitat's episode files through --split-from); scene ids relative to the build's
+--scene-dir are written into the views as absolute paths (nav-train / nav-eval get no scene dir), and the field
+store finds their fields by file stem (nav_common.data.fields.FieldStore).
 """
 from __future__ import annotations
 
@@ -57,6 +62,52 @@ def build_dataset(cfg: StudyConfig, log=print) -> Path:
     return data
 
 
+def use_dataset(path: str | Path) -> Path:
+    """A `nav-dataset build` folder as the study's data: every split the arms read present, training and unseen
+    scenes non-empty, its scene files unchanged (DatasetError, one line, otherwise)."""
+    from nav_common.data.fields import check_scene_files
+    from nav_common.errors import DatasetError
+
+    data = Path(path)
+    if not (data / "dataset.json").is_file():
+        raise DatasetError(f"--dataset {data}: not a nav-dataset build folder (no dataset.json); make one with "
+                           "nav-dataset build --out DIR")
+    missing = [s for s in ALL_SPLITS if not split_path(data, s).is_file()]
+    if missing:
+        raise DatasetError(f"--dataset {data}: split {missing[0]} is missing; rebuild it with nav-dataset build")
+    for s in ("train", "seen_pairs", "unseen_scenes"):
+        if not read_split(data, s):
+            raise DatasetError(f"--dataset {data}: split {s} is empty; the study evaluates on it: rebuild with "
+                               f"--{'unseen-scenes' if s == 'unseen_scenes' else s.split('_')[0]} > 0")
+    check_scene_files(data)
+    return data
+
+
+def _absolute_ids(data: Path):
+    """Episode -> episode with a scene id that resolves without a scene dir (identity for most datasets)."""
+    try:
+        manifest = json.loads((data / "dataset.json").read_text())
+    except (OSError, ValueError):
+        return lambda e: e
+    scene_dir = manifest.get("scene_dir")
+    if not scene_dir:
+        return lambda e: e
+    from nav_common.sim.scenes import file_scene_options, resolve_scene_file
+
+    memo: dict[str, str] = {}
+
+    def fix(e: Episode) -> Episode:
+        sid = e.scene_id
+        if sid not in memo:
+            path, sep, query = sid.partition("?")
+            memo[sid] = sid if sid.startswith("proc://") or Path(path).is_absolute() else (
+                str(resolve_scene_file(sid, scene_dir).resolve()) + sep + query)
+            file_scene_options(memo[sid])  # the options survive the rewrite
+        return dataclasses.replace(e, scene_id=memo[sid])
+
+    return fix
+
+
 def train_scenes(data: Path) -> list[str]:
     """The training scenes in dataset order (the first is the 1-scene arms' scene)."""
     seen: dict[str, None] = {}
@@ -70,14 +121,15 @@ def make_view(data: Path, root: Path, name: str, num_scenes: int | None, aug: bo
     seen/unseen pairs of those scenes, unseen_scenes as is, the field store linked."""
     view = root / name
     scenes = set(train_scenes(data)[:num_scenes] if num_scenes else train_scenes(data))
-    keep = lambda eps: [e for e in eps if e.scene_id in scenes]  # noqa: E731
+    fix = _absolute_ids(data)
+    keep = lambda eps: [fix(e) for e in eps if e.scene_id in scenes]  # noqa: E731
     train = keep(read_split(data, "train"))
     if aug:
         train += [dataclasses.replace(e, episode_id=AUG_PREFIX + e.episode_id) for e in keep(read_split(data, "train_aug"))]
     write_split(view, "train", train)
     for s in ("seen_pairs", "unseen_pairs"):
         write_split(view, s, keep(read_split(data, s)))
-    write_split(view, "unseen_scenes", read_split(data, "unseen_scenes"))
+    write_split(view, "unseen_scenes", [fix(e) for e in read_split(data, "unseen_scenes")])
     link = view / FIELDS_DIR
     if not link.exists() and (data / FIELDS_DIR).is_dir():
         os.symlink(os.path.relpath((data / FIELDS_DIR).resolve(), view.resolve()), link)
