@@ -33,6 +33,10 @@ def add_build_args(b) -> None:
     b.add_argument("--preset", choices=sorted(PRESETS), default="paper")
     b.add_argument("--seed", type=int, default=0, help="episode sampling seed")
     b.add_argument("--scene-set-seed", type=int, default=0, help="seed of the procedural scene set")
+    from nav_common.sim.procgen_layout import STYLES
+    for role in ("train", "val"):
+        b.add_argument(f"--{role}-family", choices=sorted(STYLES), default="apartment",
+                       help=f"procedural generator family of the {role} scenes (nav_common.sim.procgen_layout)")
     b.add_argument("--train-scenes", nargs="+", metavar="SCENE",
                    help="training scene files, folders, globs, a *.scene_dataset_config.json or its scene ids "
                         "(instead of the procedural set)")
@@ -86,7 +90,7 @@ def _scene_set(a):
     from nav_common.sim.scenes import with_options
 
     if not a.train_scenes and not a.val_scenes:
-        return default_scene_set(a.scene_set_seed), False
+        return default_scene_set(a.scene_set_seed, train_style=a.train_family, val_style=a.val_family), False
     ids = {}
     for role, items in (("train", a.train_scenes or []), ("val", a.val_scenes or [])):
         got = resolve_scene_args(items, a.scene_dir, a.scene_dataset, what=f"--{role}-scenes")
@@ -236,7 +240,9 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
                                                 for e in splits[s]]))
     all_val = list(dict.fromkeys(val_ids + [e.scene_id for e in splits["unseen_scenes"]]))
     manifest = {"format": FORMAT, "navfleet_version": _version(), "preset": a.preset, "seed": a.seed,
-                "scene_set": {"name": scene_set.name, "seed": None if from_files else a.scene_set_seed},
+                "scene_set": {"name": scene_set.name, "seed": None if from_files else a.scene_set_seed,
+                              **({"families": {"train": a.train_family, "val": a.val_family}}
+                                 if not from_files and (a.train_family, a.val_family) != ("apartment",) * 2 else {})},
                 "scenes": {"train": all_train if from_files or taken else train_ids,
                            "val": all_val if from_files or taken else val_ids},
                 "sizes": dataclasses.asdict(sizes), "rules": dataclasses.asdict(rules), "per_scene": a.per_scene,

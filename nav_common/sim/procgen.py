@@ -17,7 +17,7 @@ import trimesh
 
 from nav_common.errors import SceneError
 from nav_common.sim.grid import GridSpec
-from nav_common.sim.procgen_layout import (AREA_RANGE, BASEBOARD, FAMILIES, Door, Furniture, Layout, Room, SceneParams,
+from nav_common.sim.procgen_layout import (AREA_RANGE, BASEBOARD, FAMILIES, STYLES, Door, Furniture, Layout, Room, SceneParams,
                                        Wall, flood_fill, generate_plan, open_room_layout, raster_furniture,
                                        raster_rects)
 
@@ -26,8 +26,8 @@ __all__ = ["SceneParams", "SceneError", "Layout", "Room", "Wall", "Door", "Furni
            "open_room_layout", "default_scene_set"]
 
 _EXAMPLE = "e.g. 'proc://train/3?seed=0' or 'proc://room/0?w=4&d=4'"
-_KEYS = {"train": {"seed": "seed", "size": "size", "clutter": "clutter"},
-         "val": {"seed": "seed", "size": "size", "clutter": "clutter"},
+_KEYS = {"train": {"seed": "seed", "size": "size", "clutter": "clutter", "style": "style"},
+         "val": {"seed": "seed", "size": "size", "clutter": "clutter", "style": "style"},
          "room": {"w": "width", "d": "depth", "h": "height", "wall": "walls"}}
 
 
@@ -44,7 +44,8 @@ def scene_id(params: SceneParams) -> str:
         return s + (f"&wall={p.walls}" if p.walls else "")
     s = f"proc://{p.family}/{p.index}?seed={p.seed}"
     s += f"&size={_num(p.size)}" if p.size != 1.0 else ""
-    return s + (f"&clutter={_num(p.clutter)}" if p.clutter != 1.0 else "")
+    s += f"&clutter={_num(p.clutter)}" if p.clutter != 1.0 else ""
+    return s + (f"&style={p.style}" if p.style != "apartment" else "")
 
 
 def parse_scene_id(s: str) -> SceneParams:
@@ -69,7 +70,8 @@ def parse_scene_id(s: str) -> SceneParams:
             raise SceneError(f"bad scene id {s!r}: unknown or repeated parameter {key!r}; family {family!r} "
                              f"takes {', '.join(_KEYS[family])}")
         try:
-            fields[_KEYS[family][key]] = int(value) if key in ("seed", "wall") else float(value)
+            fields[_KEYS[family][key]] = (value if key == "style" else
+                                          int(value) if key in ("seed", "wall") else float(value))
         except ValueError:
             raise SceneError(f"bad scene id {s!r}: parameter {key}={value!r} is not "
                              f"{'an integer' if key in ('seed', 'wall') else 'a number'}") from None
@@ -186,15 +188,17 @@ def _furnish(layout: Layout, budget: float) -> list[Furniture]:
     p = layout.params
     rng = np.random.default_rng(np.random.SeedSequence(p.seed_words(1, round(p.clutter * 1000))))
     t, H = layout.wall_thickness, layout.ceiling_height
+    style = STYLES[p.style]
+    clutter = p.clutter * style.clutter  # apartment: 1.0, p.clutter as before
     zones = [d.clear_zone(t) for d in layout.doors]
     items, used = [], 0.0
     order = sorted(range(len(layout.rooms)), key=lambda i: -layout.rooms[i].area)
     for ri, room in enumerate(layout.rooms):
-        program = PROGRAMS[room.kind]
-        wanted = [k for k, prob in program if rng.random() < prob * p.clutter]
-        extra = int(rng.poisson(max(0.0, p.clutter - 1.0) * room.area / 12.0))
+        program = PROGRAMS[room.kind] + list(style.extra)
+        wanted = [k for k, prob in program if rng.random() < prob * clutter]
+        extra = int(rng.poisson(max(0.0, clutter - 1.0) * room.area / 12.0))
         wanted += [program[int(i)][0] for i in rng.integers(len(program), size=extra)]
-        if ri == order[0] and rng.random() < 0.3 * min(p.clutter, 1.0):
+        if ri == order[0] and rng.random() < 0.3 * min(clutter, 1.0):
             wanted += ["column"] * int(rng.integers(1, 3))
         start = len(items)
         for kind in wanted:
@@ -405,8 +409,14 @@ class SceneSet:
         return list(self.train if family == "train" else self.val)
 
 
-def default_scene_set(seed: int = 0, n_train: int = 72, n_val: int = 14, **params) -> SceneSet:
-    """72 training and 14 validation scenes (the sizes of Gibson's 4+ split); `params` e.g. size=, clutter=."""
-    mk = lambda fam, n: tuple(scene_id(SceneParams(fam, seed, i, **params)) for i in range(n))  # noqa: E731
-    return SceneSet(f"proc-seed{seed}", mk("train", n_train), mk("val", n_val))
+def default_scene_set(seed: int = 0, n_train: int = 72, n_val: int = 14, train_style: str = "apartment",
+                      val_style: str = "apartment", **params) -> SceneSet:
+    """72 training and 14 validation scenes (the sizes of Gibson's 4+ split); `params` e.g. size=, clutter=.
+    `train_style` / `val_style`: the generator family of each split (procgen_layout.STYLES), so that unseen
+    scenes can differ from the training ones in what the camera sees."""
+    styles = {"train": train_style, "val": val_style}
+    mk = lambda fam, n: tuple(scene_id(SceneParams(fam, seed, i, style=styles[fam], **params))  # noqa: E731
+                              for i in range(n))
+    tag = "" if styles == {"train": "apartment", "val": "apartment"} else f"-{train_style}-{val_style}"
+    return SceneSet(f"proc-seed{seed}{tag}", mk("train", n_train), mk("val", n_val))
 

@@ -6,6 +6,14 @@ rooms plus a few extra doors (loops). `procgen` furnishes it and meshes it. Ever
 `np.random.SeedSequence([family_code, seed, index, size_mm, stream, ...])`, so a plan is fully determined by its
 `SceneParams`; rejected plans are resampled with the attempt number as a further seed word.
 World frame is habitat's: metres, Y up, the floor at y=0 spans X and Z.
+
+Styles (`SceneParams.style`, `&style=` in ids) are generator families that differ in what a depth camera sees:
+  apartment  the default (every id without &style= is this, bit for bit): 2-8 rooms of ~14 m², 2.4-3.0 m ceilings,
+             a corridor in 40 % of plans, L-shaped footprints in 30 %, 0.8-1.2 m doors, few loops
+  loft       open plan: 2-3 large spaces, most inner walls removed (the spaces merge into L- and U-shaped,
+             non-rectangular rooms), 3.2-4.2 m ceilings, wide 1.4-2.4 m openings, sparse and round furniture, columns
+  warren     many doors: up to 12 small rooms of ~8 m², 2.2-2.5 m ceilings, corridors in 90 % of plans, narrow
+             0.75-0.9 m doors, many loops, dense box furniture (shelves, wardrobes)
 """
 from __future__ import annotations
 
@@ -25,6 +33,31 @@ AREA_RANGE = (30.0, 150.0)  # free floor area (m^2) at size 1, scaled by size^2
 BASEBOARD = 0.1       # height of the skirting band on walls (m), used by the mesher
 ROOM_DOOR = 0.8       # doorway width in the inner walls of family "room" (m)
 
+@dataclass(frozen=True)
+class Style:
+    """The plan knobs of one generator family; `apartment`'s values are the original constants, drawn in the
+    original order, so its scenes are unchanged."""
+    m2_per_room: float = 14.0
+    max_rooms: int = 8
+    corridor_p: float = 0.4
+    lshape_p: float = 0.3
+    ceiling: tuple[float, float] = (2.4, 3.0)
+    loop_p: float = 0.2
+    door: tuple[float, float] = (0.8, 1.2)
+    open_p: float = 0.0  # share of the doors whose whole wall is removed (open plan: merged, non-rectangular rooms)
+    clutter: float = 1.0  # furniture probability factor
+    extra: tuple[tuple[str, float], ...] = ()  # furniture kinds added to every room's program (kind, probability)
+    min_side: float = MIN_SIDE  # smallest room side (m)
+
+
+STYLES = {"apartment": Style(),
+          "loft": Style(m2_per_room=45.0, max_rooms=3, corridor_p=0.0, lshape_p=0.6, ceiling=(3.2, 4.2), loop_p=0.6,
+                        door=(1.4, 2.4), open_p=0.75, clutter=0.5,
+                        extra=(("column", 0.5), ("round_table", 0.5), ("plant", 0.6))),
+          "warren": Style(m2_per_room=8.0, max_rooms=12, corridor_p=0.9, lshape_p=0.5, ceiling=(2.2, 2.5), loop_p=0.6,
+                          door=(0.75, 0.9), clutter=1.6, min_side=1.5, extra=(("shelf", 0.6), ("wardrobe", 0.4)))}
+STYLE_CODES = {"apartment": 0, "loft": 1, "warren": 2}
+
 _KIND_CYCLE = ["bedroom", "kitchen", "bedroom", "office", "dining", "bathroom", "bedroom", "office"]
 
 
@@ -40,10 +73,14 @@ class SceneParams:
     depth: float = 4.0
     height: float = 2.5
     walls: int = 0  # room: inner walls cutting the width into equal parts, one doorway each
+    style: str = "apartment"  # train/val: the generator family (STYLES)
 
     def validate(self) -> "SceneParams":
         if self.family not in FAMILIES:
             raise SceneError(f"unknown scene family {self.family!r}: expected one of {', '.join(FAMILIES)}")
+        if self.style not in STYLES or (self.family == "room" and self.style != "apartment"):
+            raise SceneError(f"unknown scene style {self.style!r}: expected one of {', '.join(STYLES)} "
+                             "(train and val scenes only)")
         if int(self.index) != self.index or self.index < 0 or int(self.seed) != self.seed or self.seed < 0:
             raise SceneError(f"scene index and seed must be non-negative integers, got index={self.index!r} "
                              f"seed={self.seed!r}")
@@ -68,6 +105,8 @@ class SceneParams:
         if self.family == "room":
             words += [round(self.width * 1000), round(self.depth * 1000), round(self.height * 1000)]
             words += [int(self.walls)] if self.walls else []  # wall-less rooms keep their pre-`walls` seeds
+        if self.style != "apartment":  # apartments keep their pre-`style` seeds
+            words += [100 + STYLE_CODES[self.style]]
         return words + [stream, *map(int, extra)]
 
 
@@ -237,17 +276,17 @@ def flood_fill(free: np.ndarray, seed: tuple[int, int]) -> np.ndarray:
 
 # ---------------------------------------------------------------- plan: rooms, walls, doors
 
-def _split(rng, rect, axis):
+def _split(rng, rect, axis, side=MIN_SIDE):
     x0, z0, x1, z1 = rect
     a, b = (x0, x1) if axis == 0 else (z0, z1)
-    lo, hi = max(a + MIN_SIDE, a + 0.35 * (b - a)), min(b - MIN_SIDE, a + 0.65 * (b - a))
+    lo, hi = max(a + side, a + 0.35 * (b - a)), min(b - side, a + 0.65 * (b - a))
     if hi < lo:
         return None
-    c = min(max(_snap(rng.uniform(lo, hi)), a + MIN_SIDE), b - MIN_SIDE)
+    c = min(max(_snap(rng.uniform(lo, hi)), a + side), b - side)
     return [(x0, z0, c, z1), (c, z0, x1, z1)] if axis == 0 else [(x0, z0, x1, c), (x0, c, x1, z1)]
 
 
-def _subdivide(rng, rects, n, axis=None):
+def _subdivide(rng, rects, n, axis=None, side=MIN_SIDE):
     """Split the largest splittable rectangle (along its longer side, sometimes the other) until n rects."""
     rects = list(rects)
     while len(rects) < n:
@@ -256,7 +295,7 @@ def _subdivide(rng, rects, n, axis=None):
             axes = [0, 1] if r[2] - r[0] >= r[3] - r[1] else [1, 0]
             if rng.random() < 0.2:
                 axes.reverse()
-            parts = next((p for p in (_split(rng, r, ax) for ax in ([axis] if axis is not None else axes)) if p), None)
+            parts = next((p for p in (_split(rng, r, ax, side) for ax in ([axis] if axis is not None else axes)) if p), None)
             if parts:
                 rects[i:i + 1] = parts
                 break
@@ -306,15 +345,15 @@ def _wall_boxes(ax, c, s, e, t, height, door=None):
             for a, b, y0, y1 in spans]
 
 
-def _rooms_rects(rng, size):
+def _rooms_rects(rng, size, style: Style):
     """Room rectangles for one plan attempt; returns (rects, index of the corridor or -1)."""
     gross = float(np.exp(rng.uniform(np.log(40.0), np.log(165.0)))) * size * size
     aspect = rng.uniform(1.0, 1.8)
     W = max(_snap(np.sqrt(gross * aspect)), 2 * SNAP)
     D = max(_snap(gross / W), 2 * SNAP)
-    n = int(np.clip(round(gross / 14.0 + rng.uniform(-1.0, 1.0)), 2, 8))
+    n = int(np.clip(round(gross / style.m2_per_room + rng.uniform(-1.0, 1.0)), 2, style.max_rooms))
     corridor = -1
-    if n >= 4 and D >= 2 * MIN_SIDE + 2.2 and rng.random() < 0.4:
+    if n >= 4 and D >= 2 * MIN_SIDE + 2.2 and rng.random() < style.corridor_p:
         cw = _snap(rng.uniform(1.1, 1.6))
         rects, x1 = [], W
         if rng.random() < 0.5 and W >= 2 * MIN_SIDE + 4.0:
@@ -325,11 +364,11 @@ def _rooms_rects(rng, size):
         rects.append((0.0, zc, x1, zc + cw))
         k = n - len(rects)
         ks = max(1, k // 2 + int(k % 2 and rng.random() < 0.5))
-        rects += _subdivide(rng, [(0.0, 0.0, x1, zc)], ks, axis=0)
-        rects += _subdivide(rng, [(0.0, zc + cw, x1, D)], max(1, k - ks), axis=0)
+        rects += _subdivide(rng, [(0.0, 0.0, x1, zc)], ks, axis=0, side=style.min_side)
+        rects += _subdivide(rng, [(0.0, zc + cw, x1, D)], max(1, k - ks), axis=0, side=style.min_side)
     else:
-        rects = _subdivide(rng, [(0.0, 0.0, W, D)], n)
-        if len(rects) >= 4 and rng.random() < 0.3:  # L-shaped footprint: drop a corner room
+        rects = _subdivide(rng, [(0.0, 0.0, W, D)], n, side=style.min_side)
+        if len(rects) >= 4 and rng.random() < style.lshape_p:  # L-shaped footprint: drop a corner room
             corners = [i for i, r in enumerate(rects) if (r[0] == 0 or r[2] == W) and (r[1] == 0 or r[3] == D)]
             rects.pop(corners[int(rng.integers(len(corners)))])
     if rng.random() < 0.5:  # orientation
@@ -358,11 +397,12 @@ def _room_kinds(rng, rects, corridor):
 
 def _plan(params: SceneParams, attempt: int) -> Layout | None:
     rng = np.random.default_rng(np.random.SeedSequence(params.seed_words(0, attempt)))
-    rects, corridor = _rooms_rects(rng, params.size)
+    k = STYLES[params.style]
+    rects, corridor = _rooms_rects(rng, params.size, k)
     t = float(np.round(rng.uniform(0.10, 0.15), 3))
-    H = float(np.round(rng.uniform(2.4, 3.0), 3))
+    H = float(np.round(rng.uniform(*k.ceiling), 3))
     adj = _adjacency(rects)
-    eligible = [a for a in adj if a[5] - a[4] >= 0.8 + 2 * DOOR_MARGIN]
+    eligible = [a for a in adj if a[5] - a[4] >= k.door[0] + 2 * DOOR_MARGIN]
     weights = [rng.random() - (1.0 if corridor in a[:2] else 0.0) for a in eligible]
     parent = list(range(len(rects)))
 
@@ -372,28 +412,34 @@ def _plan(params: SceneParams, attempt: int) -> Layout | None:
             i = parent[i]
         return i
 
-    chosen = []
+    chosen, style = [], k
     for k in np.argsort(weights, kind="stable"):
         i, j = find(eligible[k][0]), find(eligible[k][1])
         if i != j:
             parent[i] = j
             chosen.append(int(k))
-        elif rng.random() < 0.2:  # an extra door closes a loop
+        elif rng.random() < style.loop_p:  # an extra door closes a loop
             chosen.append(int(k))
     if len({find(i) for i in range(len(rects))}) > 1:
         return None
     doors, door_of = [], {}
     for k in sorted(chosen):
         i, j, ax, c, s, e = eligible[k]
-        w = float(np.floor(min(rng.uniform(0.8, 1.2), e - s - 2 * DOOR_MARGIN) * 1000) / 1000)
+        w = float(np.floor(min(rng.uniform(*style.door), e - s - 2 * DOOR_MARGIN) * 1000) / 1000)
         lo_, hi_ = s + DOOR_MARGIN + w / 2, e - DOOR_MARGIN - w / 2
         pos = float(np.round(rng.uniform(lo_, max(lo_, hi_)), 3))
         dh = float(np.round(rng.uniform(2.0, 2.2), 3))
         door = Door(pos, c, ax, w, dh, (i, j)) if ax == "x" else Door(c, pos, ax, w, dh, (i, j))
         doors.append(door)
         door_of[(i, j, ax, c)] = door
+    opened = set()
+    if style.open_p > 0:  # open plan: the whole wall of some doors goes (a separate stream: doors stay as drawn)
+        orng = np.random.default_rng(np.random.SeedSequence(params.seed_words(3, attempt)))
+        opened = {key for key in sorted(door_of) if orng.random() < style.open_p}
     walls = []
     for i, j, ax, c, s, e in adj:
+        if (i, j, ax, c) in opened:
+            continue
         walls += _wall_boxes(ax, c, s, e, t, H, door_of.get((i, j, ax, c)))
     for ax, c, s, e in _exterior(rects, adj):
         walls += _wall_boxes(ax, c, s, e, t, H)

@@ -32,6 +32,10 @@ def parser() -> argparse.ArgumentParser:
     add_dataclass_args(p, StudyConfig)
     p.add_argument("--dataset", metavar="DIR", help="run on this nav-dataset build folder instead of building DIR/data "
                                                     "(scene files, habitat episode files, another scene-set seed)")
+    from nav_common.sim.procgen_layout import STYLES
+    for role in ("train", "val"):
+        p.add_argument(f"--{role}-family", choices=sorted(STYLES), default="apartment",
+                       help=f"procedural generator family of the {role} scenes (unseen scenes of another family)")
     return p
 
 
@@ -74,7 +78,8 @@ def _main(argv: list[str]) -> int:
     failed: list[str] = []
     if not a.report_only:
         try:
-            data = study_data.use_dataset(a.dataset) if a.dataset else study_data.build_dataset(cfg, log=con.print)
+            data = study_data.use_dataset(a.dataset) if a.dataset else study_data.build_dataset(
+                cfg, log=con.print, train_family=a.train_family, val_family=a.val_family)
         except ValueError as e:
             raise UsageError(str(e)) from None
         (out / CONFIG_FILE).write_text(json.dumps(to_dict(cfg), indent=2) + "\n")

@@ -35,10 +35,14 @@ ALL_SPLITS = ("train", "train_aug", *EVAL_SPLITS)
 AUG_PREFIX = "aug-"  # train_aug episode ids are renamed in views: the learner keys BC demos by episode id
 
 
-def build_dataset(cfg: StudyConfig, log=print) -> Path:
-    """DIR/data, built unless a folder of the same definition is already there."""
+def build_dataset(cfg: StudyConfig, log=print, train_family: str = "apartment", val_family: str = "apartment") -> Path:
+    """DIR/data, built unless a folder of the same definition is already there. `train_family` / `val_family`:
+    the procedural generator family of each split (nav-study --train-family/--val-family)."""
     data = Path(cfg.out) / "data"
     manifest, want = data / MANIFEST, cfg.dataset_definition()
+    families = {"train": train_family, "val": val_family}
+    if families != {"train": "apartment", "val": "apartment"}:  # older study folders keep their definition
+        want = {**want, "families": families}
     if manifest.exists():
         got = json.loads(manifest.read_text())
         if got != want:
@@ -47,7 +51,8 @@ def build_dataset(cfg: StudyConfig, log=print) -> Path:
                              "or the same dataset settings")
         if all(split_path(data, s).is_file() for s in ALL_SPLITS):
             return data
-    scene_set = default_scene_set(cfg.scene_set_seed, cfg.num_train_scenes, cfg.num_val_scenes, size=cfg.scene_size)
+    scene_set = default_scene_set(cfg.scene_set_seed, cfg.num_train_scenes, cfg.num_val_scenes, size=cfg.scene_size,
+                                  train_style=train_family, val_style=val_family)
     sizes = SplitSizes(train=cfg.train, seen_pairs=cfg.seen_pairs, unseen_pairs=cfg.unseen_pairs,
                        train_aug=cfg.train_aug, unseen_scenes=cfg.unseen_scenes,
                        num_train_scenes=cfg.num_train_scenes, num_val_scenes=cfg.num_val_scenes)
