@@ -161,8 +161,10 @@ class Worker:
         spec, a = self.spec, self.args
         rng = np.random.default_rng([spec.seed, a.index])
         eps = self.episodes
-        env = PointNavBatchEnv(spec.env, spec.num_envs, lambda b: eps[int(rng.integers(len(eps)))],
-                               SceneLibrary(spec.scene_dir))
+        from nav_common.data.field_service import fields_counts, worker_fields  # goal fields: no FMM on the hot path
+        self.fields = worker_fields(self.bus, a.run, {e.scene_id for e in eps})
+        self.env = env = PointNavBatchEnv(spec.env, spec.num_envs, lambda b: eps[int(rng.integers(len(eps)))],
+                                          SceneLibrary(spec.scene_dir), fields=self.fields.store)
         gen = torch.Generator().manual_seed(spec.seed * 100_003 + a.index)
         state = storage = None
         rollouts = 0
@@ -197,7 +199,8 @@ class Worker:
             ended = [plain_metrics(m) for m in ended]
             # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)
             meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
-                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time()}
+                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time(),
+                    **fields_counts(env, self.fields)}
             if rollouts not in a.lose_chunks:
                 self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
                                     storage_arrays(storage, bootstrap), meta))
@@ -211,6 +214,8 @@ class Worker:
         row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
                "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
                "rejected": sum(self.rejections.values())}
+        from nav_common.data.field_service import fields_counts
+        row.update(fields_counts(getattr(self, "env", None), getattr(self, "fields", None)))
         if ended:
             row.update(success=float(np.mean([e.get("success", 0.0) for e in ended])),
                        spl=float(np.mean([e.get("spl", 0.0) for e in ended])),

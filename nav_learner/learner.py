@@ -54,6 +54,7 @@ from nav_learner.local_trainer import Logger, _episode_stats, make_policy
 from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
+from nav_common.data.field_service import FieldServer, chunk_field_counts, dataset_of
 
 HISTORY_ROWS = 1000  # rows kept in memory (history, eval_history): log.jsonl / eval.jsonl keep them all
 
@@ -87,6 +88,7 @@ class Learner(Barrier):
         spec_msg = encode_spec(self.spec, episodes, self.incarnation)
         b.serve_latest(keys.spec(r), lambda: spec_msg)
         b.serve_latest(keys.weights(r), lambda: self.weights_msg)
+        self.field_server = FieldServer(b, r, dataset_of(cfg.dataset, cfg.episode_file))  # workers' goal fields
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
         self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
@@ -219,6 +221,7 @@ class Learner(Barrier):
                 "timed_out": len(g.timed_out), "recollects": self.recollects,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
+                **chunk_field_counts(chunks),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
 
