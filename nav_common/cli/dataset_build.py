@@ -33,6 +33,8 @@ def add_build_args(b) -> None:
     b.add_argument("--preset", choices=sorted(PRESETS), default="paper")
     b.add_argument("--seed", type=int, default=0, help="episode sampling seed")
     b.add_argument("--scene-set-seed", type=int, default=0, help="seed of the procedural scene set")
+    b.add_argument("--scene-size", type=float, default=1.0,
+                   help="size factor of the procedural scenes (1: Gibson-sized apartments; the study's small: 0.6)")
     from nav_common.sim.procgen_layout import STYLES
     for role in ("train", "val"):
         b.add_argument(f"--{role}-family", choices=sorted(STYLES), default="apartment",
@@ -90,7 +92,9 @@ def _scene_set(a):
     from nav_common.sim.scenes import with_options
 
     if not a.train_scenes and not a.val_scenes:
-        return default_scene_set(a.scene_set_seed, train_style=a.train_family, val_style=a.val_family), False
+        extra = {"size": a.scene_size} if a.scene_size != 1.0 else {}
+        return default_scene_set(a.scene_set_seed, train_style=a.train_family, val_style=a.val_family,
+                                 **extra), False
     ids = {}
     for role, items in (("train", a.train_scenes or []), ("val", a.val_scenes or [])):
         got = resolve_scene_args(items, a.scene_dir, a.scene_dataset, what=f"--{role}-scenes")
@@ -154,10 +158,24 @@ def _prepare_out(out: Path) -> Path:
     if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not (out / MANIFEST).is_file())):
         raise DatasetError(f"--out {out}: exists and is not a nav-dataset folder (no {MANIFEST}): choose another "
                            "--out or empty it")
+    for stale in out.parent.glob(f".{out.name}.building-*"):  # a build killed by a signal left it
+        pid = stale.name.rsplit("-", 1)[-1]
+        if pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(stale, ignore_errors=True)
     tmp = out.parent / f".{out.name}.building-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     return tmp
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _commit(tmp: Path, out: Path) -> None:

@@ -13,6 +13,7 @@ per-worker LRU stays cold: ~32 steps/s). So:
                 into a local cache (NAVFLEET_FIELD_CACHE, default ~/.cache/navfleet/fields), keyed by the
                 index's digest: a second worker or a restart on this machine fetches nothing;
               - no answer (a learner without a dataset): no store; the env computes, warned once.
+            NAVFLEET_FIELDS_FETCH=1 makes a worker fetch even when the folder is visible (benchmarks, tests).
             `fetched` counts the goal fields obtained from the learner, `source` says which case it was.
 No pickle: the index is JSON, chunks are raw file bytes.
 """
@@ -175,6 +176,7 @@ def worker_fields(bus, run: str, scene_ids=None, cache_dir: str | Path | None = 
     if index.get("format") != FORMAT:
         raise DatasetError(f"field service speaks {index.get('format')!r}, this worker {FORMAT!r}: run the same "
                            "navfleet version on learner and workers")
+    in_place = in_place and os.environ.get("NAVFLEET_FIELDS_FETCH", "") in ("", "0")
     if in_place and _visible(index):
         return WorkerFields(open_field_store(index["dataset"]), "dataset", root=Path(index["dataset"]))
     digest = hashlib.sha256(json.dumps(index["files"], sort_keys=True).encode()).hexdigest()[:16]
