@@ -48,6 +48,7 @@ from nav_common.transport.bus import Bus, LiveSet, zenoh_config
 from nav_common.transport.messages import learner_expect, obs_spec_of, weights_arrays
 from nav_common.transport.runspec import RunSpec, encode_spec
 from nav_common.transport.wire import Rejections, encode
+from nav_learner.resume import prune_checkpoints
 from nav_learner.barrier import Barrier
 from nav_learner.gather import assemble
 from nav_learner.local_trainer import Logger, _episode_stats, make_policy
@@ -124,6 +125,7 @@ class Learner(Barrier):
         self.ckpt_pub.put(encode("checkpoint", self.svc.run, "learner", self.update, self.seq,
                                  meta={"path": str(path.resolve()), "update": self.update,
                                        "env_steps": self.env_steps}))
+        prune_checkpoints(self.out, self.svc.keep_checkpoints)  # nav_learner/resume.py
         return path
 
     def _resume(self) -> None:

@@ -17,7 +17,9 @@ class ServiceConfig:
     password: str | None = None
     users_file: str | None = None  # router: user:password lines the clients must match
     out: str = "runs/navfleet"  # checkpoints/, log.jsonl, tb/
-    resume: bool = False  # continue from the latest checkpoint in <out>/checkpoints
+    resume: bool = False  # continue from the latest checkpoint in <out>/checkpoints ("auto": only if there is one;
+    #   starting fresh over checkpoints needs --no-service.resume: nav_learner/resume.py)
+    keep_checkpoints: int = 0  # keep the newest N checkpoints and every one nav-eval has not evaluated (0 = all)
     preempt_frac: float = 0.6  # DD-PPO: preempt stragglers once this share of workers delivered
     min_steps_frac: float = 0.25  # ... and they have done this share of T
     checkpoint_every: int = 10  # updates (PPO) / epochs (BC)
@@ -59,6 +61,9 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     """The learner's configs from its command line; ValueError (one line) for any bad value or combination."""
     from nav_common.config import config_from_args
 
+    from nav_learner.resume import resolve_resume, split_resume_auto
+
+    argv, resume_auto = split_resume_auto(list(argv or []))
     args = parser().parse_args(argv)
     cfg = config_from_args(TrainConfig, args).check()
     svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
@@ -77,4 +82,7 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
         raise ValueError(f"--service.policy_lag must be 0 or 1, got {svc.policy_lag}")
     if svc.eval_every and not svc.eval_data:
         raise ValueError("--service.eval_every needs --service.eval_data (a dataset folder with the eval splits)")
+    if svc.keep_checkpoints < 0:
+        raise ValueError(f"--service.keep_checkpoints must be >= 0, got {svc.keep_checkpoints}")
+    resolve_resume(svc, argv, resume_auto)
     return cfg, svc

@@ -109,3 +109,41 @@ def test_nav_router_bad_input_is_one_line(args, needle):
     p = _router(*args)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_acl_package_data_is_deploy_acl_and_make_acl_runs_outside_a_checkout(tmp_path):
+    """make-acl reads its base ACL from package data (a copy of deploy/zenoh/acl.json5, kept equal here), so
+    it works where only the installed package is: here nav_common alone copied to a folder, no deploy/."""
+    import shutil
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    assert (root / "deploy/zenoh/acl.json5").read_bytes() == (root / "nav_common/transport/acl.json5").read_bytes()
+    site = tmp_path / "site"
+    shutil.copytree(root / "nav_common", site / "nav_common", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    p = subprocess.run([sys.executable, "-m", "nav_common.transport.security", "make-acl", str(tmp_path / "acl"),
+                        "--actors", "2"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "actor-w1" in (tmp_path / "acl" / "acl.json5").read_text()
+
+
+def test_k8s_secret_files_are_zenoh_configs_with_the_acl(tmp_path):
+    import json as _json
+
+    import zenoh
+
+    from nav_common.transport.security import ACL_FILE, K8S_MOUNT, k8s_secret, read_block
+
+    manifest, creds = k8s_secret()
+    files = manifest["stringData"]
+    assert set(files) == {"credentials.txt", "learner-router.json5", "actor.json5", "evaluator.json5"}
+    router = zenoh.Config.from_json5(files["learner-router.json5"])
+    assert _json.loads(router.get_json("access_control")) == read_block(ACL_FILE, "access_control")
+    assert _json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == f"{K8S_MOUNT}/credentials.txt"
+    for f, user in (("actor.json5", "actor"), ("evaluator.json5", "eval")):
+        c = zenoh.Config.from_json5(files[f])
+        assert _json.loads(c.get_json("transport/auth/usrpwd/user")) == user
+        assert f"{user}:{creds[user]}" in files["credentials.txt"].splitlines()
+        assert _json.loads(c.get_json("connect/endpoints")) == ["tcp/nav-learner:7447"]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import subprocess
 from dataclasses import dataclass
+from importlib import resources
 from pathlib import Path
 
 import zenoh
@@ -25,8 +26,10 @@ import zenoh
 from nav_common.transport import keys
 
 ROLES = ("learner", "actor", "eval", "viewer")
-DEPLOY = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
-ACL_FILE = DEPLOY / "acl.json5"
+# Package data (a copy of deploy/zenoh/acl.json5; tests/test_deploy_zenoh.py keeps them equal), so make-acl and
+# router_config work from an installed wheel, not only from a checkout.
+ACL_FILE = Path(str(resources.files(__package__).joinpath("acl.json5")))
+K8S_MOUNT = "/etc/navfleet/zenoh"  # where deploy/k8s/*.yaml mount the navfleet-zenoh Secret
 
 
 class SecurityError(ValueError):
@@ -173,6 +176,45 @@ def make_acl(folder: str | Path, actors: int, per_actor: int = 1, prefix: str = 
     return path, creds
 
 
+def k8s_secret(actor_endpoint: str = "tcp/nav-learner:7447", pki: str | Path | None = None,
+               name: str = "navfleet-zenoh") -> tuple[dict, dict[str, str]]:
+    """The navfleet-zenoh Secret that deploy/k8s/*.yaml mount at K8S_MOUNT (all of it secret: each client file
+    holds its password): credentials.txt (random passwords), learner-router.json5 (usr/pwd + the ACL), actor.json5
+    and evaluator.json5 (clients logging in as actor / eval). With `pki` (a make-pki folder whose router
+    certificate names the Service, e.g. --names nav-learner) the router listens on tls/ and the clients check it
+    against ca.pem. Returns (the manifest, the credentials)."""
+    import secrets
+
+    creds = {u: secrets.token_urlsafe(18) for u in ROLES}
+    m, files = K8S_MOUNT, {}
+    tls = {}
+    if pki is not None:
+        d = Path(pki)
+        for f in ("ca.pem", "router.pem", "router-key.pem"):
+            if not (d / f).is_file():
+                raise SecurityError(f"{d / f} does not exist (make it with make-pki {d} --names nav-learner)")
+            files[f] = (d / f).read_text()
+        tls = {"router": Tls(f"{m}/ca.pem", f"{m}/router.pem", f"{m}/router-key.pem"), "client": Tls(f"{m}/ca.pem")}
+    scheme = "tls" if tls else "tcp"
+    endpoint = actor_endpoint.replace("tcp/", f"{scheme}/", 1)
+    files["credentials.txt"] = "".join(f"{u}:{p}\n" for u, p in creds.items())
+    router = router_config(f"{scheme}/0.0.0.0:7447", None, ACL_FILE)
+    router = _merge(router, {"transport": {"auth": {"usrpwd": {"dictionary_file": f"{m}/credentials.txt"}}}})
+    if tls:
+        router = _merge(router, {"transport": {"link": {"tls": {
+            "root_ca_certificate": tls["router"].ca, "listen_certificate": tls["router"].cert,
+            "listen_private_key": tls["router"].key, "enable_mtls": False}}}})
+    files["learner-router.json5"] = json.dumps(router, indent=1)
+    for fname, user in (("actor.json5", "actor"), ("evaluator.json5", "eval")):
+        client = client_config(endpoint, user, creds[user])
+        if tls:
+            client = _merge(client, {"transport": {"link": {"tls": {"root_ca_certificate": tls["client"].ca}}}})
+        files[fname] = json.dumps(client, indent=1)
+    manifest = {"apiVersion": "v1", "kind": "Secret", "metadata": {"name": name, "labels": {"app": "navfleet"}},
+                "type": "Opaque", "stringData": files}
+    return manifest, creds
+
+
 def _openssl(*args: str) -> None:
     p = subprocess.run(["openssl", *args], capture_output=True, text=True)
     if p.returncode != 0:
@@ -224,8 +266,21 @@ def main(argv: list[str] | None = None) -> int:
     q.add_argument("--workers-per-actor", type=int, default=1, help="that nav-actor's --workers")
     q.add_argument("--id-prefix", default="w", help="nav-actor's --id-prefix")
     q.add_argument("--run", default="*", help="the run id the keys are limited to (default: any run)")
+    k = sub.add_parser("make-k8s-secret", help="FILE: the navfleet-zenoh Secret deploy/k8s/*.yaml mount "
+                                               "(usr/pwd + ACL; TLS with --pki)")
+    k.add_argument("file", help="where to write the manifest (JSON; kubectl apply -f FILE)")
+    k.add_argument("--pki", default=None, help="a make-pki folder (router certificate for nav-learner): TLS")
+    k.add_argument("--endpoint", default="tcp/nav-learner:7447", help="the learner Service the clients connect to")
     a = ap.parse_args(argv)
     try:
+        if a.cmd == "make-k8s-secret":
+            manifest, _ = k8s_secret(a.endpoint, a.pki)
+            out = Path(a.file)
+            out.touch()
+            out.chmod(0o600)  # passwords: the owner only
+            out.write_text(json.dumps(manifest, indent=1) + "\n")
+            print(f"{out}: kubectl apply -f {out} (then delete the file); the pods use it at their next start")
+            return 0
         if a.cmd == "make-acl":
             acl, creds = make_acl(a.dir, a.actors, a.workers_per_actor, a.id_prefix, a.run)
             k = a.workers_per_actor
