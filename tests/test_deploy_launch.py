@@ -256,3 +256,16 @@ def test_dockerfile_installs_as_the_readme_does():
     assert "pip install --no-deps -e '.[test]'" in docker and not re.search(r"^USER (root|0)\b", docker, re.M)
     ignored = (ROOT / ".dockerignore").read_text().split()
     assert {".venv", "runs", "data", ".git"} <= set(ignored)
+
+
+def test_eval_drain_step_ignores_an_exported_run_id_without_a_router(monkeypatch):
+    """learner.sbatch exports NAVFLEET_RUN and, after the learner, runs nav-eval --watch without a router: the
+    exported run id alone must not be refused as '--run needs --connect'."""
+    from nav_common.evaluation.cli import run as eval_run
+
+    monkeypatch.delenv(C, raising=False)
+    monkeypatch.delenv(Z, raising=False)
+    monkeypatch.setenv(R, "envrun")
+    with pytest.raises(Exception) as e:  # past the connect/run checks: it fails on the dataset
+        eval_run(["--dataset", "/nonexistent", "--split", "seen_pairs", "--watch", "/tmp/x", "--exit-when-idle", "0"])
+    assert "--run" not in str(e.value) and "/nonexistent" in str(e.value)

@@ -216,8 +216,11 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
         from nav_common.cli import env as envvars
         a.connect = a.connect or envvars.env(envvars.CONNECT)
         a.zenoh_config = a.zenoh_config or envvars.env(envvars.ZENOH_CONFIG)
+        run_flag = a.run
         a.run = a.run or envvars.env(envvars.RUN)
     connected = bool(a.connect or a.zenoh_config)
+    if a.watch and not connected and not run_flag:
+        a.run = None  # NAVFLEET_RUN alone (a job that exports it to every step): nothing to connect to, so unused
     if connected and not a.watch:
         raise EvalError("--connect / --zenoh-config work with --watch RUN only")
     if connected and not a.run:
