@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from nav_common.cli.errors import UsageError
 from nav_common.cli.router import router_config
 from nav_common.transport.bus import Bus, free_port, zenoh_config
 
@@ -70,7 +71,15 @@ def test_router_config_flags_and_file():
     cfg = router_config(["tcp/127.0.0.1:9"], ["tcp/127.0.0.1:8"], None)
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9"]
     assert json.loads(cfg.get_json("connect/endpoints")) == ["tcp/127.0.0.1:8"]
-    cfg = router_config(["tcp/127.0.0.1:9"], [], str(ZDIR / "router.json5"))  # the file's endpoints win
+    # explicit flags replace the file's endpoints (the file's LEARNER_HOST placeholder is then never used)
+    cfg = router_config(["tcp/127.0.0.1:9"], ["tcp/127.0.0.1:8"], str(ZDIR / "router.json5"))
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9"]
+    assert json.loads(cfg.get_json("connect/endpoints")) == ["tcp/127.0.0.1:8"]
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False  # the file's other settings stay
+    # no flags: the file's endpoints (checked: its placeholder does not resolve)
+    with pytest.raises(UsageError, match="LEARNER_HOST does not resolve"):
+        router_config([], [], str(ZDIR / "router.json5"))
+    cfg = router_config([], [], str(ZDIR / "router.json5"), resolve=False)
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/0.0.0.0:7448"]
 
 
@@ -104,6 +113,10 @@ def test_nav_router_routes_and_stops_cleanly_on_sigterm():
     (["--zenoh-config", "/nonexistent.json5"], "cannot read zenoh config"),
     (["--zenoh-config", str(ZDIR / "actor.json5")], "mode must be \"router\""),
     (["--listen", "bogus/endpoint"], "cannot listen on bogus/endpoint"),
+    (["--listen", "bogus:endpoint"], "is not an endpoint: use <protocol>/<host>:<port>"),
+    (["--listen", "tcp/0.0.0.0:99999"], "needs a host and a port"),
+    (["--connect", "tcp/LEARNER_HOST:7447"], "host LEARNER_HOST does not resolve"),
+    (["--zenoh-config", str(ZDIR / "router.json5")], "LEARNER_HOST does not resolve"),
 ])
 def test_nav_router_bad_input_is_one_line(args, needle):
     p = _router(*args)
