@@ -7,6 +7,7 @@ workers) is shown as a note."""
 from __future__ import annotations
 
 import json
+import queue
 import time
 from pathlib import Path
 
@@ -20,11 +21,12 @@ def _f(v, fmt=".3g") -> str:
 
 
 class Dashboard:
-    def __init__(self, run: str, endpoint: str, out: Path, args, live: bool = True):
+    def __init__(self, run: str, endpoint: str | None, out: Path, args, live: bool = True, connect_s: float = 60.0):
         from rich.console import Console
 
         self.run, self.out, self.args = run, Path(out), args
         self.console = Console()
+        self.live = None  # before anything that may note(): a failed connect below notes
         self.train: dict = {}
         self.workers: dict[str, dict] = {}
         self.evals: list[dict] = []
@@ -32,19 +34,28 @@ class Dashboard:
         self.rejected = Rejections()
         self.expect = Expect(run, {"metrics": None})
         self.t0 = time.monotonic()
-        self.last_line = 0.0
-        self.bus = self.sub = None
+        self.last_line = self.last_render = 0.0
+        # Samples arrive on zenoh's thread into this queue; poll() sleeps in get(timeout) instead of spinning on
+        # try_recv (the launcher shares the cores with the learner). Full: newest rows dropped (metrics only).
+        self.inbox: queue.Queue[bytes] = queue.Queue(maxsize=1024)
+        self.bus = None
         try:
-            self.bus = Bus.open(zenoh_config("client", endpoint), retry_s=60)
-            self.sub = self.bus.fifo(keys.all_metrics(run), capacity=256)
+            if endpoint is not None:  # None: the learner never came up (nav-train reports why)
+                self.bus = Bus.open(zenoh_config("client", endpoint), retry_s=connect_s)
+                self.bus._keep(self.bus.session.declare_subscriber(keys.all_metrics(run), self._on_sample))
         except BusError as e:  # the run goes on; only the dashboard is blind
             self.note(f"dashboard: {e}")
-        self.live = None
         if live and self.console.is_terminal:
             from rich.live import Live
 
-            self.live = Live(self.render(), console=self.console, refresh_per_second=2, transient=False)
+            self.live = Live(self.render(), console=self.console, auto_refresh=False, transient=False)
             self.live.start()
+
+    def _on_sample(self, sample) -> None:
+        try:
+            self.inbox.put_nowait(sample.payload.to_bytes())
+        except queue.Full:
+            pass
 
     def note(self, text: str) -> None:
         self.notes.append(text)
@@ -52,14 +63,14 @@ class Dashboard:
             self.console.print(f"nav-train: {text}", highlight=False, markup=False, soft_wrap=True)
 
     def poll(self, until: float) -> None:
+        """Handle the rows that arrive until `until` (monotonic), asleep in between; redraw at most once a second."""
         while True:
-            s = self.sub.try_recv() if self.sub is not None else None
-            if s is None:
-                if time.monotonic() >= until:
-                    break
-                time.sleep(0.02)
-                continue
-            msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+            left = until - time.monotonic()
+            try:
+                payload = self.inbox.get(timeout=left) if left > 0 else self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            msg = self.rejected.decode_or_count(payload, self.expect)
             if msg is None:
                 continue
             m, what = msg.meta, msg.meta.get("row")
@@ -71,10 +82,13 @@ class Dashboard:
                 self.note(f"learner: {m.get('text')}")
             elif what == "actor":
                 self.workers[str(m.get("worker"))] = m
+        now = time.monotonic()
         if self.live is not None:
-            self.live.update(self.render())
-        elif self.train and time.monotonic() - self.last_line > 15:
-            self.last_line = time.monotonic()
+            if now - self.last_render >= 1.0:
+                self.last_render = now
+                self.live.update(self.render(), refresh=True)
+        elif self.train and now - self.last_line > 15:
+            self.last_line = now
             t = self.train
             self.console.print(f"update {t.get('update')} steps {t.get('env_steps')} sps {_f(t.get('sps'))} "
                                f"workers {t.get('live_workers')} train SR {_f(t.get('success'))}",
@@ -167,7 +181,7 @@ class Dashboard:
 
     def close(self) -> None:
         if self.live is not None:
-            self.live.update(self.render())
+            self.live.update(self.render(), refresh=True)
             self.live.stop()
         if self.bus is not None:
             self.bus.close()

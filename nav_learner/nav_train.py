@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -31,8 +32,7 @@ import uuid
 from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
-from nav_learner.benchmark import DEFAULT, ensure_dataset
-from nav_common.data.dataset import split_path
+from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (test_cli.py)
 
 RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
 
@@ -66,6 +66,12 @@ def parser() -> argparse.ArgumentParser:
                    help="torch threads of the learner's update (default 1)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
     return p
+
+
+def split_path(data: Path, split: str) -> Path:
+    from nav_common.data.dataset import split_path as path
+
+    return path(data, split)
 
 
 def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str) -> list[str]:
@@ -180,13 +186,58 @@ class Children:
             f.close()
 
 
+ERROR_LINE = re.compile(r"^(nav-[\w-]+: (internal )?error\b|[\w.]*(Error|Exception)\b:?)")
+
+
 def last_line(path: Path) -> str:
+    """The child's own error line from its log: the first `nav-x: error: ...` / `SomeError: ...` line (what it
+    said first is the cause; later lines are consequences), else its last line."""
     try:
-        lines = [x for x in path.read_text(errors="replace").splitlines() if x.strip()]
+        lines = [x.strip() for x in path.read_text(errors="replace").splitlines() if x.strip()]
     except OSError:
         return ""
-    errs = [x for x in lines if "error" in x.lower()]
-    return (errs or lines or [""])[-1].strip()
+    errs = [x for x in lines if ERROR_LINE.match(x)]
+    return (errs[:1] or lines[-1:] or [""])[0]
+
+
+def wait_for_router(learner: subprocess.Popen, endpoint: str, timeout_s: float = 180.0) -> bool:
+    """Until the learner's router accepts TCP connections (True) or the learner exits / timeout_s passes (False):
+    a learner that fails at start is then reported at once instead of after the dashboard's connect retries."""
+    import socket
+
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while learner.poll() is None and time.monotonic() < deadline:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.5):
+                return True
+        except OSError:
+            time.sleep(0.25)
+    return False
+
+
+def _made_dirs(path: Path) -> list[Path]:
+    """The folders mkdir(parents=True) of `path` would create, innermost first."""
+    made = []
+    p = path.resolve()
+    while not p.exists():
+        made.append(p)
+        p = p.parent
+    return made
+
+
+def _remove_if_empty(made: list[Path]) -> None:
+    """Remove the folders this command made (innermost first) and empty folders under them; files stay."""
+    if not made:
+        return
+    for root, dirs, files in os.walk(made[0], topdown=False):
+        if not files and not os.listdir(root):
+            os.rmdir(root)
+    for d in made[1:]:
+        try:
+            d.rmdir()
+        except OSError:
+            break
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,11 +245,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
+    a, extra = parser().parse_known_args(argv)  # before the heavy imports: --help answers at once
     from nav_common.transport.bus import free_port
+    from nav_learner.benchmark import ensure_dataset
     from nav_learner.dashboard import Dashboard
-    from nav_learner.learner import parse_args
+    from nav_learner.service_config import parse_args
 
-    a, extra = parser().parse_known_args(argv)
     _check(a)
     out = Path(a.out)
     if a.dataset and a.data:
@@ -218,27 +270,33 @@ def _main(argv: list[str]) -> int:
     if svc.min_workers > a.workers:
         raise UsageError(f"--service.min_workers {svc.min_workers} > --workers {a.workers}: the learner would wait "
                          "forever; lower --service.min_workers or raise --workers")
+    made = _made_dirs(out)
     out.mkdir(parents=True, exist_ok=True)
     try:
         if not a.dataset:
             ensure_dataset(data, bench)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    except BaseException as e:  # a failed command leaves no empty folders behind
+        _remove_if_empty(made)
+        if isinstance(e, ValueError):
+            raise UsageError(str(e)) from None
+        raise
 
-    stop, failed = {"sig": None}, {}
+    stop, failed = {"sig": None, "finished": False}, {}
 
     def on_signal(signum, frame):
         stop["sig"] = signum
+        stop["finished"] = learner is not None and learner.poll() == 0  # the run was over: nothing was cut short
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     kids = Children(out, f"{out.resolve()}:{os.getpid()}")
-    dash = None
+    dash = learner = None
     try:
         learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
                                        "--connect", endpoint, "--connect-timeout", "120"])
         evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint))
-        dash = Dashboard(run, endpoint, out, a, live=not a.no_dashboard)
+        up = wait_for_router(learner, endpoint)
+        dash = Dashboard(run, endpoint if up else None, out, a, live=not a.no_dashboard, connect_s=10)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None
         while learner.poll() is None and stop["sig"] is None:
             dash.poll(until=time.monotonic() + 0.5)
@@ -249,24 +307,28 @@ def _main(argv: list[str]) -> int:
                 dash.note(f"nav-actor failed (exit {actors.returncode}): {last_line(out / 'actors.log')}")
                 failed["actors"] = True
                 break
+            if evaluator.poll() not in (None, 0) and "evaluator" not in failed:  # training goes on without it
+                failed["evaluator"] = False
+                dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
         if learner.poll() is None:  # Ctrl-C / SIGTERM / watchdog: the learner saves and tells actors to stop
             kids.signal_group(learner, signal.SIGTERM)
         kids.stop("learner", wait_s=120)
-        kids.stop("actors", wait_s=30)
+        early = learner.returncode not in (0, None) and stop["sig"] is None  # it failed: nothing to wait for
+        kids.stop("actors", wait_s=0 if early else 30)
         # The router went with the learner: nav-eval's last rows reach the dashboard through eval.jsonl.
-        deadline = time.monotonic() + a.eval_wait
+        deadline = time.monotonic() + (0 if early else a.eval_wait)
         while (stop["sig"] is None and evaluator.poll() is None and not final_evaluated(out)
                and time.monotonic() < deadline):
             dash.poll(until=time.monotonic() + 0.5)
             dash.read_eval_file()
         dash.read_eval_file()
-        if stop["sig"] is None and evaluator.poll() is None and not final_evaluated(out):
+        if not early and stop["sig"] is None and evaluator.poll() is None and not final_evaluated(out):
             dash.note(f"nav-eval did not finish the final checkpoint within --eval-wait {a.eval_wait:g} s; "
                       f"evaluate it later: nav-eval --dataset {data} --watch {out} (or raise --eval-wait)")
-        if evaluator.poll() not in (None, 0):
+        if evaluator.poll() not in (None, 0) and "evaluator" not in failed:
             dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
         kids.signal_one(evaluator, signal.SIGTERM)  # it finishes the checkpoint at hand, then exits
-        kids.stop("evaluator", wait_s=30)
+        kids.stop("evaluator", wait_s=0 if early else 30)
         dash.poll(until=time.monotonic() + 0.2)
     finally:
         if dash is not None:
@@ -275,13 +337,17 @@ def _main(argv: list[str]) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     code = learner.returncode
-    if failed:
+    if failed.get("actors"):
         print(f"nav-train: error: nav-actor failed: {last_line(out / 'actors.log')} (see {out / 'actors.log'})",
               file=sys.stderr)
         return 1
     if stop["sig"] is not None:
-        print(f"nav-train: stopped by signal {stop['sig']}; run folder {out}", file=sys.stderr)
-        return 130 if stop["sig"] == signal.SIGINT else 0
+        if stop["finished"]:  # the learner had finished: only the wait for the last evaluation was cut
+            print(f"nav-train: signal {stop['sig']} after training finished; run folder {out}", file=sys.stderr)
+            return 0
+        print(f"nav-train: stopped by signal {stop['sig']} before the end of the budget; run folder {out} "
+              f"(continue it with the same command plus --service.resume)", file=sys.stderr)
+        return 128 + int(stop["sig"])  # 130 for Ctrl-C, 143 for SIGTERM: schedulers see it did not finish
     if code != 0:
         print(f"nav-train: error: the learner exited with code {code}: {last_line(out / 'learner.log')} "
               f"(see {out / 'learner.log'})", file=sys.stderr)

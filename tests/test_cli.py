@@ -130,3 +130,33 @@ def test_wrapper_codes_debug_and_messages(capsys, monkeypatch):
     monkeypatch.setenv(DEBUG_ENV, "1")
     with pytest.raises(KeyError):
         run_cli(bug, [], prog="t")
+
+
+def test_version_on_every_console_script(capsys):
+    """--version answers on every command, even those whose parser has required flags (nav-eval)."""
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    version = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+    for name, entry in scripts.items():
+        mod, fn = entry.split(":")
+        assert getattr(importlib.import_module(mod), fn)(["--version"]) == 0, name
+        out = capsys.readouterr().out.strip()
+        assert out.startswith(f"{name} (navfleet) {version}"), (name, out)
+
+
+HEAVY = ("torch", "zenoh", "numpy", "scipy", "trimesh", "numba", "rich")
+
+
+@pytest.mark.parametrize("module", ["nav_learner.nav_train", "nav_common.cli.router"])
+def test_help_imports_nothing_heavy(module):
+    """`--help` answers from the parser alone: the modules it imports are counted (not timed), and none of the
+    heavy libraries (torch, zenoh, numpy/scipy/trimesh, numba: seconds each on a loaded box) is among them."""
+    code = ("import contextlib, io, sys, json; from " + module + " import main\n"
+            "with contextlib.redirect_stdout(io.StringIO()) as f: rc = main(['--help'])\n"
+            f"print(json.dumps([rc, len(sys.modules), [m for m in {HEAVY!r} if m in sys.modules], f.getvalue()]))")
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    import json
+
+    rc, count, heavy, text = json.loads(p.stdout.splitlines()[-1])
+    assert rc == 0 and heavy == [] and count < 250, (count, heavy, p.stderr)
+    assert "usage:" in text and "--version" not in text.split("usage:")[0]

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 
 from nav_common.agent.checkpoint import checkpoint_path
 from nav_learner.nav_train import RUN_ENV
@@ -92,7 +93,7 @@ def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
         reap(p, out)
 
 
-def test_nav_train_sigint_stops_everything_and_checkpoints(tmp_path):
+def test_nav_train_sigterm_stops_everything_checkpoints_and_exits_nonzero(tmp_path):
     out = tmp_path / "run"
     p = start(out, "--minutes", "30", "--eval-every", "0")
     try:
@@ -101,9 +102,9 @@ def test_nav_train_sigint_stops_everything_and_checkpoints(tmp_path):
             assert p.poll() is None and time.monotonic() < deadline, p.stderr.read() if p.poll() else "timeout"
             time.sleep(0.1)
         assert survivors(out)  # the marker does find the children while they run
-        p.send_signal(signal.SIGINT)  # what Ctrl-C sends
+        p.send_signal(signal.SIGTERM)  # what a scheduler sends (Ctrl-C: SIGINT, 130; same path)
         _, stderr = p.communicate(timeout=120)
-        assert p.returncode == 130 and "stopped by signal" in stderr, stderr
+        assert p.returncode == 143 and "stopped by signal 15 before the end" in stderr, stderr
         assert wait_gone(out) == []
         k = max(r["update"] for r in rows(out / "log.jsonl"))
         assert checkpoint_path(out, k).exists()  # the learner saved at exit
@@ -121,3 +122,60 @@ def test_nav_train_bad_flags_are_one_line_before_anything_starts(tmp_path, capsy
     assert len(err) == 3 and "expected a number, got 'fast'" in err[0] and "--workers must be >= 1" in err[1]
     assert "--service.min_workers 3 > --workers 2" in err[2] and "lower --service.min_workers" in err[2]
     assert not (tmp_path / "r").exists()
+
+
+def test_resume_on_a_fresh_folder_is_one_line_at_once_and_leaves_no_folder(tmp_path, capsys):
+    from nav_learner.nav_train import main
+
+    out = tmp_path / "runs" / "fresh"
+    assert main(["--out", str(out), "--service.resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--service.resume: no checkpoint in" in err[0] and "--service.resume auto" in err[0]
+    assert not (tmp_path / "runs").exists()
+
+
+def test_failed_dataset_step_leaves_no_empty_folder(tmp_path, capsys):
+    from nav_learner.nav_train import main
+
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "benchmark.json").write_text('{"another": "benchmark"}')  # refused by ensure_dataset
+    out = tmp_path / "runs" / "x"
+    assert main(["--out", str(out), "--data", str(data), "--minutes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "holds another benchmark" in err and "Traceback" not in err, err
+    assert not (tmp_path / "runs").exists()  # nav-train made runs/x: gone again
+
+
+@pytest.mark.slow
+def test_learner_that_fails_at_start_is_reported_with_its_own_line(tmp_path):
+    """The learner exits at start (its zenoh config file does not exist): nav-train says so with the learner's
+    own error line and exit 2, stops the actors and the evaluator without waiting for them, leaves no child."""
+    out = tmp_path / "run"
+    p = start(out, "--steps", "64", "--minutes", "0", "--service.zenoh_config", str(tmp_path / "missing.json5"))
+    try:
+        _, stderr = p.communicate(timeout=240)
+        assert p.returncode == 2, stderr
+        line = [x for x in stderr.splitlines() if x.startswith("nav-train: error:")]
+        assert len(line) == 1 and "the learner exited with code 2: nav-learner: error:" in line[0], stderr
+        assert "missing.json5" in line[0] and "AttributeError" not in stderr and "Traceback" not in stderr
+        assert wait_gone(out) == []
+    finally:
+        reap(p, out)
+
+
+def test_dashboard_without_a_router_notes_it_instead_of_crashing(tmp_path, capsys):
+    """Dashboard.__init__ noted a failed connect before self.live existed (AttributeError)."""
+    from types import SimpleNamespace
+
+    from nav_common.transport.bus import free_port
+    from nav_learner.dashboard import Dashboard
+
+    d = Dashboard("r", f"tcp/127.0.0.1:{free_port()}", tmp_path, SimpleNamespace(minutes=1, steps=0), live=False,
+                  connect_s=0)
+    try:
+        assert d.bus is None and any(n.startswith("dashboard: zenoh client: cannot connect") for n in d.notes)
+        d.poll(until=time.monotonic() + 0.05)  # nothing arrives: returns
+    finally:
+        d.close()
+    assert "nav-train: dashboard:" in capsys.readouterr().out

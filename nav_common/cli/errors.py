@@ -14,6 +14,7 @@ Exit codes (what the console scripts return):
          scene or episode (UsageError, argparse errors, SceneError, EpisodeError, DatasetError, CheckpointError, EvalError, OSError)
     130  interrupted (Ctrl-C)
 
+`--version` anywhere on the command line prints the version and exits 0 (nav_common/cli/version.py).
 An int returned by `_main` is passed through (nav-dataset check returns 1 when it finds problems). `--debug`
 anywhere on the command line (removed before `_main` sees argv) or NAVFLEET_DEBUG=1 re-raises instead, so
 the full traceback shows. argparse's own usage errors (normally a usage block plus a line) become one line:
@@ -77,6 +78,11 @@ def run_cli(main: Callable[[list[str]], Any], argv: list[str] | None = None, pro
     debug = debug_requested(argv)
     argv = [a for a in argv if a != DEBUG_FLAG]
     prog = prog or os.path.basename(sys.argv[0]) or "navfleet"
+    from nav_common.cli.version import VERSION_FLAG, version_line
+
+    if VERSION_FLAG in argv:
+        print(version_line(prog))  # every command, before its parser (required flags) and its imports
+        return EXIT_OK
     try:
         with _one_line_argparse():
             result = main(argv)
