@@ -17,7 +17,7 @@ Every update is logged to <out>/log.jsonl and TensorBoard (<out>/tb) and publish
 (SPS, policy lag, drops and rejections by reason, live workers, losses, episode SR/SPL/return; actors publish
 their own rollouts on metrics/<worker>); with --service.eval_every the learner evaluates held-out splits
 (nav_learner.periodic_eval: <out>/eval.jsonl; nav-train leaves it off and runs nav-eval instead). Checkpoints go to <out>/checkpoints
-every --checkpoint-every updates and at exit, are announced on nav/<run>/checkpoint, and --resume continues
+every --service.checkpoint_every updates and at exit, are announced on nav/<run>/checkpoint, and --service.resume continues
 from the latest one with the same update and env-step counters.
 """
 from __future__ import annotations
@@ -133,7 +133,7 @@ class Learner(Barrier):
         one line and the one before it is used."""
         found = list_checkpoints(self.out / "checkpoints")
         if not found:
-            raise ValueError(f"--resume: no checkpoint in {self.out / 'checkpoints'} (drop --resume to start fresh)")
+            raise ValueError(f"--service.resume: no checkpoint in {self.out / 'checkpoints'} (drop --service.resume to start fresh)")
         for _, path in reversed(found):
             try:
                 ck = load_checkpoint(path)
@@ -141,14 +141,14 @@ class Learner(Barrier):
                 self.optimizer.load_state_dict(ck.extra["optimizer"])
                 rng = ck.extra["rng"]
             except (CheckpointError, KeyError, RuntimeError, ValueError) as e:
-                print(f"nav-learner: warning: --resume skips {path.name}: {str(e).splitlines()[0]}", file=sys.stderr,
+                print(f"nav-learner: warning: --service.resume skips {path.name}: {str(e).splitlines()[0]}", file=sys.stderr,
                       flush=True)
                 continue
             self.update, self.env_steps = ck.update, ck.env_steps
             torch.set_rng_state(rng["torch"])
             self.mb_gen.set_state(rng["minibatch"])
             return
-        raise ValueError(f"--resume: no intact checkpoint in {self.out / 'checkpoints'} (drop --resume to start "
+        raise ValueError(f"--service.resume: no intact checkpoint in {self.out / 'checkpoints'} (drop --service.resume to start "
                          "fresh)")
 
     # ---- messages --------------------------------------------------------------------------------------------

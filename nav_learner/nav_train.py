@@ -58,6 +58,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-workers", type=int, default=1, help="nav-eval's worker processes")
     p.add_argument("--eval-wait", type=float, default=600.0,
                    help="seconds to wait at the end for nav-eval to evaluate the final checkpoint")
+    p.add_argument("--keep-checkpoints", type=int, default=0, metavar="N",
+                   help="keep the newest N checkpoints and every one nav-eval has not evaluated yet (0 = all)")
     p.add_argument("--learner-eval-every", type=int, default=0,
                    help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it)")
     # 1: the default model's update was fastest on one thread on the 2-core box (0.55 s vs 0.69 s an update with
@@ -83,7 +85,7 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
             "--service.minutes", str(a.minutes), "--service.eval_data", str(data),
             "--service.eval_splits", "seen_pairs", "unseen_pairs", "--service.eval_every", str(a.learner_eval_every),
             "--service.checkpoint_every", str(a.eval_every),
-            "--service.start_workers", str(a.workers),
+            "--service.start_workers", str(a.workers), "--service.keep_checkpoints", str(a.keep_checkpoints),
             *extra]
 
 
@@ -111,6 +113,8 @@ def final_evaluated(out: Path) -> bool:
 
 
 def _check(a) -> None:
+    if a.keep_checkpoints < 0:
+        raise UsageError(f"--keep-checkpoints must be >= 0, got {a.keep_checkpoints}")
     for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads", "eval_workers"):
         if getattr(a, name) < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
