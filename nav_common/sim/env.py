@@ -23,7 +23,7 @@ from typing import Callable, Literal
 
 import numpy as np
 
-from nav_common.sim.episode import Episode
+from nav_common.sim.episode import Episode, check_episode_numbers
 from nav_common.errors import EpisodeError
 from nav_common.sim import motion
 from nav_common.sim.geodesic import GoalFieldCache
@@ -123,6 +123,7 @@ class PointNavBatchEnv:
         if ep is None:
             self.active[b] = False
             return
+        check_episode_numbers(ep)  # NaN / wrong length: one EpisodeError, not a NaN cast in the grid
         slot = self._slot_of(ep.scene_id)
         grid = self.scenes.get(ep.scene_id).grid
         start = np.array(ep.start_position, np.float64)

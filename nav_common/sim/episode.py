@@ -6,6 +6,7 @@ Sampling follows habitat-lab's pointnav_generator: geodesic 1-30 m, start and go
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +45,32 @@ class Episode:
     @property
     def start_yaw(self) -> float:
         return quat_to_yaw(self.start_rotation)
+
+
+def check_episode_numbers(ep: "Episode") -> None:
+    """EpisodeError naming the episode and the field when a position, rotation or radius is not a finite number
+    of the right length (NaN in a file, a hand-edited list): caught here, not as a NaN cast deep in the grid."""
+    def vec(name: str, v, n: int) -> np.ndarray:
+        try:
+            a = np.asarray(v, np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise EpisodeError(f"episode {ep.episode_id}: {name} {v!r} is not a list of {n} numbers") from None
+        if a.size != n:
+            raise EpisodeError(f"episode {ep.episode_id}: {name} has {a.size} numbers, needs {n}")
+        if not np.isfinite(a).all():
+            raise EpisodeError(f"episode {ep.episode_id}: {name} {a.tolist()} is not finite (NaN or infinite): fix "
+                               "the episode file")
+        return a
+
+    vec("start_position", ep.start_position, 3)
+    vec("goal_position", ep.goal_position, 3)
+    q = vec("start_rotation", ep.start_rotation, 4)
+    if not np.linalg.norm(q) > 1e-6:
+        raise EpisodeError(f"episode {ep.episode_id}: start_rotation {q.tolist()} is not a rotation (zero "
+                           "quaternion); [0, 0, 0, 1] faces -Z")
+    r = ep.goal_radius
+    if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
+        raise EpisodeError(f"episode {ep.episode_id}: goal_radius {r!r} must be a finite number > 0 (or null)")
 
 
 @dataclass(frozen=True)

@@ -114,6 +114,8 @@ class NavGrid:
         """The navigable cell centre nearest to p (x, y, z); EpisodeError naming `what`, p and its distance
         to the navigable area when that is more than max_dist."""
         p = np.asarray(p, np.float64)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            raise EpisodeError(f"{what} {p.tolist()} is not a finite (x, y, z) point (NaN or infinite): fix it")
         i, j = self.spec.to_cell(p[0], p[2])
         if self.spec.inside(i, j) and self.navigable[i, j]:
             return np.array([p[0], self.height[i, j], p[2]])
@@ -272,6 +274,8 @@ def _floor_heights(hits_y, hits_ny, agent: AgentSpec, facing: int = 1, suspect: 
     if suspect:
         ok = (facing * hits_ny < -0.7) & ~np.isnan(hits_y) & room & ~(facing * _above(hits_ny, np.float32(0)) > 0.7)
     cand = np.where(ok, hits_y, np.inf)
+    if cand.shape[0] == 0:  # no ray of this chunk crossed any surface
+        return np.full(hits_y.shape[1], np.nan, np.float32)
     floor = cand.min(axis=0)
     floor[~np.isfinite(floor)] = np.nan
     return floor
@@ -323,6 +327,29 @@ def _floors(mesh: trimesh.Trimesh, spec: GridSpec, agent: AgentSpec, name: str) 
                       "(ceiling undersides, or floor patches with flipped faces): not counted as floor",
                       SceneWarning, stacklevel=3)
     return floor.reshape(spec.shape)
+
+
+def _check_horizontal(mesh: trimesh.Trimesh, name: str) -> None:
+    """SceneError when no face could be a floor: only walls, or only degenerate (zero-area) triangles."""
+    area = np.asarray(mesh.area_faces, np.float64)
+    if not (area > 1e-12).any():
+        raise SceneError(f"{name}: every triangle has zero area (degenerate faces only): the exporter wrote "
+                         "collapsed geometry; re-export the scene")
+    ny = np.asarray(mesh.face_normals[:, 1], np.float64)
+    if not ((np.abs(ny) > 0.7) & (area > 1e-12)).any():
+        raise SceneError(f"{name}: no horizontal surface at all (only walls or steep faces): a floor is needed; "
+                         "check the up axis (up_axis='auto', 'y' or 'z') or add the floor")
+
+
+def _warn_if_ceiling(floor: np.ndarray, lo, hi, agent: AgentSpec, name: str) -> None:
+    """A SceneWarning when every floor found lies at the top of the mesh with walls reaching at least an
+    agent's height below it: the 'floor' is most likely a ceiling (the real floor missing or wound away)."""
+    lowest = float(np.nanmin(floor))
+    if lowest >= float(hi[1]) - 0.05 and lowest - float(lo[1]) >= agent.height:
+        warnings.warn(f"{name}: the only floor found is at the top of the mesh (y = {lowest:.2f} m, geometry "
+                      f"reaches {lowest - float(lo[1]):.2f} m below it): it is probably a ceiling and the floor is "
+                      "missing; the agent will walk on the ceiling. Check the file (or the up axis)",
+                      SceneWarning, stacklevel=3)
 
 
 def _check_size(spec: GridSpec, lo, hi, max_cells: int, name: str, mesh: trimesh.Trimesh | None) -> None:
@@ -390,6 +417,7 @@ def build_navgrid(mesh: trimesh.Trimesh, cell: float = 0.05, agent: AgentSpec | 
         # Snapped float64 copy: the grid depends on the geometry, not on how the file stored its numbers.
         mesh = trimesh.Trimesh(np.round(np.asarray(mesh.vertices, np.float64), _COORD_DECIMALS),
                                np.asarray(mesh.faces), process=False)
+        _check_horizontal(mesh, name)
         lo, hi = mesh.bounds
         spec = GridSpec.covering(lo[0], lo[2], hi[0], hi[2], cell)
         _check_size(spec, lo, hi, max_cells, name, mesh)
@@ -397,6 +425,7 @@ def build_navgrid(mesh: trimesh.Trimesh, cell: float = 0.05, agent: AgentSpec | 
         if np.isnan(floor).all():
             raise SceneError(f"{name}: no floor found: the mesh needs an upward-facing surface with "
                              f"{agent.height} m of headroom (check the up axis: up_axis='auto', 'y' or 'z')")
+        _warn_if_ceiling(floor, lo, hi, agent, name)
         has_floor = ~np.isnan(floor)
         # A step higher than max_climb between neighbours is a cliff: neither side may cross it, and the
         # clearance counts from the cliff's edge (between the two centres), e.g. a wall whose top is a floor.
