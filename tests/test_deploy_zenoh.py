@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from nav_common.cli.errors import UsageError
 from nav_common.cli.router import router_config
 from nav_common.transport.bus import Bus, free_port, zenoh_config
 
@@ -70,7 +71,15 @@ def test_router_config_flags_and_file():
     cfg = router_config(["tcp/127.0.0.1:9"], ["tcp/127.0.0.1:8"], None)
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9"]
     assert json.loads(cfg.get_json("connect/endpoints")) == ["tcp/127.0.0.1:8"]
-    cfg = router_config(["tcp/127.0.0.1:9"], [], str(ZDIR / "router.json5"))  # the file's endpoints win
+    # explicit flags replace the file's endpoints (the file's LEARNER_HOST placeholder is then never used)
+    cfg = router_config(["tcp/127.0.0.1:9"], ["tcp/127.0.0.1:8"], str(ZDIR / "router.json5"))
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:9"]
+    assert json.loads(cfg.get_json("connect/endpoints")) == ["tcp/127.0.0.1:8"]
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False  # the file's other settings stay
+    # no flags: the file's endpoints (checked: its placeholder does not resolve)
+    with pytest.raises(UsageError, match="LEARNER_HOST does not resolve"):
+        router_config([], [], str(ZDIR / "router.json5"))
+    cfg = router_config([], [], str(ZDIR / "router.json5"), resolve=False)
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/0.0.0.0:7448"]
 
 
@@ -104,8 +113,50 @@ def test_nav_router_routes_and_stops_cleanly_on_sigterm():
     (["--zenoh-config", "/nonexistent.json5"], "cannot read zenoh config"),
     (["--zenoh-config", str(ZDIR / "actor.json5")], "mode must be \"router\""),
     (["--listen", "bogus/endpoint"], "cannot listen on bogus/endpoint"),
+    (["--listen", "bogus:endpoint"], "is not an endpoint: use <protocol>/<host>:<port>"),
+    (["--listen", "tcp/0.0.0.0:99999"], "needs a host and a port"),
+    (["--connect", "tcp/LEARNER_HOST:7447"], "host LEARNER_HOST does not resolve"),
+    (["--zenoh-config", str(ZDIR / "router.json5")], "LEARNER_HOST does not resolve"),
 ])
 def test_nav_router_bad_input_is_one_line(args, needle):
     p = _router(*args)
     out, err = p.communicate(timeout=60)
     assert p.returncode == 2 and needle in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_acl_package_data_is_deploy_acl_and_make_acl_runs_outside_a_checkout(tmp_path):
+    """make-acl reads its base ACL from package data (a copy of deploy/zenoh/acl.json5, kept equal here), so
+    it works where only the installed package is: here nav_common alone copied to a folder, no deploy/."""
+    import shutil
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    assert (root / "deploy/zenoh/acl.json5").read_bytes() == (root / "nav_common/transport/acl.json5").read_bytes()
+    site = tmp_path / "site"
+    shutil.copytree(root / "nav_common", site / "nav_common", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PYTHONPATH": str(site)}
+    p = subprocess.run([sys.executable, "-m", "nav_common.transport.security", "make-acl", str(tmp_path / "acl"),
+                        "--actors", "2"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert "actor-w1" in (tmp_path / "acl" / "acl.json5").read_text()
+
+
+def test_k8s_secret_files_are_zenoh_configs_with_the_acl(tmp_path):
+    import json as _json
+
+    import zenoh
+
+    from nav_common.transport.security import ACL_FILE, K8S_MOUNT, k8s_secret, read_block
+
+    manifest, creds = k8s_secret()
+    files = manifest["stringData"]
+    assert set(files) == {"credentials.txt", "learner-router.json5", "actor.json5", "evaluator.json5"}
+    router = zenoh.Config.from_json5(files["learner-router.json5"])
+    assert _json.loads(router.get_json("access_control")) == read_block(ACL_FILE, "access_control")
+    assert _json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == f"{K8S_MOUNT}/credentials.txt"
+    for f, user in (("actor.json5", "actor"), ("evaluator.json5", "eval")):
+        c = zenoh.Config.from_json5(files[f])
+        assert _json.loads(c.get_json("transport/auth/usrpwd/user")) == user
+        assert f"{user}:{creds[user]}" in files["credentials.txt"].splitlines()
+        assert _json.loads(c.get_json("connect/endpoints")) == ["tcp/nav-learner:7447"]
