@@ -88,11 +88,11 @@ def _main(argv: list[str] | None = None) -> int:
             time.sleep(0.2)
     finally:
         reap(procs)
-    failed = [p.name for p in procs if p.exitcode not in (0, -signal.SIGTERM)]
+    failed = [p for p in procs if p.exitcode not in (0, -signal.SIGTERM)]
     if failed and not stop["flag"]:
-        print(f"nav-actor: error: {len(failed)} worker(s) failed ({', '.join(failed)}); see their messages above",
-              file=sys.stderr)
-        return 1
+        print(f"nav-actor: error: {len(failed)} worker(s) failed ({', '.join(p.name for p in failed)}); see their "
+              "messages above", file=sys.stderr)
+        return 2 if all(p.exitcode == 2 for p in failed) else 1  # 2: what they said is to be fixed by the user
     return 0
 
 

@@ -20,6 +20,7 @@ undeclared) on SIGINT/SIGTERM or when the learner says stop.
 """
 from __future__ import annotations
 
+import secrets
 import signal
 import time
 import zlib
@@ -35,7 +36,7 @@ from nav_common.sim.scenes import SceneLibrary
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, BusError, zenoh_config
 from nav_common.transport.messages import actor_expect, storage_arrays, weights_from_arrays
-from nav_common.transport.runspec import RunSpec, decode_spec, plain_metrics
+from nav_common.transport.runspec import RunSpec, decode_spec, plain_metrics, worker_seeds
 from nav_common.transport.wire import Message, Rejections, decode, encode
 
 
@@ -43,7 +44,7 @@ from nav_common.transport.wire import Message, Rejections, decode, encode
 class WorkerArgs:
     run: str
     worker_id: str
-    index: int  # seeds this worker's streams: (spec.seed, index)
+    index: int  # its place on its host (names it); its streams come from its id and the learner's join entropy
     endpoint: str | None = None
     zenoh_config: str | None = None
     user: str | None = None
@@ -66,12 +67,13 @@ class Worker:
         self.control_sub = bus.fifo(keys.control(args.run), 256)
         self.pub = bus.publisher(keys.chunk(args.run, args.worker_id))
         self.metrics_pub = bus.publisher(keys.metrics(args.run, args.worker_id), drop=True)
-        self.incarnation = None
+        self.incarnation, self.nonce, self.entropy = None, secrets.token_hex(8), 0
         self.spec, self.episodes = self._fetch_spec()
         torch.manual_seed(self.spec.seed)
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at, self.recollect = -1, 0, None, False
+        self.sent = 0  # chunks put (and lost_chunks, which count as sent): the learner's ledger
         self.lag, self.start_version, self.uses = 0, -1, 0  # policy lag; rollouts collected with self.version
         self.assigned: list[str] = []
         self.demo_noise = 0.0  # BC: the learner's bc.demo_noise, sent with each assignment
@@ -79,14 +81,26 @@ class Worker:
 
     # ---- messages from the learner ----------------------------------------------------------------------
     def _fetch_spec(self) -> tuple[RunSpec, list]:
+        """The run spec and this join's entropy, asked for under this worker's id and per-process nonce; a
+        refused id (another live worker holds it: nav_learner.join) is asked again until connect_timeout, as a
+        restarted worker's old token may still be within its lease."""
         deadline = time.monotonic() + self.args.connect_timeout
+        refused = None
         while not self.stop:
-            buf = self.bus.query(keys.spec(self.args.run), timeout=1.0)
+            buf = self.bus.query(keys.spec(self.args.run), timeout=1.0,
+                                 params={"worker": self.args.worker_id, "nonce": self.nonce})
             if buf is not None:
                 msg = decode(buf, actor_expect(self.args.run))
-                self.incarnation = msg.meta.get("incarnation")
-                return decode_spec(msg)
+                refused = msg.meta.get("refused")
+                if refused is None:
+                    self.incarnation = msg.meta.get("incarnation")
+                    entropy = msg.meta.get("entropy", 0)
+                    self.entropy = entropy if isinstance(entropy, int) and not isinstance(entropy, bool) else 0
+                    return decode_spec(msg)
+                time.sleep(1.0)
             if time.monotonic() > deadline:
+                if refused is not None:
+                    raise ValueError(f"the learner refused this worker: {refused}")
                 raise TimeoutError(f"no learner answered on {keys.spec(self.args.run)} within "
                                    f"{self.args.connect_timeout:.0f} s (is nav-learner running for this run?)")
         raise _Stop
@@ -159,11 +173,11 @@ class Worker:
     # ---- PPO ---------------------------------------------------------------------------------------------
     def run_ppo(self) -> None:
         spec, a = self.spec, self.args
-        rng = np.random.default_rng([spec.seed, a.index])
+        rng, action_seed = worker_seeds(spec.seed, a.worker_id, self.entropy)  # never two workers alike
         eps = self.episodes
         env = PointNavBatchEnv(spec.env, spec.num_envs, lambda b: eps[int(rng.integers(len(eps)))],
                                SceneLibrary(spec.scene_dir))
-        gen = torch.Generator().manual_seed(spec.seed * 100_003 + a.index)
+        gen = torch.Generator().manual_seed(action_seed)
         state = storage = None
         rollouts = 0
 
@@ -196,8 +210,9 @@ class Worker:
             collect_s = time.perf_counter() - t0
             ended = [plain_metrics(m) for m in ended]
             # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)
+            self.sent += 1  # a chunk lost on the way (lose_chunks: a transport loss) must show in the ledger
             meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
-                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time()}
+                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time(), "sent": self.sent}
             if rollouts not in a.lose_chunks:
                 self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
                                     storage_arrays(storage, bootstrap), meta))
@@ -210,7 +225,7 @@ class Worker:
         """This worker's rollout on nav/<run>/metrics/<worker>: ended episodes' SR/SPL/return, its SPS."""
         row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
                "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
-               "rejected": sum(self.rejections.values())}
+               "rejected": sum(self.rejections.values()), "chunks_sent": self.sent}
         if ended:
             row.update(success=float(np.mean([e.get("success", 0.0) for e in ended])),
                        spl=float(np.mean([e.get("spl", 0.0) for e in ended])),

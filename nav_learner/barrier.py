@@ -13,6 +13,9 @@ import numpy as np
 from nav_common.transport import keys
 from nav_learner.gather import Gather
 
+FIRST_DEADLINE_S = 120.0  # auto deadline before an incarnation has seen any chunk (a first rollout's scene
+#                           loading and compilation included)
+
 
 class Barrier:
     def _recv(self):
@@ -30,6 +33,8 @@ class Barrier:
         if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
             self.rejected["sender"] += 1
             return False
+        if msg is not None and msg.kind == "chunk":
+            self.ledger.saw(worker, msg.meta, "sent")
         usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
         if msg is not None and msg.version in usable and worker not in self.live.members:
             self._left |= self.live.poll()[1]  # its token came before the chunk but sits in another queue: look
@@ -51,7 +56,9 @@ class Barrier:
         need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
         t0, warned = time.monotonic(), False
         while len(self.live.members) < need and not self._out_of_budget(self.t_run):
-            self.live.poll()
+            self._left |= self.live.poll()[1]  # kept for poll_left (the barrier, the join desk)
+            while self.refusals:
+                self.warn(self.refusals.popleft())
             time.sleep(0.01)
             if first and time.monotonic() > self.t_run + 120:
                 need = self.svc.min_workers
@@ -61,6 +68,13 @@ class Barrier:
                 self.warn(f"{len(self.live.members)} of {need} actor workers live after {self.svc.worker_wait_s:g} s "
                           f"and the update waits for {flag} {need}: start more (nav-actor --workers N --connect "
                           f"{self.svc.connect or self.svc.endpoint} --run {self.svc.run}) or lower {flag}")
+
+    def read_worker_metrics(self) -> None:
+        """The actors' metrics rows: their chunks_sent counts, for the ledger."""
+        while (s := self.worker_metrics.try_recv()) is not None:
+            msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+            if msg is not None and msg.kind == "metrics" and msg.meta.get("row") == "actor":
+                self.ledger.saw(msg.sender, msg.meta, "chunks_sent")
 
     def warn(self, text: str) -> None:
         """One line on stderr (learner.log under nav-train) and a note on the dashboard (metrics key)."""
@@ -77,9 +91,11 @@ class Barrier:
                    self.svc.preempt_frac, self.svc.min_steps_frac,
                    next_version=want(self.update + 1) if self.svc.policy_lag else None, started=time.monotonic(),
                    timeout_s=self.barrier_timeout())
+        auto_deadline = self.svc.barrier_timeout_s == 0 and not self.recent_collect_s
         held, self.ahead = self.ahead, {}
         for w, m in sorted(held.items()):
             self._add(g, w, m)
+        g.timeout_s = self.barrier_timeout()  # (the held chunks' rollout times count)
         while not g.complete() and not self.stopping:
             for w in self.poll_left():
                 g.leave(w)
@@ -91,6 +107,8 @@ class Barrier:
             got = self._recv()
             if got:
                 self._add(g, *got)
+                if auto_deadline:  # an incarnation's first chunks: the rollout time is known from now on
+                    g.timeout_s = self.barrier_timeout()
             elif got is None:
                 time.sleep(0.0005)
             if g.should_preempt():
@@ -112,11 +130,13 @@ class Barrier:
         self.recollects += 1
 
     def barrier_timeout(self) -> float | None:
-        """--service.barrier_timeout_s; auto: 10 s + 3x the median rollout time of recent chunks."""
+        """--service.barrier_timeout_s; auto: 10 s + 3x the median rollout time of recent chunks (this gather's
+        own once they come), FIRST_DEADLINE_S before any chunk of the incarnation came (then the deadline only
+        asks for the version again: harmless to a worker still collecting its first rollout)."""
         t = self.svc.barrier_timeout_s
         if t != 0:
             return t if t > 0 else None
-        return 10.0 + 3.0 * float(np.median(self.recent_collect_s)) if self.recent_collect_s else None
+        return 10.0 + 3.0 * float(np.median(self.recent_collect_s)) if self.recent_collect_s else FIRST_DEADLINE_S
 
     def _overdue(self, g: Gather, late: set[str]) -> None:
         if g.chunks:  # go on without them; they are not waited for again until they deliver something
@@ -133,11 +153,18 @@ class Barrier:
         """Apply pending liveliness changes; the workers that left since the last call (_recv's look included)."""
         left, self._left = self._left | self.live.poll()[1], set()
         self.silent -= left
+        for w in left:
+            self.desk.left(w)
+        self.read_worker_metrics()
+        while self.refusals:
+            self.warn(self.refusals.popleft())
         return left
 
     def _add(self, g: Gather, worker: str, msg) -> None:
         self.silent.discard(worker)
         why = g.add(worker, msg)
+        if why in ("ok", "ahead"):  # rollout times: the barrier's auto deadline
+            self.recent_collect_s.append(float(msg.meta.get("collect_s", 0.0)))
         if why == "ahead":
             if worker in self.ahead:
                 self.dropped["duplicate"] += 1

@@ -46,10 +46,12 @@ from nav_common.sim.episode import Episode
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, LiveSet, zenoh_config
 from nav_common.transport.messages import learner_expect, obs_spec_of, weights_arrays
-from nav_common.transport.runspec import RunSpec, encode_spec
+from nav_common.transport.runspec import RunSpec, encode_spec, refusal, spec_meta
 from nav_common.transport.wire import Rejections, encode
 from nav_learner.barrier import Barrier
 from nav_learner.gather import assemble
+from nav_learner.join import JoinDesk
+from nav_learner.ledger import Ledger
 from nav_learner.local_trainer import Logger, _episode_stats, make_policy
 from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
@@ -84,16 +86,22 @@ class Learner(Barrier):
         self.bus = Bus.open(zenoh_config(mode, ep, svc.zenoh_config, svc.user, svc.password, svc.users_file))
         b, r = self.bus, svc.run
         self.weights_msg: bytes | None = None
-        spec_msg = encode_spec(self.spec, episodes, self.incarnation)
-        b.serve_latest(keys.spec(r), lambda: spec_msg)
+        self.desk = JoinDesk(cfg.seed, self.update)
+        self.serves_spec = True  # False on ranks > 0: rank 0 alone admits workers
+        self._spec_meta = spec_meta(self.spec, episodes, self.incarnation)
         b.serve_latest(keys.weights(r), lambda: self.weights_msg)
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
         self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
         self.chunks = b.fifo(keys.chunks(r), capacity=16)
+        self.ledger = Ledger()  # chunks sent (workers' counts) = used + dropped + rejected (+ lost)
+        self.worker_metrics = b.ring(keys.all_metrics(r), 4096)  # the workers' chunks_sent; a ring never blocks
         self.start_version = self.update  # this incarnation's first weights (policy lag: trained on twice)
         self.ahead: dict[str, object] = {}  # policy lag 1: chunks one version ahead, for the next gather
+        self.refusals: deque[str] = deque()  # join refusals not yet said (nav_learner.join)
+        self.refused_said: set[tuple[str, str]] = set()
         self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
+        b.serve(keys.spec(r), self._answer_join)  # after what its answer reads
         self._left: set[str] = set()  # left while _recv looked (poll_left hands them on)
         self.silent: set[str] = set()  # live, but overdue at the last barrier and silent since: not waited for
         self.recent_collect_s: deque[float] = deque(maxlen=32)  # rollout times: the barrier's auto deadline
@@ -150,6 +158,22 @@ class Learner(Barrier):
                          "fresh)")
 
     # ---- messages --------------------------------------------------------------------------------------------
+    def _answer_join(self, params: dict[str, str]) -> bytes | None:
+        """The run spec for a joining worker (a zenoh query thread): with fresh entropy for its streams, or a
+        one-line refusal when its id is held by another live process (nav_learner.join)."""
+        if not self.serves_spec:
+            return None
+        worker, nonce = params.get("worker", ""), params.get("nonce", "")
+        entropy = self.desk.join(worker, nonce, self.live.members) if worker else 0
+        if entropy is None:
+            text = (f"worker id {worker!r} is already used by another live worker of run {self.svc.run}: give every "
+                    f"worker a unique id (nav-actor --id-prefix, e.g. the host name)")
+            if (worker, nonce) not in self.refused_said:  # a refused worker asks again every second: say it once
+                self.refused_said.add((worker, nonce))
+                self.refusals.append(text)  # said on stderr by the main thread (this is zenoh's)
+            return refusal(self.svc.run, text)
+        return encode_spec(self.spec, None, self.incarnation, entropy, self._spec_meta)
+
     def publish_weights(self) -> None:
         self.seq += 1
         self.weights_msg = encode("weights", self.svc.run, "learner", self.update, self.seq,
@@ -190,6 +214,7 @@ class Learner(Barrier):
         self.chunk_path_s = 0.0
         g = self.gather()
         if self.stopping or not g.chunks:  # stopped, or the budget ended while waiting for workers
+            self.dropped["at_stop"] += len(g.chunks)
             return {}
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
@@ -198,6 +223,7 @@ class Learner(Barrier):
             for grp in self.optimizer.param_groups:
                 grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
         metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        self.ledger.used += len(chunks)
         lags = [self.update - m.version for m in chunks]  # --service.policy_lag in steady state
         self.update += 1
         self.publish_weights()
@@ -209,7 +235,6 @@ class Learner(Barrier):
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
         collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
         idle = [float(m.meta.get("wait_s", 0.0)) for m in chunks]  # actors waiting for weights before it
-        self.recent_collect_s.extend(collect)
         return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
                 "collect_s": float(np.mean(collect)), "actor_wait_s": float(np.mean(idle)),
@@ -219,6 +244,8 @@ class Learner(Barrier):
                 "timed_out": len(g.timed_out), "recollects": self.recollects,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
+                "refused_ids": self.desk.refused, "chunks_sent": sum(self.ledger.sent.values()),
+                "chunks_used": self.ledger.used,
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
 
@@ -252,6 +279,21 @@ class Learner(Barrier):
             del self.eval_history[:-HISTORY_ROWS]
         self.policy.train()
         self.last_eval = self.update
+
+    def close_ledger(self, drain_s: float = 0.5) -> dict:
+        """The chunks still arriving (in flight when the run stopped) and those held over are dropped as
+        at_stop; the workers' last counts read; <out>/ledger.json written (nav_learner.ledger)."""
+        self.dropped["at_stop"] += len(self.ahead)
+        self.ahead = {}
+        deadline = time.monotonic() + drain_s
+        while time.monotonic() < deadline:
+            got = self._recv()
+            if got:
+                self.dropped["at_stop"] += 1
+            elif got is None:
+                time.sleep(0.005)
+        self.read_worker_metrics()
+        return self.ledger.write(self.out / "ledger.json", self.dropped, self.rejected)
 
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -289,7 +331,7 @@ class Learner(Barrier):
                 finally:  # the actors are told even when the last checkpoint failed (a full disk)
                     if self.svc.stop_actors:
                         self.control(self.update, cmd="stop")
-                        time.sleep(0.2)  # the stop is reliable; give it a moment before the session closes
+                    self.close_ledger()  # (also gives the reliable stop a moment before the session closes)
             finally:
                 self.bus.close()
         return history or self.history  # BC: its epochs; PPO: the newest HISTORY_ROWS updates

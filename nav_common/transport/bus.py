@@ -152,16 +152,26 @@ class Bus:
 
     def serve_latest(self, key: str, latest: Callable[[], bytes | None]) -> zenoh.Queryable:
         """A queryable answering every query on `key` with `latest()` (no reply while it is None)."""
+        return self.serve(key, lambda params: latest())
+
+    def serve(self, key: str, answer: Callable[[dict[str, str]], bytes | None]) -> zenoh.Queryable:
+        """A queryable answering each query on `key` with `answer(its selector parameters)` (None: no reply).
+        `answer` runs on a zenoh thread: it must be quick and thread-safe."""
         def on_query(query: zenoh.Query) -> None:
-            payload = latest()
-            if payload is not None:
-                query.reply(key, payload)
-            query.drop()
+            try:
+                params = dict(kv.split("=", 1) for kv in str(query.parameters).split(";") if "=" in kv)
+                payload = answer(params)
+                if payload is not None:
+                    query.reply(key, payload)
+            finally:
+                query.drop()
         return self._keep(self.session.declare_queryable(key, on_query))
 
-    def query(self, key: str, timeout: float = 2.0) -> bytes | None:
-        """The first reply's payload to a query on `key`, or None when nobody answered in `timeout` s."""
-        for reply in self.session.get(key, timeout=timeout):
+    def query(self, key: str, timeout: float = 2.0, params: dict[str, str] | None = None) -> bytes | None:
+        """The first reply's payload to a query on `key` (with selector `params`: key chunks, no ';' or '='),
+        or None when nobody answered in `timeout` s."""
+        sel = key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+        for reply in self.session.get(sel, timeout=timeout):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
         return None
