@@ -4,12 +4,13 @@
 
 nav-learner (the router) runs in a subprocess, workers are spawned processes: one long-lived worker ("w0",
 never killed: its RSS is the actor's) plus --workers - 1 rotating ones. Sampled every 2 s: the learner's and
-w0's RSS. Last line, JSON: updates; lost_updates (update numbers missing from log.jsonl, which has one row per
-update: 0); stuck_barriers (gaps between consecutive updates longer than lease + 10 s, i.e. the barrier
+w0's RSS. Last line, JSON: updates; the chunk ledger (nav_learner.ledger, the learner's <out>/ledger.json at
+its exit): chunks_sent (the workers' own counts, reported on their metrics and in each chunk), chunks_used (by
+updates), chunks_dropped by reason, chunks_lost = sent - used - dropped - rejected (0: no chunk vanished,
+killed workers' included); stuck_barriers (gaps between consecutive updates longer than lease + 10 s, i.e. the barrier
 waited for someone who was not coming: 0); max_gap_s; kills; rss_growth_learner / rss_growth_actor (RSS at
 the end over RSS after the warm-up, the first --warmup share of the run: < 10 %); rss_slope_*_mb_per_h (the
-least-squares slope after the warm-up); chunks_dropped and
-rejected by reason (the learner's counters); learner_exit (0: it ended cleanly on SIGTERM); shm_maps_learner
+least-squares slope after the warm-up); rejected by reason (the learner's counters); learner_exit (0: it ended cleanly on SIGTERM); shm_maps_learner
 (zenoh shared-memory segments mapped in the learner at the end: 0 with navfleet's default, shared memory off;
 with --shm each actor that ever sent stays mapped, ~17 MB each: nav_common/transport/bus.py).
 """
@@ -75,15 +76,18 @@ def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int =
         run.learner.send_signal(signal.SIGTERM)
         code = run.learner.wait(60)
         rows = run.rows()
+        ledger_file = run.out / "ledger.json"
+        ledger = json.loads(ledger_file.read_text()) if ledger_file.exists() else {}
     finally:
         run.close()
     (folder / "rss.json").write_text(json.dumps({"t_s, learner_kb, actor_kb": samples}))  # the whole curve
     ups = [r["update"] for r in rows]
     t = [r.get("cycle_s", 0.0) for r in rows]  # seconds since the previous update
     base = [s for s in samples if s[0] >= warmup * 60 * minutes] or samples
-    last = rows[-1] if rows else {}
     return {"minutes": minutes, "updates": len(rows),
-            "lost_updates": (max(ups) - min(ups) + 1 - len(set(ups))) if ups else 0,
+            "update_numbers_missing": (max(ups) - min(ups) + 1 - len(set(ups))) if ups else 0,
+            "chunks_sent": ledger.get("chunks_sent"), "chunks_used": ledger.get("chunks_used"),
+            "chunks_lost": ledger.get("chunks_lost"), "workers_seen": len(ledger.get("sent_by_worker", {})),
             "stuck_barriers": sum(x > lease_ms / 1000 + 10 for x in t[1:]), "max_gap_s": round(max(t[1:] or [0]), 2),
             "kills": kills, "survived": alive, "shm_maps_learner": shm_maps, "shm": shm, "learner_exit": code,
             "rss_learner_kb": [base[0][1], samples[-1][1]] if samples else [],
@@ -91,8 +95,7 @@ def soak(folder: Path, minutes: float, kill_every: float = 120.0, workers: int =
             "rss_growth_learner": round(samples[-1][1] / base[0][1] - 1, 4) if samples else None,
             "rss_growth_actor": round(samples[-1][2] / base[0][2] - 1, 4) if samples else None,
             "rss_slope_learner_mb_per_h": _slope(base, 1), "rss_slope_actor_mb_per_h": _slope(base, 2),
-            "chunks_dropped": {k[8:]: v for k, v in last.items() if k.startswith("dropped_")},
-            "rejected": {k[9:]: v for k, v in last.items() if k.startswith("rejected_")},
+            "chunks_dropped": ledger.get("dropped"), "rejected": ledger.get("rejected"),
             "sps_mean": round(sum(r.get("sps", 0) for r in rows) / max(len(rows), 1), 1),
             "load_avg": os.getloadavg()[0]}
 

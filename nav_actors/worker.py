@@ -59,6 +59,10 @@ class _Stop(Exception):
     pass
 
 
+class _Respec(Exception):
+    """Weights from a new learner incarnation (--resume): re-read the run spec before anything else."""
+
+
 class Worker:
     def __init__(self, args: WorkerArgs, bus: Bus):
         self.args, self.bus, self.stop = args, bus, False
@@ -73,6 +77,8 @@ class Worker:
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at, self.recollect = -1, 0, None, False
+        self.preempts: dict[tuple[int, int], int] = {}  # (version, use) -> min_steps, for rollouts not begun
+        self.rollouts = 0
         self.sent = 0  # chunks put (and lost_chunks, which count as sent): the learner's ledger
         self.lag, self.start_version, self.uses = 0, -1, 0  # policy lag; rollouts collected with self.version
         self.assigned: list[str] = []
@@ -113,14 +119,27 @@ class Worker:
             cmd = msg.meta.get("cmd")
             if cmd == "stop":
                 self.stop = True
-            elif cmd == "preempt" and msg.version == self.version:
-                self.preempt_at = int(msg.meta.get("min_steps", 1))
+            elif cmd == "preempt":
+                self._note_preempt(msg)
             elif (cmd == "recollect" and msg.version == self.version
                   and self.args.worker_id in msg.meta.get("workers", [])):
                 self.recollect = True  # the learner never got our chunk of this version: collect it again
             elif cmd == "assign" and msg.meta.get("worker") == self.args.worker_id:
                 self.assigned += [str(e) for e in msg.meta.get("episodes", [])]
                 self.demo_noise = float(msg.meta.get("noise", 0.0))
+
+    def _note_preempt(self, msg: Message) -> None:
+        """Level-triggered (habitat's counter, not a one-shot): a preempt names the version and which collection
+        of it (`use`: 2 = lag 1's second rollout of the start version) and, from a rank of --ranks, the shard's
+        workers; one that comes before this worker loaded that version is kept until its rollout starts."""
+        use, ws = msg.meta.get("use", 1), msg.meta.get("workers")
+        if not isinstance(use, int) or isinstance(use, bool) or (ws is not None and (
+                not isinstance(ws, list) or self.args.worker_id not in ws)):
+            return
+        if (msg.version, use) > (self.version, self.uses):
+            self.preempts[(msg.version, use)] = int(msg.meta.get("min_steps", 1))
+        elif (msg.version, use) == (self.version, self.uses):
+            self.preempt_at = int(msg.meta.get("min_steps", 1))
 
     def _fresh(self, msg: Message | None) -> bool:
         """Newer weights than ours, or any weights from a restarted (resumed) learner."""
@@ -164,6 +183,9 @@ class Worker:
                 time.sleep(0.002)
 
     def take(self, msg: Message) -> None:
+        inc = msg.meta.get("incarnation")
+        if inc is not None and self.incarnation is not None and inc != self.incarnation:
+            raise _Respec  # a restarted learner: its spec first (run_ppo)
         import_weights(self.policy, weights_from_arrays(msg.arrays))
         self.version, self.incarnation = msg.version, msg.meta.get("incarnation", self.incarnation)
         lag, start = msg.meta.get("lag", 0), msg.meta.get("start", -1)
@@ -172,6 +194,18 @@ class Worker:
 
     # ---- PPO ---------------------------------------------------------------------------------------------
     def run_ppo(self) -> None:
+        """Rollouts until told to stop; a learner restarted (--resume: a new incarnation) is followed by
+        re-reading its run spec (it may differ) and rebuilding the envs and the policy from it."""
+        while True:
+            try:
+                return self._ppo()
+            except _Respec:
+                self.spec, self.episodes = self._fetch_spec()
+                self.policy = Policy(self.spec.policy)
+                self.expect = actor_expect(self.args.run, self.policy.state_dict())
+                self.version, self.start_version, self.uses, self.preempts = -1, -1, 0, {}
+
+    def _ppo(self) -> None:
         spec, a = self.spec, self.args
         rng, action_seed = worker_seeds(spec.seed, a.worker_id, self.entropy)  # never two workers alike
         eps = self.episodes
@@ -179,7 +213,6 @@ class Worker:
                                SceneLibrary(spec.scene_dir))
         gen = torch.Generator().manual_seed(action_seed)
         state = storage = None
-        rollouts = 0
 
         def should_stop(t: int) -> bool:
             if a.step_delay_s:
@@ -187,7 +220,7 @@ class Worker:
             self.poll_control()
             return self.stop or (self.preempt_at is not None and t >= self.preempt_at)
 
-        while not a.max_versions or rollouts < a.max_versions:
+        while not a.max_versions or self.rollouts < a.max_versions:
             t_wait = time.perf_counter()
             if self.may_reuse():  # collect the start version again, as the learner expects, unless it moved on
                 msg = self.next_weights(block=False)
@@ -202,7 +235,8 @@ class Worker:
             if state is None:
                 state = ActorState.initial(self.policy, env.reset())
                 storage = RolloutStorage.like(spec.rollout_steps, state.obs, state.hidden)
-            self.preempt_at = None
+            self.preempt_at = self.preempts.pop((self.version, self.uses), None)  # came before this rollout began
+            self.preempts = {k: v for k, v in self.preempts.items() if k > (self.version, self.uses)}
             t0 = time.perf_counter()
             state, bootstrap, ended, returns = collect_rollout(self.policy, env, storage, state, gen, should_stop)
             if self.stop:
@@ -212,13 +246,14 @@ class Worker:
             # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)
             self.sent += 1  # a chunk lost on the way (lose_chunks: a transport loss) must show in the ledger
             meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
-                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time(), "sent": self.sent}
-            if rollouts not in a.lose_chunks:
+                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time(), "sent": self.sent,
+                    "incarnation": self.incarnation}  # the learner drops another incarnation's chunks
+            if self.rollouts not in a.lose_chunks:
                 self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
                                     storage_arrays(storage, bootstrap), meta))
             self.seq += 1
             self.recollect = False  # a request that came during the rollout asked for the chunk just sent
-            rollouts += 1
+            self.rollouts += 1
             self.publish_metrics(ended, returns, storage.step * spec.num_envs, collect_s)
 
     def publish_metrics(self, ended: list[dict], returns: list[float], steps: int, collect_s: float) -> None:

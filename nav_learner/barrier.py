@@ -13,6 +13,7 @@ import numpy as np
 from nav_common.transport import keys
 from nav_learner.gather import Gather
 
+UNSEEN_S = 15.0  # --ranks: past zenoh's default 10 s lease
 FIRST_DEADLINE_S = 120.0  # auto deadline before an incarnation has seen any chunk (a first rollout's scene
 #                           loading and compilation included)
 
@@ -20,21 +21,25 @@ FIRST_DEADLINE_S = 120.0  # auto deadline before an incarnation has seen any chu
 class Barrier:
     def _recv(self):
         """(worker, Message) for the next valid message, None when none waits; malformed ones are counted."""
-        s = self.chunks.try_recv()
-        if s is None:
+        got = self.chunks.try_recv()
+        if got is None:
             return None
+        key, payload = got
         try:
-            worker = keys.worker_of_chunk(str(s.key_expr))
+            worker = keys.worker_of_chunk(key)
         except ValueError:
             self.rejected["key"] += 1
             return False
         t0 = time.perf_counter()
-        msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+        msg = self.rejected.decode_or_count(payload, self.expect)
         if msg is not None and msg.sender != worker:  # a chunk key and its header must name the same worker
             self.rejected["sender"] += 1
             return False
         if msg is not None and msg.kind == "chunk":
             self.ledger.saw(worker, msg.meta, "sent")
+            if msg.meta.get("incarnation", self.incarnation) != self.incarnation:
+                self.dropped["incarnation"] += 1  # collected for the learner before a restart: not ours
+                return False
         usable = {self.want(self.update), self.want(self.update + 1)} if self.cfg.algo == "ppo" else {self.update}
         if msg is not None and msg.version in usable and worker not in self.live.members:
             self._left |= self.live.poll()[1]  # its token came before the chunk but sits in another queue: look
@@ -86,26 +91,38 @@ class Barrier:
         self.t_listen = time.time()
         if self._out_of_budget(self.t_run):
             return Gather(self.update, set(), self.cfg.ppo.rollout_steps)  # nothing gathered: step_ppo stops
+        return self.collect(set(self.live.members) - self.silent)
+
+    def collect(self, expected: set[str], shard: set[str] | None = None) -> Gather:
+        """The gather loop of one version (one learner, or one rank of --ranks: `shard` = its workers; other
+        shards' chunks are not its business): preemption, policy lag 1's held-over chunks, the deadline."""
         want = self.want
-        g = Gather(want(self.update), set(self.live.members) - self.silent, self.cfg.ppo.rollout_steps,
+        g = Gather(want(self.update), expected, self.cfg.ppo.rollout_steps,
                    self.svc.preempt_frac, self.svc.min_steps_frac,
                    next_version=want(self.update + 1) if self.svc.policy_lag else None, started=time.monotonic(),
                    timeout_s=self.barrier_timeout())
+        # which collection of the version this is: lag 1 trains on its start version twice (the worker counts too)
+        use = 2 if self.svc.policy_lag and self.update == self.start_version + 1 else 1
         auto_deadline = self.svc.barrier_timeout_s == 0 and not self.recent_collect_s
         held, self.ahead = self.ahead, {}
         for w, m in sorted(held.items()):
             self._add(g, w, m)
         g.timeout_s = self.barrier_timeout()  # (the held chunks' rollout times count)
-        while not g.complete() and not self.stopping:
+        # a rank may end with no chunks (its shard empty or gone): the ranks update in lockstep regardless
+        done = g.complete if shard is None else lambda: g.expected <= set(g.chunks)
+        while not done() and not self.stopping:
             for w in self.poll_left():
                 g.leave(w)
-            if not g.expected and not g.chunks:
+            if shard is not None and time.monotonic() - g.started > UNSEEN_S:
+                for w in g.expected - set(g.chunks) - self.live.members:
+                    g.leave(w)  # assigned by rank 0, but gone before this rank saw it join
+            if not g.expected and not g.chunks and shard is None:
                 if self.ahead and g.next_version != g.version:
                     self._restart_pipeline(g)
-                else:
-                    g.expected |= self.live.members  # nobody was there when the version started
+                else:  # nobody was there when the version started
+                    g.expected |= self.live.members
             got = self._recv()
-            if got:
+            if got and (shard is None or got[0] in shard):
                 self._add(g, *got)
                 if auto_deadline:  # an incarnation's first chunks: the rollout time is known from now on
                     g.timeout_s = self.barrier_timeout()
@@ -113,7 +130,8 @@ class Barrier:
                 time.sleep(0.0005)
             if g.should_preempt():
                 g.preempted = True
-                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
+                who = {} if shard is None else {"workers": sorted(shard)}  # per shard: not every rank's workers
+                self.control(g.version, cmd="preempt", min_steps=g.min_steps, use=use, **who)
             if late := g.overdue(time.monotonic()):
                 self._overdue(g, late)
         return g

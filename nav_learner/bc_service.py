@@ -16,6 +16,7 @@ import numpy as np
 from nav_common.data.dataset import episode_from_json, episode_to_json
 from nav_common.data.demos import DemoObservations, Trajectories
 from nav_common.sim.scenes import SceneLibrary
+from nav_learner.assignments import Assignments
 
 
 def trajectory_part(msg) -> tuple | None:
@@ -28,43 +29,56 @@ def trajectory_part(msg) -> tuple | None:
     return actions, positions, yaws, metrics
 
 
-def collect_bc(learner) -> Trajectories:
-    """Each training episode's expert trajectory, once, from the live workers (re-assigned if one leaves),
-    in the order of learner.episodes (the episodes nobody delivered before a stop are left out)."""
+def collect_bc(learner, t_start: float | None = None) -> Trajectories:
+    """Each training episode's expert trajectory, once, from the live workers, in the order of learner.episodes
+    (the episodes nobody delivered before a stop or the --service.minutes budget are left out). Assignments
+    have deadlines (nav_learner.assignments): a worker that leaves, hangs or loses a trajectory has its
+    episodes given to the others."""
+    t_start = time.monotonic() if t_start is None else t_start
     learner.await_workers()
     # The episodes as the workers run them: the run spec carries them as habitat json, whose positions are
     # rounded to 1e-6 m (a no-op for dataset files, which are written that way).
     todo = {e.episode_id: e for e in (episode_from_json(episode_to_json(e), "episode") for e in learner.episodes)}
+    t = learner.svc.barrier_timeout_s
+    plan = Assignments(list(todo), timeout_s=None if t == 0 else (t if t > 0 else float("inf")))
     got: dict[str, tuple] = {}
-    owner: dict[str, list[str]] = {}
-    while len(got) < len(todo) and not learner.stopping:
-        left = learner.poll_left()
-        for w in left:
-            owner.pop(w, None)
-        pending = [e for e in todo if e not in got and not any(e in v for v in owner.values())]
-        workers = sorted(learner.live.members)
-        if pending and workers:
-            for i, w in enumerate(workers):
-                mine = pending[i::len(workers)]
-                if mine:
-                    owner.setdefault(w, []).extend(mine)
-                    learner.control(0, cmd="assign", worker=w, episodes=mine, noise=learner.cfg.bc.demo_noise)
+    next_check = 0.0
+    while not plan.complete() and not learner._out_of_budget(t_start):
+        now = time.monotonic()
+        for w in learner.poll_left():
+            plan.release(w)
+        if now >= next_check:  # O(workers): twice a second is plenty
+            next_check = now + 0.5
+            plan.overdue(now)
+            for w in sorted(learner.live.members):
+                _send(learner, w, plan.top_up(w, now))
         r = learner._recv()
         if r:
             w, msg = r
             eid = msg.meta.get("episode_id")
-            if msg.kind == "trajectory" and eid in todo:
-                part = trajectory_part(msg)
-                if part is None:
-                    learner.rejected["shape"] += 1
-                    continue
+            if msg.kind != "trajectory" or not isinstance(eid, str):
+                learner.dropped["kind"] += 1
+                continue
+            part = trajectory_part(msg)
+            if part is None:
+                learner.rejected["shape"] += 1  # its episode stays owed: the deadline gives it to someone else
+                continue
+            if plan.deliver(w, eid, now):
                 got[eid] = part
-                if eid in owner.get(w, []):
-                    owner[w].remove(eid)
+            else:
+                learner.dropped["duplicate" if eid in todo else "unknown_episode"] += 1
+            if w in learner.live.members:
+                _send(learner, w, plan.top_up(w, now))  # O(window): keep it busy
         elif r is None:
             time.sleep(0.001)
+    learner.bc_reassigned = plan.reassigned
     done = [e for e in todo if e in got]
     return Trajectories.from_parts([todo[e] for e in done], [got[e] for e in done])
+
+
+def _send(learner, worker: str, episodes: list[str]) -> None:
+    if episodes:
+        learner.control(0, cmd="assign", worker=worker, episodes=episodes, noise=learner.cfg.bc.demo_noise)
 
 
 def bc_source(learner, trajectories: Trajectories) -> DemoObservations:
@@ -77,12 +91,13 @@ def train_bc(learner, log, t_start: float) -> list[dict]:
     from nav_learner.bc import bc_update, iterate_minibatches
 
     t0 = time.perf_counter()
-    tr = collect_bc(learner)
+    tr = collect_bc(learner, t_start)
     learner.bc_demos = len(tr)
     learner.bc_trajectories = tr
     demos = bc_source(learner, tr)
     history, rng = [], np.random.default_rng(learner.cfg.seed)
     log.log(0, {"demos": len(tr), "collect_s": time.perf_counter() - t0, "demo_steps": int(tr.lengths().sum()),
+                "reassigned": learner.bc_reassigned,
                 "demo_bytes": tr.nbytes()}, prefix="bc_data")
     while not learner._out_of_budget(t_start) and len(tr):
         t1, sums, n = time.perf_counter(), {}, 0

@@ -50,12 +50,14 @@ from nav_common.transport.runspec import RunSpec, encode_spec, refusal, spec_met
 from nav_common.transport.wire import Rejections, encode
 from nav_learner.barrier import Barrier
 from nav_learner.gather import assemble
+from nav_learner.inbox import Inbox
 from nav_learner.join import JoinDesk
 from nav_learner.ledger import Ledger
 from nav_learner.local_trainer import Logger, _episode_stats, make_policy
 from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
+from nav_learner.update_rules import NanGuard, annealed_lr
 
 HISTORY_ROWS = 1000  # rows kept in memory (history, eval_history): log.jsonl / eval.jsonl keep them all
 
@@ -93,7 +95,7 @@ class Learner(Barrier):
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
         self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
-        self.chunks = b.fifo(keys.chunks(r), capacity=16)
+        self.chunks = Inbox(b, keys.chunks(r))  # zenoh's threads never wait for an update (nav_learner.inbox)
         self.ledger = Ledger()  # chunks sent (workers' counts) = used + dropped + rejected (+ lost)
         self.worker_metrics = b.ring(keys.all_metrics(r), 4096)  # the workers' chunks_sent; a ring never blocks
         self.start_version = self.update  # this incarnation's first weights (policy lag: trained on twice)
@@ -106,6 +108,7 @@ class Learner(Barrier):
         self.silent: set[str] = set()  # live, but overdue at the last barrier and silent since: not waited for
         self.recent_collect_s: deque[float] = deque(maxlen=32)  # rollout times: the barrier's auto deadline
         self.recollects = 0
+        self.nan_guard, self.failed = NanGuard(svc.nan_limit), None
         b.token(keys.alive(r, "learner", "0"))
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
@@ -198,6 +201,22 @@ class Learner(Barrier):
         nav_actors.worker reuses first weights once to match, a recollect request the restart version)."""
         return max(self.start_version, u - self.svc.policy_lag)
 
+    def anneal(self) -> None:
+        if self.cfg.anneal_lr:  # over all workers' env steps (nav_learner.update_rules)
+            c = self.cfg
+            for grp in self.optimizer.param_groups:
+                grp["lr"] = annealed_lr(c.ppo.lr, self.update, self.env_steps, c.num_updates, c.total_env_steps)
+
+    def guard(self, metrics: dict, saved) -> None:
+        """Undo a non-finite update (counted); stop after --service.nan_limit in a row, in one line."""
+        if not self.nan_guard.check(metrics, self.policy, self.optimizer, saved):
+            metrics["nan_skipped"] = 1
+            if self.nan_guard.exhausted():
+                self.failed = (f"{self.nan_guard.in_a_row} updates in a row had a non-finite loss or weights "
+                               f"(each undone): training diverged; lower --ppo.lr or check the rewards")
+                print(f"nav-learner: error: {self.failed}", file=sys.stderr, flush=True)
+                self.stopping = True
+
     def _out_of_budget(self, t_start: float) -> bool:
         c = self.cfg
         if self.stopping or (self.svc.minutes and time.monotonic() - t_start > 60 * self.svc.minutes):
@@ -219,10 +238,10 @@ class Learner(Barrier):
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
         batch = assemble(chunks, self.cfg.ppo.rollout_steps)
-        if self.cfg.anneal_lr:
-            for grp in self.optimizer.param_groups:
-                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
+        self.anneal()
+        saved = self.nan_guard.snapshot(self.policy, self.optimizer)
         metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        self.guard(metrics, saved)
         self.ledger.used += len(chunks)
         lags = [self.update - m.version for m in chunks]  # --service.policy_lag in steady state
         self.update += 1
@@ -243,8 +262,9 @@ class Learner(Barrier):
                 "live_workers": len(self.live.members), "preempted": int(g.preempted),
                 "timed_out": len(g.timed_out), "recollects": self.recollects,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
-                "dropped": sum(self.dropped.values()), "rejected": sum(self.rejected.values()),
-                "refused_ids": self.desk.refused, "chunks_sent": sum(self.ledger.sent.values()),
+                "dropped": sum(self.dropped.values()) + self.chunks.overflow, "inbox_overflow": self.chunks.overflow,
+                "rejected": sum(self.rejected.values()),
+                "refused_ids": self.desk.refused, "nan_skipped_total": self.nan_guard.skipped, "chunks_sent": sum(self.ledger.sent.values()),
                 "chunks_used": self.ledger.used,
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
@@ -293,7 +313,8 @@ class Learner(Barrier):
             elif got is None:
                 time.sleep(0.005)
         self.read_worker_metrics()
-        return self.ledger.write(self.out / "ledger.json", self.dropped, self.rejected)
+        dropped = {**self.dropped, **({"overflow": self.chunks.overflow} if self.chunks.overflow else {})}
+        return self.ledger.write(self.out / "ledger.json", dropped, self.rejected)
 
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -372,7 +393,7 @@ def _main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     learner.run()
-    return 0
+    return 1 if learner.failed else 0
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ in rank order), scales its minibatch loss by (its valid steps / the minibatch's 
 so the all-reduced SUM of gradients is the gradient of the global masked mean; clipping and Adam then see the
 same gradient everywhere. Advantage normalisation (off by default) uses all-reduced moments.
 
+Each rank gathers with the single learner's loop (nav_learner.barrier collect: deadline, recollect, silent
+workers) restricted to its shard, and its preemption names its shard's workers (others' workers ignore it).
 Deviations from DD-PPO (habitat-lab ddppo): straggler preemption is counted per shard (habitat counts done
 workers over all ranks with a TCPStore); every rank subscribes to all chunks and ignores other shards' (R x
 the chunk traffic into the learner host; fine for a few ranks on one node); a worker that joins mid-version
@@ -41,7 +43,6 @@ from nav_learner.gather import Gather, assemble
 from nav_learner.learner import HISTORY_ROWS, Learner
 from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
 
-_UNSEEN_S = 15.0  # past zenoh's default 10 s lease
 _METRICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 
 
@@ -177,6 +178,7 @@ class RankLearner(Learner):
             dist.barrier()
         if rank > 0:
             self.weights_msg = None  # its queryable stays silent: weights come from rank 0 only
+            self.serves_spec = False  # and rank 0 alone admits workers (nav_learner.join)
             if resume:  # the same checkpoint as rank 0: weights, Adam moments, counters, RNG
                 from pathlib import Path
                 own, self.out = self.out, Path(run_out)
@@ -221,27 +223,10 @@ class RankLearner(Learner):
                     need = self.svc.min_workers
             shards = assign(list(self.live.members), self.world)
         shards = broadcast_json(shards if self.rank == 0 else None)
-        self.live.poll()
+        self._left |= self.live.poll()[1]
         mine = set(shards[self.rank])
         self.t_listen = time.time()
-        g = Gather(self.update, set(mine), self.cfg.ppo.rollout_steps, self.svc.preempt_frac, self.svc.min_steps_frac)
-        since = time.monotonic()
-        while g.expected - set(g.chunks) and not self.stopping:
-            left = self.poll_left()
-            for w in left:
-                g.leave(w)
-            if time.monotonic() - since > _UNSEEN_S:  # assigned by rank 0 but gone before this rank saw it join
-                for w in g.expected - set(g.chunks) - self.live.members:
-                    g.leave(w)
-            got = self._recv()
-            if got and got[0] in mine:
-                self._add(g, *got)  # Learner's: counts what the gather does not use
-            elif got is None:
-                time.sleep(0.0005)
-            if g.should_preempt():
-                g.preempted = True
-                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
-        return g
+        return self.collect(mine - self.silent, shard=mine)  # the single learner's loop: deadline, recollect
 
     def step_ppo(self) -> dict:
         t0 = time.perf_counter()
@@ -253,10 +238,10 @@ class RankLearner(Learner):
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
         batch = assemble(chunks, self.cfg.ppo.rollout_steps) if chunks else None
-        if self.cfg.anneal_lr:
-            for grp in self.optimizer.param_groups:
-                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
+        self.anneal()
+        saved = self.nan_guard.snapshot(self.policy, self.optimizer)
         metrics = dp_ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        self.guard(metrics, saved)  # the all-reduced gradient: every rank undoes the same update
         self.update += 1
         self.publish_weights()
         t2 = time.perf_counter()
@@ -273,7 +258,8 @@ class RankLearner(Learner):
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "policy_lag": 0.0, "workers": n_workers, "ranks": self.world,
                 "rank_worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members),
-                "preempted": int(g.preempted), "dropped": sum(self.dropped.values()),
+                "preempted": int(g.preempted), "timed_out": len(g.timed_out), "recollects": self.recollects,
+                "dropped": sum(self.dropped.values()),
                 "rejected": sum(self.rejected.values())}
 
 

@@ -121,3 +121,51 @@ def test_iterate_minibatches_shuffles_and_covers():
         assert sorted(seen) == list(range(10))
         orders.append(seen)
     assert orders[0] != orders[1]
+
+
+def test_bc_assignments_at_8000_episodes_survive_a_hang_a_loss_and_a_leave():
+    """nav_learner.assignments at the paper's 8,000 episodes, simulated clock: 16 workers with a window of 8;
+    w3 hangs (never delivers), w5's first trajectory is lost, w7 leaves after 50 deliveries. Every episode is
+    delivered exactly once; the hung and lost ones by the deadline's reassignment. Old bc_service: reassigned
+    only on a leave (a hang wedged collection for ever) and rebuilt the pending list on every message."""
+    from nav_learner.assignments import Assignments
+
+    ids = [f"e{i}" for i in range(8000)]
+    plan = Assignments(ids, window=8, timeout_s=None, first_s=30.0)
+    workers = [f"w{i}" for i in range(16)]
+    live, now, delivered, lost = set(workers), 0.0, [], {"w5": 1}
+    outbox = {w: [] for w in workers}
+    count = {w: 0 for w in workers}
+    while not plan.complete():
+        assert now < 1e5, f"stuck at {len(plan.done)} of 8000"
+        now += 0.05
+        plan.overdue(now)
+        for w in sorted(live):
+            outbox[w] += plan.top_up(w, now)
+        for w in sorted(live):
+            if w == "w3" or not outbox[w]:
+                continue  # hung: holds its episodes, sends nothing
+            e = outbox[w].pop(0)
+            if lost.get(w):
+                lost[w] -= 1
+                continue
+            if plan.deliver(w, e, now):
+                delivered.append(e)
+            count[w] += 1
+            if w == "w7" and count[w] == 50:
+                live.discard(w)
+                plan.release(w)
+    assert sorted(delivered) == sorted(ids) and len(delivered) == 8000
+    assert plan.reassigned >= 9 and "w3" in plan.silent  # w3's window and w5's lost one went to others
+    assert 10.0 < plan.deadline_s() < 11.0  # auto: 10 s + 3x the median 0.05 s per delivery
+
+
+def test_bc_assignments_a_late_delivery_of_a_reassigned_episode_is_a_duplicate():
+    from nav_learner.assignments import Assignments
+
+    plan = Assignments(["a", "b"], window=2, timeout_s=5.0)
+    assert plan.top_up("w0", 0.0) == ["a", "b"]
+    assert plan.overdue(6.0) == ["w0"] and plan.top_up("w0", 6.0) == []  # silent: nothing new
+    assert plan.top_up("w1", 6.0) == ["a", "b"]
+    assert plan.deliver("w1", "a", 7.0) and not plan.deliver("w0", "a", 7.5) and plan.duplicates == 1
+    assert plan.deliver("w0", "b", 8.0) and plan.complete() and "w0" not in plan.silent  # back once it delivers

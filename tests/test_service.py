@@ -278,12 +278,13 @@ def test_learner_kill9_then_resume_continues_counters(tmp_path):
         k, steps = ckpt.update, ckpt.env_steps
         assert k >= 2 and steps == k * T * B  # the checkpoint follows its log row: at least rows - 1
         n_rows = len(rows())
-        procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, k + 2, "--service.resume"),
+        # resumed with 3 envs per worker: the worker must re-read the run spec (old: it kept its 2 envs)
+        procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, k + 2, "--service.resume", "--num_envs", "3"),
                                       stdout=subprocess.DEVNULL))
         assert procs[1].wait(120) == 0  # the surviving worker reconnected and fed the resumed learner
         resumed = rows()[n_rows:]
         assert [r["update"] for r in resumed] == [k + 1, k + 2]
-        assert [r["env_steps"] for r in resumed] == [steps + T * B, steps + 2 * T * B]
+        assert [r["env_steps"] for r in resumed] == [steps + T * 3, steps + 2 * T * 3]
         w.join(30)
         assert w.exitcode == 0  # told to stop by the resumed learner
     finally:

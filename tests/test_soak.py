@@ -1,5 +1,6 @@
 """bench/soak.py for 2 minutes: an actor killed (SIGKILL) and a new one started every 40 s while a real tiny run
-trains. Nothing lost, no barrier stuck, no memory growth after warm-up. Deselect with -m 'not soak'."""
+trains. The chunk ledger closes (every chunk a worker sent was used or dropped for a reason), no barrier stuck,
+no memory growth after warm-up. Deselect with -m 'not soak'."""
 import sys
 from pathlib import Path
 
@@ -15,6 +16,9 @@ def test_two_minute_soak_with_actor_churn(tmp_path):
     # stay mapped in the learner, zenoh's behaviour; nav_common/transport/bus.py)
     r = soak.soak(tmp_path, minutes=2, kill_every=40, workers=2, lease_ms=2000, warmup=0.4)
     assert r["survived"] and r["learner_exit"] == 0 and r["kills"] >= 2, r
-    assert r["updates"] > 10 and r["lost_updates"] == 0 and r["stuck_barriers"] == 0, r
-    assert set(r["chunks_dropped"]) <= {"stale"} and not r["rejected"], r  # a killed worker's chunk: stale, at most
+    assert r["updates"] > 10 and r["stuck_barriers"] == 0, r
+    assert r["chunks_lost"] == 0 and r["chunks_used"] >= r["updates"] and r["workers_seen"] >= 2 + r["kills"] - 1, r
+    assert r["chunks_sent"] == r["chunks_used"] + sum(r["chunks_dropped"].values()), r
+    # a killed worker's chunk: stale at most; chunks in flight or held over when the learner stopped: at_stop
+    assert set(r["chunks_dropped"]) <= {"stale", "at_stop"} and not r["rejected"], r
     assert r["rss_growth_actor"] < 0.10 and r["rss_growth_learner"] < 0.10 and r["shm_maps_learner"] == 0, r

@@ -3,8 +3,9 @@ liveliness, a latest-value queryable, explicit close.
 
 Facts this module encodes (see shared/DESIGN.md):
 - Chunks and weights go BLOCK + RELIABLE: the default DROP loses messages even on loopback.
-- Subscribers are bounded: FifoChannel(n) for chunks (back-pressure instead of hundreds of MB queued in the
-  default 256-deep handler), RingChannel(1) where only the newest value matters (weights).
+- Subscribers are bounded: RingChannel(1) where only the newest value matters (weights); the learner's chunks
+  go to a callback into its own bounded inbox (nav_learner.inbox): a full FifoChannel blocks zenoh's receive
+  thread, starving keep-alives and queries (zenoh #1876, #2709).
 - A stalled receiver gets its link closed after `.../congestion_control/block/wait_before_close` (5 s by
   default): we raise it to 60 s, above any learner update, unless the config file sets it.
 - Multicast scouting is off unless the config file turns it on: on a shared machine a session must not
@@ -145,6 +146,11 @@ class Bus:
     def fifo(self, key: str, capacity: int = 8) -> zenoh.Subscriber:
         """A bounded FIFO subscriber: the sender blocks when `capacity` samples wait unread."""
         return self._keep(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity)))
+
+    def subscribe(self, key: str, callback: Callable[[zenoh.Sample], None]) -> zenoh.Subscriber:
+        """A callback subscriber: `callback` runs on a zenoh thread for each sample and must not block (it holds
+        up that thread's other work: keep-alives, queries); nav_learner.inbox queues into its own bound."""
+        return self._keep(self.session.declare_subscriber(key, callback))
 
     def ring(self, key: str, capacity: int = 1) -> zenoh.Subscriber:
         """Keeps only the newest `capacity` samples (weights: an older version is useless)."""
