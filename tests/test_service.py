@@ -79,7 +79,10 @@ class Cluster:
 
     def stop(self) -> None:
         self.learner.stopping = True
-        self.thread.join(30)
+        if self.thread.ident is not None:
+            self.thread.join(30)
+        else:  # built, never run: close its session (run() would have)
+            self.learner.bus.close()
         for p in self.procs.values():
             if p.is_alive():
                 p.kill()

@@ -125,3 +125,42 @@ def test_weights_and_liveliness_flow_while_the_learner_is_stalled_past_the_lease
     assert all(r["live_workers"] == 16 for r in h), [r["live_workers"] for r in h]  # no lease ran out
     assert all(r["workers"] == 16 for r in h[3:]), [r["workers"] for r in h]
     assert h[-1]["rejected_garbage"] == 32 and h[-1]["inbox_overflow"] == 0
+
+
+def test_lag_1_chunks_carry_the_behaviour_versions_log_probs(cluster_factory):
+    """Lag 1: update v + 2 trains version v's chunks while the learner holds weights v + 1. Re-evaluating a
+    chunk's actions under checkpoint v gives its stored log-probs (to float32 rounding across batch shapes) and
+    under checkpoint v + 1 does not: the label the barrier keys on is the policy that acted."""
+    from conftest import RATIO_TOL
+
+    from nav_common.agent.checkpoint import checkpoint_path, load_checkpoint
+    from nav_common.agent.policy import Policy
+
+    c = cluster_factory(train_cfg(num_updates=5), checkpoint_every=1, min_workers=1, policy_lag=1)
+    tap = Bus.open(zenoh_config("client", c.endpoint))
+    chunks = {}
+    try:
+        sub = tap.fifo(keys.chunks(c.run_id), capacity=64)
+        c.thread.start()
+        c.start_worker("w0", 0)
+        c.wait(lambda: not c.thread.is_alive(), what="5 updates")
+        while (s := sub.try_recv()) is not None:
+            m = decode(s.payload.to_bytes(), c.learner.expect)
+            chunks.setdefault(m.version, m)
+    finally:
+        tap.close()
+    assert {2, 3} <= set(chunks), sorted(chunks)
+
+    def logp(update: int, m) -> torch.Tensor:
+        policy = Policy(c.learner.policy.cfg)
+        policy.load_state_dict(load_checkpoint(checkpoint_path(c.learner.out, update)).policy_state)
+        b = assemble([m], T)
+        with torch.no_grad():
+            logits, _, _ = policy(b.obs, b.prev_actions, b.masks, b.hidden)
+        return torch.log_softmax(logits, -1).gather(-1, b.actions.long().unsqueeze(-1)).squeeze(-1), b
+
+    for v in (2, 3):
+        own, b = logp(v, chunks[v])
+        newer, _ = logp(v + 1, chunks[v])
+        assert float((own - b.old_log_probs).abs().max()) <= RATIO_TOL
+        assert float((newer - b.old_log_probs).abs().max()) > 100 * RATIO_TOL  # the weights moved in between
