@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import sys
 import time
 import uuid
@@ -53,7 +52,8 @@ from nav_learner.gather import assemble
 from nav_learner.inbox import Inbox
 from nav_learner.join import JoinDesk
 from nav_learner.ledger import Ledger
-from nav_learner.local_trainer import Logger, _episode_stats, make_policy
+from nav_learner.policy_init import make_policy
+from nav_learner.train_log import Logger, episode_stats
 from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
@@ -254,7 +254,7 @@ class Learner(Barrier):
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
         collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
         idle = [float(m.meta.get("wait_s", 0.0)) for m in chunks]  # actors waiting for weights before it
-        return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
+        return {"update": self.update, "env_steps": self.env_steps, **episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
                 "collect_s": float(np.mean(collect)), "actor_wait_s": float(np.mean(idle)),
                 "chunk_path_s": self.chunk_path_s / len(chunks), "policy_lag": float(np.mean(lags)),
@@ -359,41 +359,11 @@ class Learner(Barrier):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from nav_common.cli.errors import run_cli
+    """The command lives in nav_learner.learner_cli (pyproject's entry point); this stays for console scripts
+    installed before it moved (a reinstall drops the need) and for `python -m nav_learner.learner`."""
+    from nav_learner.learner_cli import main as cli_main
 
-    return run_cli(_main, argv, prog="nav-learner")
-
-
-def _main(argv: list[str] | None = None) -> int:
-    """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
-    from nav_learner.local_trainer import sample_episodes
-    from nav_common.sim.scenes import SceneLibrary
-
-    try:
-        cfg, svc = parse_args(argv)
-        if svc.ranks != 1:  # data-parallel learners (DD-PPO): nav_learner.ranks spawns and runs them
-            from nav_learner.ranks import check, run_ranks
-            check(cfg, svc)
-            return run_ranks(list(argv or []), svc.ranks)
-        scenes = SceneLibrary(cfg.scene_dir)
-        if cfg.episode_file:
-            from nav_common.data.dataset import read_episodes_file
-            episodes = read_episodes_file(cfg.episode_file)
-        else:
-            episodes = sample_episodes(scenes, cfg.scenes, cfg.episodes_per_scene, cfg.seed, cfg.rules, "train")
-        learner = Learner(cfg, svc, episodes)
-    except (ValueError, RuntimeError, OSError) as e:  # bad config, files or router: one line, exit 2
-        from nav_common.cli.errors import UsageError
-
-        raise UsageError(str(e)) from None
-
-    def on_signal(signum, frame):
-        learner.stopping = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
-    learner.run()
-    return 1 if learner.failed else 0
+    return cli_main(argv)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -23,11 +22,9 @@ import torch
 from nav_common.cli.errors import run_cli
 from nav_common.config import to_dict
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
-from nav_common.sim.episode import Episode, EpisodeRules
+from nav_common.sim.episode import Episode
 from nav_common.errors import DatasetError
-from nav_common.sim.geodesic import FieldCache
-from nav_common.data.splits import PairIndex, distinct_episodes
-from nav_common.sim.metrics import summarize
+from nav_common.data.splits import PairIndex
 from nav_common.data.dataset import read_episodes_file, read_split, split_path
 from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
 from nav_common.agent.checkpoint import checkpoint_path, save_checkpoint
@@ -38,86 +35,9 @@ from nav_learner.ppo import make_optimizer, ppo_update
 from nav_common.agent.evaluate import evaluate
 from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_learner.train_config import TrainConfig
-
-
-# ---- episodes ----------------------------------------------------------------------------------------------------
-def sample_episodes(scenes: SceneLibrary, scene_ids: list[str], n_per_scene: int, seed: int,
-                    rules: EpisodeRules = EpisodeRules(), prefix: str = "ep",
-                    avoid: PairIndex | None = None) -> list[Episode]:
-    """n_per_scene (s0, g) pairs per scene by habitat's rules, reproducible from `seed`, no two the same pair
-    (starts and goals both within 0.1 m, nav_common.data.splits' rule) nor a pair already in `avoid`; the
-    accepted pairs are added to `avoid`, so a later call with it draws pairs disjoint from these."""
-    index = avoid if avoid is not None else PairIndex()
-    out = []
-    for k, sid in enumerate(scene_ids):
-        rng = np.random.default_rng([seed, k])
-        grid, cache = scenes.get(sid).grid, FieldCache(64 << 20)
-        out += distinct_episodes(grid, sid, n_per_scene, rng, rules, index, cache,
-                                 ids=lambda i, k=k: f"{prefix}-{k}-{i}")
-    return out
-
-
-def uniform_source(episodes: list[Episode], rng: np.random.Generator) -> Callable[[int], Episode]:
-    """The paper's training distribution: every new episode is a uniform draw from the training pairs."""
-    if not episodes:
-        raise ValueError("no training episodes")
-    return lambda b: episodes[int(rng.integers(len(episodes)))]
-
-
-# ---- logging -----------------------------------------------------------------------------------------------------
-class Logger:
-    """A console line every `log_every` calls (rich), every scalar to tensorboard when cfg.log_dir is set."""
-
-    # The console gets a readable subset; tensorboard gets everything.
-    SHOWN = ("update", "epoch", "env_steps", "success", "spl", "episode_return", "loss", "accuracy", "entropy",
-             "value_loss", "approx_kl", "explained_variance", "sps")
-
-    def __init__(self, cfg: TrainConfig, total: int, what: str):
-        from rich.console import Console
-
-        self.cfg, self.console, self.writer, self.calls = cfg, Console(), None, 0
-        self.progress = None
-        if cfg.log_dir:
-            from torch.utils.tensorboard import SummaryWriter
-
-            Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
-            (Path(cfg.log_dir) / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
-            self.writer = SummaryWriter(cfg.log_dir)
-            self.writer.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
-        if cfg.progress:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-            self.progress = Progress("[bold]" + what, BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
-                                     console=self.console, transient=True)
-            self.task = self.progress.add_task(what, total=total)
-            self.progress.start()
-
-    def log(self, step: int, metrics: dict, prefix: str = "train") -> None:
-        self.calls += 1
-        if self.writer is not None:
-            for k, v in metrics.items():
-                if isinstance(v, (int, float)) and np.isfinite(v):
-                    self.writer.add_scalar(f"{prefix}/{k}", v, step)
-        if self.progress is not None and prefix == "train":
-            self.progress.advance(self.task)
-        if prefix != "train" or self.calls % max(self.cfg.log_every, 1) == 0:
-            keys = [k for k in self.SHOWN if k in metrics] if prefix == "train" else list(metrics)
-            shown = " ".join(f"{k}={metrics[k]:.4g}" for k in keys if isinstance(metrics[k], (int, float)))
-            self.console.log(f"{prefix}: {shown}", highlight=False, markup=False)
-
-    def close(self) -> None:
-        if self.progress is not None:
-            self.progress.stop()
-        if self.writer is not None:
-            self.writer.close()
-
-
-def _episode_stats(ended: list[dict], returns: list[float]) -> dict:
-    if not ended:
-        return {"episodes": 0}
-    s = summarize(ended)
-    return {"episodes": len(ended), "success": s["success"], "spl": s["spl"], "episode_steps": s["steps"],
-            "episode_return": float(np.mean(returns))}
+from nav_learner.episodes import sample_episodes, uniform_source  # noqa: F401 (moved; importers of this module)
+from nav_learner.policy_init import make_policy
+from nav_learner.train_log import Logger, episode_stats as _episode_stats  # noqa: F401
 
 
 def _periodic_eval(cfg: TrainConfig, log: Logger, k: int, step: int, policy, episodes, scenes) -> None:
@@ -125,11 +45,6 @@ def _periodic_eval(cfg: TrainConfig, log: Logger, k: int, step: int, policy, epi
     if episodes and scenes is not None and cfg.eval.every_updates and k % cfg.eval.every_updates == 0:
         log.log(step, evaluate(policy, episodes, scenes, cfg.env, cfg.eval.deterministic, cfg.eval.seed,
                                cfg.eval.num_envs), prefix="eval")
-
-
-def make_policy(cfg: TrainConfig, critic: bool) -> Policy:
-    torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
-    return Policy(replace(cfg.policy, critic=critic))
 
 
 # ---- PPO ---------------------------------------------------------------------------------------------------------

@@ -40,6 +40,7 @@ import torch.nn as nn
 
 from nav_common.agent.rollout import RolloutBatch
 from nav_learner.gather import Gather, assemble
+from nav_learner.train_log import episode_stats
 from nav_learner.learner import HISTORY_ROWS, Learner
 from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
 
@@ -251,8 +252,7 @@ class RankLearner(Learner):
         n_workers = int(_allreduce(torch.tensor([len(chunks)]))[0])
         ended = [e for m in chunks for e in m.meta.get("episodes", [])]
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
-        from nav_learner.local_trainer import _episode_stats
-        return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
+        return {"update": self.update, "env_steps": self.env_steps, **episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
                 "collect_s": float(np.mean([float(m.meta.get("collect_s", 0.0)) for m in chunks])) if chunks else 0.0,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
@@ -266,7 +266,7 @@ class RankLearner(Learner):
 # ---- processes ------------------------------------------------------------------------------------------------
 def _load(argv: list[str]):
     from nav_common.sim.scenes import SceneLibrary
-    from nav_learner.local_trainer import sample_episodes
+    from nav_learner.episodes import sample_episodes
     from nav_learner.service_config import parse_args
 
     cfg, svc = parse_args(argv)

@@ -127,7 +127,7 @@ def test_nav_learner_two_ranks_end_to_end(tmp_path):
 @pytest.mark.parametrize("argv, needle", [(["--ranks", "0"], "--service.ranks must be >= 1"),
                                           (["--ranks", "2", "--algo", "bc"], "PPO only")])
 def test_bad_ranks_are_one_line_errors(argv, needle, capsys):
-    from nav_learner.learner import main
+    from nav_learner.learner_cli import main
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1

@@ -1,0 +1,14 @@
+"""The seeded initial policy of a run (the initial weights are part of the seeded run)."""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import torch
+
+from nav_common.agent.policy import Policy
+from nav_learner.train_config import TrainConfig
+
+
+def make_policy(cfg: TrainConfig, critic: bool) -> Policy:
+    torch.manual_seed(cfg.seed)  # the initial weights are part of the seeded run
+    return Policy(replace(cfg.policy, critic=critic))
