@@ -43,16 +43,16 @@ def collect_bc(learner, t_start: float | None = None) -> Trajectories:
     plan = Assignments(list(todo), timeout_s=None if t == 0 else (t if t > 0 else float("inf")))
     got: dict[str, tuple] = {}
     next_check = 0.0
-    while not plan.complete() and not learner._out_of_budget(t_start):
+    while not plan.complete() and not learner.out_of_budget(t_start):
         now = time.monotonic()
-        for w in learner.poll_left():
+        for w in learner.inbox.poll_left():
             plan.release(w)
         if now >= next_check:  # O(workers): twice a second is plenty
             next_check = now + 0.5
             plan.overdue(now)
             for w in sorted(learner.live.members):
                 _send(learner, w, plan.top_up(w, now))
-        r = learner._recv()
+        r = learner.inbox.recv({0})  # BC's messages are version 0
         if r:
             w, msg = r
             eid = msg.meta.get("episode_id")
@@ -99,7 +99,7 @@ def train_bc(learner, log, t_start: float) -> list[dict]:
     log.log(0, {"demos": len(tr), "collect_s": time.perf_counter() - t0, "demo_steps": int(tr.lengths().sum()),
                 "reassigned": learner.bc_reassigned,
                 "demo_bytes": tr.nbytes()}, prefix="bc_data")
-    while not learner._out_of_budget(t_start) and len(tr):
+    while not learner.out_of_budget(t_start) and len(tr):
         t1, sums, n = time.perf_counter(), {}, 0
         for batch in iterate_minibatches(demos, learner.cfg.bc.batch_size, rng):
             for k, v in bc_update(learner.policy, learner.optimizer, batch, learner.cfg.bc).items():
@@ -108,5 +108,5 @@ def train_bc(learner, log, t_start: float) -> list[dict]:
         learner.update += 1
         row = {"epoch": learner.update, **{k: v / max(n, 1) for k, v in sums.items()},
                "epoch_s": time.perf_counter() - t1}
-        history.append(learner._log(log, row))
+        history.append(learner.log_row(log, row))
     return history

@@ -18,11 +18,22 @@ CLAIM_S = 30.0  # a claimed id whose token never appeared (the worker died while
 
 
 class JoinDesk:
-    def __init__(self, seed: int, start_update: int):
-        self.seed, self.start_update = seed, start_update
+    def __init__(self, seed: int, start_update: int, run: str = ""):
+        self.seed, self.start_update, self.run = seed, start_update, run
         self.joins = self.refused = 0
         self.claims: dict[str, tuple[str, float]] = {}  # worker id -> (nonce, when it joined)
         self._lock = threading.Lock()  # join() runs on zenoh's query threads
+        self._refusals: list[str] = []  # not yet said (the learner's thread says them: pop_refusals)
+        self._said: set[tuple[str, str]] = set()  # a refused worker asks again every second: say it once
+
+    def refusal(self, worker: str) -> str:
+        return (f"worker id {worker!r} is already used by another live worker of run {self.run}: give every worker "
+                f"a unique id (nav-actor --id-prefix, e.g. the host name)")
+
+    def pop_refusals(self) -> list[str]:
+        with self._lock:
+            out, self._refusals = self._refusals, []
+        return out
 
     def join(self, worker: str, nonce: str, live: set[str], now: float | None = None) -> int | None:
         """This join's entropy (a 63-bit int), or None: `worker` is held by another live (or joining) process."""
@@ -31,6 +42,9 @@ class JoinDesk:
             held = self.claims.get(worker)
             if held and held[0] != nonce and (worker in live or now - held[1] < CLAIM_S):
                 self.refused += 1
+                if (worker, nonce) not in self._said:
+                    self._said.add((worker, nonce))
+                    self._refusals.append(self.refusal(worker))
                 return None
             self.claims[worker] = (nonce, now)
             self.joins += 1

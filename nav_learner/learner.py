@@ -27,7 +27,7 @@ import os
 import sys
 import time
 import uuid
-from collections import Counter, deque
+import zlib
 from pathlib import Path
 
 # Before torch loads OpenMP: its default (active) wait policy spins threads at every barrier; on a machine
@@ -43,15 +43,14 @@ from nav_common.config import to_dict
 from nav_common.errors import CheckpointError
 from nav_common.sim.episode import Episode
 from nav_common.transport import keys
-from nav_common.transport.bus import Bus, LiveSet, zenoh_config
+from nav_common.transport.bus import Bus, zenoh_config
 from nav_common.transport.messages import learner_expect, obs_spec_of, weights_arrays
 from nav_common.transport.runspec import RunSpec, encode_spec, refusal, spec_meta
-from nav_common.transport.wire import Rejections, encode
+from nav_common.transport.wire import encode
 from nav_learner.barrier import Barrier
-from nav_learner.gather import assemble
+from nav_learner.gather import Gather, assemble
 from nav_learner.inbox import Inbox
 from nav_learner.join import JoinDesk
-from nav_learner.ledger import Ledger
 from nav_learner.policy_init import make_policy
 from nav_learner.train_log import Logger, episode_stats
 from nav_learner.ppo import make_optimizer, ppo_update
@@ -62,7 +61,7 @@ from nav_learner.update_rules import NanGuard, annealed_lr
 HISTORY_ROWS = 1000  # rows kept in memory (history, eval_history): log.jsonl / eval.jsonl keep them all
 
 
-class Learner(Barrier):
+class Learner:
     def __init__(self, cfg: TrainConfig, svc: ServiceConfig, episodes: list[Episode]):
         self.cfg, self.svc, self.episodes = cfg, svc, episodes
         self.out = Path(svc.out)
@@ -74,9 +73,6 @@ class Learner(Barrier):
         self.optimizer = make_optimizer(self.policy, ppo_or_bc.lr, ppo_or_bc.adam_eps)
         self.mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
         self.update = self.env_steps = 0
-        self.rejected, self.dropped = Rejections(), Counter()
-        self.chunk_path_s = 0.0  # encode + transport + decode seconds of the chunks of the current update
-        self.t_listen = time.time()  # when gather() started listening for the current version
         self.t_cycle = time.perf_counter()
         cam = cfg.env.camera
         self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb)
@@ -88,30 +84,21 @@ class Learner(Barrier):
         self.bus = Bus.open(zenoh_config(mode, ep, svc.zenoh_config, svc.user, svc.password, svc.users_file))
         b, r = self.bus, svc.run
         self.weights_msg: bytes | None = None
-        self.desk = JoinDesk(cfg.seed, self.update)
+        self.desk = JoinDesk(cfg.seed, self.update, r)
         self.serves_spec = True  # False on ranks > 0: rank 0 alone admits workers
         self._spec_meta = spec_meta(self.spec, episodes, self.incarnation)
         b.serve_latest(keys.weights(r), lambda: self.weights_msg)
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
         self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
-        self.chunks = Inbox(b, keys.chunks(r))  # zenoh's threads never wait for an update (nav_learner.inbox)
-        self.ledger = Ledger()  # chunks sent (workers' counts) = used + dropped + rejected (+ lost)
-        self.worker_metrics = b.ring(keys.all_metrics(r), 4096)  # the workers' chunks_sent; a ring never blocks
-        self.start_version = self.update  # this incarnation's first weights (policy lag: trained on twice)
-        self.ahead: dict[str, object] = {}  # policy lag 1: chunks one version ahead, for the next gather
-        self.refusals: deque[str] = deque()  # join refusals not yet said (nav_learner.join)
-        self.refused_said: set[tuple[str, str]] = set()
-        self.live = LiveSet(b, keys.all_alive(r, "actor"), lambda k: keys.parse_alive(k)[2])
-        b.serve(keys.spec(r), self._answer_join)  # after what its answer reads
-        self._left: set[str] = set()  # left while _recv looked (poll_left hands them on)
-        self.silent: set[str] = set()  # live, but overdue at the last barrier and silent since: not waited for
-        self.recent_collect_s: deque[float] = deque(maxlen=32)  # rollout times: the barrier's auto deadline
-        self.recollects = 0
-        self.nan_guard, self.failed = NanGuard(svc.nan_limit), None
-        b.token(keys.alive(r, "learner", "0"))
         self.expect = learner_expect(r, self.obs_spec, (self.policy.num_recurrent_layers, self.policy.cfg.hidden),
                                      self.policy.cfg.num_actions, cfg.ppo.rollout_steps, 4096, cfg.env.max_steps)
+        # chunks in (zenoh's threads never wait for an update), validated, liveliness, the ledger; the barrier
+        self.inbox = Inbox(b, r, self.expect, self.incarnation, self.desk, self.warn)
+        self.barrier = Barrier(svc, cfg.ppo.rollout_steps, self.inbox, self.control, start_version=self.update)
+        b.serve(keys.spec(r), self._answer_join)  # after what its answer reads
+        self.nan_guard, self.failed = NanGuard(svc.nan_limit), None
+        b.token(keys.alive(r, "learner", "0"))
         self.seq = 0
         self.history: list[dict] = []  # the newest HISTORY_ROWS rows, one per update / epoch, as logged
         self.evaluator = None
@@ -121,6 +108,14 @@ class Learner(Barrier):
                                           cfg.env, cfg.scene_dir, self.out, cfg.eval.num_envs, cfg.eval.seed,
                                           cfg.eval.deterministic)
         self.eval_history: list[dict] = []
+
+    # the inbox's and the barrier's state, as the learner's (its rows, the tests and the dashboard read them)
+    live = property(lambda self: self.inbox.live)
+    dropped = property(lambda self: self.inbox.dropped)
+    rejected = property(lambda self: self.inbox.rejected)
+    ledger = property(lambda self: self.inbox.ledger)
+    ahead = property(lambda self: self.barrier.ahead)
+    start_version = property(lambda self: self.barrier.start_version)
 
     # ---- checkpoints ---------------------------------------------------------------------------------------
     def save(self) -> Path:
@@ -167,14 +162,9 @@ class Learner(Barrier):
         if not self.serves_spec:
             return None
         worker, nonce = params.get("worker", ""), params.get("nonce", "")
-        entropy = self.desk.join(worker, nonce, self.live.members) if worker else 0
-        if entropy is None:
-            text = (f"worker id {worker!r} is already used by another live worker of run {self.svc.run}: give every "
-                    f"worker a unique id (nav-actor --id-prefix, e.g. the host name)")
-            if (worker, nonce) not in self.refused_said:  # a refused worker asks again every second: say it once
-                self.refused_said.add((worker, nonce))
-                self.refusals.append(text)  # said on stderr by the main thread (this is zenoh's)
-            return refusal(self.svc.run, text)
+        entropy = self.desk.join(worker, nonce, self.inbox.live.members) if worker else 0
+        if entropy is None:  # (said on stderr by the learner's thread: the inbox's poll_left)
+            return refusal(self.svc.run, self.desk.refusal(worker))
         return encode_spec(self.spec, None, self.incarnation, entropy, self._spec_meta)
 
     def publish_weights(self) -> None:
@@ -196,10 +186,50 @@ class Learner(Barrier):
                                     meta={"row": what, **meta}))
 
     def want(self, u: int) -> int:
-        """The version update u + 1 trains on. Policy lag L: version u - L, never older than this incarnation's
-        first weights, or the version a lag-1 pipeline restarted at (which lag 1 thus trains on twice;
-        nav_actors.worker reuses first weights once to match, a recollect request the restart version)."""
-        return max(self.start_version, u - self.svc.policy_lag)
+        return self.barrier.want(u)
+
+    def out_of_budget(self, t_start: float) -> bool:
+        c = self.cfg
+        if self.stopping or (self.svc.minutes and time.monotonic() - t_start > 60 * self.svc.minutes):
+            return True
+        if c.algo == "ppo":
+            return self.env_steps >= c.total_env_steps if c.total_env_steps > 0 else self.update >= c.num_updates
+        return self.update >= c.bc.epochs
+
+    # ---- waiting for workers, and the gather (nav_learner.barrier) --------------------------------------------
+    def await_workers(self) -> None:
+        """Block until --service.min_workers actors are live (the first version also waits <= 120 s for
+        --service.start_workers), or the budget ends; past --service.worker_wait_s say once, in the log and on
+        the dashboard, what is missing and what to change."""
+        first = not self.history and time.monotonic() < self.t_run + 120
+        need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
+        t0, warned = time.monotonic(), False
+        while len(self.live.members) < need and not self.out_of_budget(self.t_run):
+            self.inbox.look()
+            for text in self.desk.pop_refusals():
+                self.warn(text)
+            time.sleep(0.01)
+            if first and time.monotonic() > self.t_run + 120:
+                need = self.svc.min_workers
+            if not warned and time.monotonic() - t0 > self.svc.worker_wait_s:
+                warned = True
+                flag = "--service.min_workers" if need <= self.svc.min_workers else "--service.start_workers"
+                self.warn(f"{len(self.live.members)} of {need} actor workers live after {self.svc.worker_wait_s:g} s "
+                          f"and the update waits for {flag} {need}: start more (nav-actor --workers N --connect "
+                          f"{self.svc.connect or self.svc.endpoint} --run {self.svc.run}) or lower {flag}")
+
+    def warn(self, text: str) -> None:
+        """One line on stderr (learner.log under nav-train) and a note on the dashboard (metrics key)."""
+        print(f"nav-learner: warning: {text}", file=sys.stderr, flush=True)
+        self.publish_metrics({"text": text}, "note")
+
+    def gather(self) -> Gather:
+        self.await_workers()
+        self.inbox.t_listen = time.time()
+        if self.out_of_budget(self.t_run):
+            return Gather(self.update, set(), self.cfg.ppo.rollout_steps)  # nothing gathered: step_ppo stops
+        return self.barrier.collect(self.update, set(self.live.members) - self.barrier.silent,
+                                    stopping=lambda: self.stopping)
 
     def anneal(self) -> None:
         if self.cfg.anneal_lr:  # over all workers' env steps (nav_learner.update_rules)
@@ -217,20 +247,12 @@ class Learner(Barrier):
                 print(f"nav-learner: error: {self.failed}", file=sys.stderr, flush=True)
                 self.stopping = True
 
-    def _out_of_budget(self, t_start: float) -> bool:
-        c = self.cfg
-        if self.stopping or (self.svc.minutes and time.monotonic() - t_start > 60 * self.svc.minutes):
-            return True
-        if c.algo == "ppo":
-            return self.env_steps >= c.total_env_steps if c.total_env_steps > 0 else self.update >= c.num_updates
-        return self.update >= c.bc.epochs
-
     # ---- PPO (the barrier: nav_learner.barrier) --------------------------------------------------------
     def step_ppo(self) -> dict:
         """Gather version k, update, publish weights(k + 1) at once (workers start collecting k + 1 while this
         process logs, checkpoints and evaluates), return the update's row."""
         t0 = time.perf_counter()
-        self.chunk_path_s = 0.0
+        self.inbox.chunk_path_s = 0.0
         g = self.gather()
         if self.stopping or not g.chunks:  # stopped, or the budget ended while waiting for workers
             self.dropped["at_stop"] += len(g.chunks)
@@ -257,12 +279,14 @@ class Learner(Barrier):
         return {"update": self.update, "env_steps": self.env_steps, **episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
                 "collect_s": float(np.mean(collect)), "actor_wait_s": float(np.mean(idle)),
-                "chunk_path_s": self.chunk_path_s / len(chunks), "policy_lag": float(np.mean(lags)),
+                "chunk_path_s": self.inbox.chunk_path_s / len(chunks), "policy_lag": float(np.mean(lags)),
                 "policy_lag_max": max(lags), "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
+                # < workers: two workers sent the same actions (shared random streams: nav_learner.join)
+                "distinct_chunks": len({zlib.crc32(m.arrays["actions"].tobytes()) for m in chunks}),
                 "live_workers": len(self.live.members), "preempted": int(g.preempted),
-                "timed_out": len(g.timed_out), "recollects": self.recollects,
+                "timed_out": len(g.timed_out), "recollects": self.barrier.recollects,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
-                "dropped": sum(self.dropped.values()) + self.chunks.overflow, "inbox_overflow": self.chunks.overflow,
+                "dropped": sum(self.dropped.values()) + self.inbox.overflow, "inbox_overflow": self.inbox.overflow,
                 "rejected": sum(self.rejected.values()),
                 "refused_ids": self.desk.refused, "nan_skipped_total": self.nan_guard.skipped, "chunks_sent": sum(self.ledger.sent.values()),
                 "chunks_used": self.ledger.used,
@@ -276,7 +300,7 @@ class Learner(Barrier):
         return train_bc(self, log, t_start)
 
     # ---- the loop ----------------------------------------------------------------------------------------------
-    def _log(self, log: Logger, row: dict) -> dict:
+    def log_row(self, log: Logger, row: dict) -> dict:
         log.log(self.env_steps or self.update, row)
         with open(self.out / "log.jsonl", "a") as f:
             f.write(json.dumps({k: v for k, v in row.items() if isinstance(v, (int, float, str))}) + "\n")
@@ -303,18 +327,11 @@ class Learner(Barrier):
     def close_ledger(self, drain_s: float = 0.5) -> dict:
         """The chunks still arriving (in flight when the run stopped) and those held over are dropped as
         at_stop; the workers' last counts read; <out>/ledger.json written (nav_learner.ledger)."""
-        self.dropped["at_stop"] += len(self.ahead)
-        self.ahead = {}
-        deadline = time.monotonic() + drain_s
-        while time.monotonic() < deadline:
-            got = self._recv()
-            if got:
-                self.dropped["at_stop"] += 1
-            elif got is None:
-                time.sleep(0.005)
-        self.read_worker_metrics()
-        dropped = {**self.dropped, **({"overflow": self.chunks.overflow} if self.chunks.overflow else {})}
-        return self.ledger.write(self.out / "ledger.json", dropped, self.rejected)
+        self.barrier.drop_held()
+        self.dropped["at_stop"] += self.inbox.drain(drain_s)
+        led = self.inbox.close_ledger()
+        (self.out / "ledger.json").write_text(json.dumps(led, indent=1) + "\n")
+        return led
 
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -333,10 +350,10 @@ class Learner(Barrier):
                     self.save()  # the untrained policy: the start of nav-eval's curve
                 self.t_cycle = time.perf_counter()
                 self.evaluate(log)  # the starting point of the curve; workers collect meanwhile
-            while self.cfg.algo == "ppo" and not self._out_of_budget(t_start):
+            while self.cfg.algo == "ppo" and not self.out_of_budget(t_start):
                 row = self.step_ppo()
                 if row:
-                    self._log(log, row)  # kept in self.history (bounded), not in a second list
+                    self.log_row(log, row)  # kept in self.history (bounded), not in a second list
                     self.publish_metrics(row, "train")
                     if self.svc.eval_every and self.update % self.svc.eval_every == 0:
                         self.evaluate(log)

@@ -200,15 +200,15 @@ class RankLearner(Learner):
     def save(self):
         return super().save() if self.rank == 0 else None
 
-    def _log(self, log, row: dict) -> dict:
+    def log_row(self, log, row: dict) -> dict:
         if self.rank == 0:
-            return super()._log(log, row)
+            return super().log_row(log, row)
         self.history.append(row)
         del self.history[:-HISTORY_ROWS]  # as Learner._log: a bounded tail
         return row
 
-    def _out_of_budget(self, t_start: float) -> bool:
-        flag = torch.tensor([int(super()._out_of_budget(t_start))])
+    def out_of_budget(self, t_start: float) -> bool:
+        flag = torch.tensor([int(super().out_of_budget(t_start))])
         return bool(_allreduce(flag, dist.ReduceOp.MAX)[0])  # every rank leaves the loop at the same update
 
     def gather(self) -> Gather:
@@ -218,20 +218,22 @@ class RankLearner(Learner):
             first = not self.history and time.monotonic() < self.t_run + 120  # as Learner.gather: start_workers
             need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
             while len(self.live.members) < need and not self.stopping:
-                self.live.poll()
+                self.inbox.look()
                 time.sleep(0.01)
                 if first and time.monotonic() > self.t_run + 120:
                     need = self.svc.min_workers
             shards = assign(list(self.live.members), self.world)
         shards = broadcast_json(shards if self.rank == 0 else None)
-        self._left |= self.live.poll()[1]
+        self.inbox.look()
         mine = set(shards[self.rank])
-        self.t_listen = time.time()
-        return self.collect(mine - self.silent, shard=mine)  # the single learner's loop: deadline, recollect
+        self.inbox.t_listen = time.time()
+        # the single learner's loop, on this shard: its deadline, recollect and silent handling
+        return self.barrier.collect(self.update, mine - self.barrier.silent, shard=mine,
+                                    stopping=lambda: self.stopping)
 
     def step_ppo(self) -> dict:
         t0 = time.perf_counter()
-        self.chunk_path_s = 0.0
+        self.inbox.chunk_path_s = 0.0
         g = self.gather()
         if bool(_allreduce(torch.tensor([int(self.stopping)]), dist.ReduceOp.MAX)[0]):
             self.stopping = True  # all ranks skip this update together
@@ -258,7 +260,7 @@ class RankLearner(Learner):
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "policy_lag": 0.0, "workers": n_workers, "ranks": self.world,
                 "rank_worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members),
-                "preempted": int(g.preempted), "timed_out": len(g.timed_out), "recollects": self.recollects,
+                "preempted": int(g.preempted), "timed_out": len(g.timed_out), "recollects": self.barrier.recollects,
                 "dropped": sum(self.dropped.values()),
                 "rejected": sum(self.rejected.values())}
 

@@ -88,6 +88,7 @@ def test_two_hosts_started_like_the_launch_files_collect_different_data(cluster_
     assert a["actions"].shape == b["actions"].shape == (T, B)
     same = [k for k in a if np.array_equal(a[k], b[k]) and k not in ("masks", "dones", "truncated", "hidden")]
     assert "actions" not in same and "obs/depth" not in same, same  # different episodes, different samples
+    assert all(r["distinct_chunks"] == r["workers"] for r in c.learner.history)  # the learner sees it too
 
 
 @pytest.mark.slow

@@ -48,6 +48,7 @@ def test_rack_router_mesh_carries_the_run(lab, run):
     r = wait_rows(out, lambda r: len(r) >= 3, 240, lab, "3 updates over the mesh")
     assert [x["update"] for x in r] == [1, 2, 3]
     assert all(x["worker_ids"] == "dx0,rk0" and x["num_valid"] == 2 * 2 * 16 for x in r), r
+    assert all(x["distinct_chunks"] == 2 for x in r), r  # each host's worker 0 drew its own streams
     assert r[0]["first_ratio_max_abs_dev"] <= RATIO_TOL  # the weights crossed both routers intact
     assert lab.procs["learner"].wait(60) == 0
     for a in ("actor1", "actor2"):  # the learner's stop reached both hosts, one of them through the rack
@@ -69,6 +70,8 @@ def test_two_hosts_train_then_one_cut_off_past_the_lease_is_dropped_and_rejoins(
     r = wait_rows(out, lambda r: sum(map(both, r)) >= 2, 240, lab, "both hosts training")
     first = next(x for x in r if both(x))
     assert first["first_ratio_max_abs_dev"] <= RATIO_TOL and first["num_valid"] == 2 * 2 * 16  # intact over the veths
+    # the two hosts' workers (both index 0, as every launch file starts them) collected different data
+    assert all(x["distinct_chunks"] == 2 for x in r if both(x)), r
     lab.set_link(2, False)
     n_cut = len(rows(out))
     r = wait_rows(out, lambda r: sum(x["worker_ids"] == "h1w0" for x in r[n_cut:]) >= 3, 120, lab,
