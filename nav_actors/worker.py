@@ -20,6 +20,7 @@ undeclared) on SIGINT/SIGTERM or when the learner says stop.
 """
 from __future__ import annotations
 
+import secrets
 import signal
 import time
 import zlib
@@ -36,7 +37,7 @@ from nav_common.sim.scenes import SceneLibrary
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, BusError, zenoh_config
 from nav_common.transport.messages import actor_expect, storage_arrays, weights_from_arrays
-from nav_common.transport.runspec import RunSpec, decode_spec, plain_metrics
+from nav_common.transport.runspec import RunSpec, decode_spec, plain_metrics, worker_seeds
 from nav_common.transport.wire import Message, Rejections, decode, encode
 
 
@@ -44,7 +45,7 @@ from nav_common.transport.wire import Message, Rejections, decode, encode
 class WorkerArgs:
     run: str
     worker_id: str
-    index: int  # seeds this worker's streams: (spec.seed, index)
+    index: int  # its place on its host (names it); its streams come from its id and the learner's join entropy
     endpoint: str | None = None
     zenoh_config: str | None = None
     user: str | None = None
@@ -60,6 +61,10 @@ class _Stop(Exception):
     pass
 
 
+class _Respec(Exception):
+    """Weights from a new learner incarnation (--resume): re-read the run spec before anything else."""
+
+
 class Worker:
     def __init__(self, args: WorkerArgs, bus: Bus):
         self.args, self.bus, self.stop = args, bus, False
@@ -68,13 +73,16 @@ class Worker:
         self.control_sub = bus.fifo(keys.control(args.run), 256)
         self.pub = bus.publisher(keys.chunk(args.run, args.worker_id))
         self.metrics_pub = bus.publisher(keys.metrics(args.run, args.worker_id), drop=True)
-        self.incarnation = None
+        self.incarnation, self.nonce, self.entropy = None, secrets.token_hex(8), 0
         self.spec, self.episodes = self._fetch_spec()
         torch.manual_seed(self.spec.seed)
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
         self.policy.to(resolve_device(args.device))  # MERGE(h19): weights are imported onto it (import_weights)
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at, self.recollect = -1, 0, None, False
+        self.preempts: dict[tuple[int, int], int] = {}  # (version, use) -> min_steps, for rollouts not begun
+        self.rollouts = 0
+        self.sent = 0  # chunks put (and lost_chunks, which count as sent): the learner's ledger
         self.lag, self.start_version, self.uses = 0, -1, 0  # policy lag; rollouts collected with self.version
         self.assigned: list[str] = []
         self.demo_noise = 0.0  # BC: the learner's bc.demo_noise, sent with each assignment
@@ -82,14 +90,26 @@ class Worker:
 
     # ---- messages from the learner ----------------------------------------------------------------------
     def _fetch_spec(self) -> tuple[RunSpec, list]:
+        """The run spec and this join's entropy, asked for under this worker's id and per-process nonce; a
+        refused id (another live worker holds it: nav_learner.join) is asked again until connect_timeout, as a
+        restarted worker's old token may still be within its lease."""
         deadline = time.monotonic() + self.args.connect_timeout
+        refused = None
         while not self.stop:
-            buf = self.bus.query(keys.spec(self.args.run), timeout=1.0)
+            buf = self.bus.query(keys.spec(self.args.run), timeout=1.0,
+                                 params={"worker": self.args.worker_id, "nonce": self.nonce})
             if buf is not None:
                 msg = decode(buf, actor_expect(self.args.run))
-                self.incarnation = msg.meta.get("incarnation")
-                return decode_spec(msg)
+                refused = msg.meta.get("refused")
+                if refused is None:
+                    self.incarnation = msg.meta.get("incarnation")
+                    entropy = msg.meta.get("entropy", 0)
+                    self.entropy = entropy if isinstance(entropy, int) and not isinstance(entropy, bool) else 0
+                    return decode_spec(msg)
+                time.sleep(1.0)
             if time.monotonic() > deadline:
+                if refused is not None:
+                    raise ValueError(f"the learner refused this worker: {refused}")
                 raise TimeoutError(f"no learner answered on {keys.spec(self.args.run)} within "
                                    f"{self.args.connect_timeout:.0f} s (is nav-learner running for this run?)")
         raise _Stop
@@ -102,14 +122,27 @@ class Worker:
             cmd = msg.meta.get("cmd")
             if cmd == "stop":
                 self.stop = True
-            elif cmd == "preempt" and msg.version == self.version:
-                self.preempt_at = int(msg.meta.get("min_steps", 1))
+            elif cmd == "preempt":
+                self._note_preempt(msg)
             elif (cmd == "recollect" and msg.version == self.version
                   and self.args.worker_id in msg.meta.get("workers", [])):
                 self.recollect = True  # the learner never got our chunk of this version: collect it again
             elif cmd == "assign" and msg.meta.get("worker") == self.args.worker_id:
                 self.assigned += [str(e) for e in msg.meta.get("episodes", [])]
                 self.demo_noise = float(msg.meta.get("noise", 0.0))
+
+    def _note_preempt(self, msg: Message) -> None:
+        """Level-triggered (habitat's counter, not a one-shot): a preempt names the version and which collection
+        of it (`use`: 2 = lag 1's second rollout of the start version) and, from a rank of --ranks, the shard's
+        workers; one that comes before this worker loaded that version is kept until its rollout starts."""
+        use, ws = msg.meta.get("use", 1), msg.meta.get("workers")
+        if not isinstance(use, int) or isinstance(use, bool) or (ws is not None and (
+                not isinstance(ws, list) or self.args.worker_id not in ws)):
+            return
+        if (msg.version, use) > (self.version, self.uses):
+            self.preempts[(msg.version, use)] = int(msg.meta.get("min_steps", 1))
+        elif (msg.version, use) == (self.version, self.uses):
+            self.preempt_at = int(msg.meta.get("min_steps", 1))
 
     def _fresh(self, msg: Message | None) -> bool:
         """Newer weights than ours, or any weights from a restarted (resumed) learner."""
@@ -153,6 +186,9 @@ class Worker:
                 time.sleep(0.002)
 
     def take(self, msg: Message) -> None:
+        inc = msg.meta.get("incarnation")
+        if inc is not None and self.incarnation is not None and inc != self.incarnation:
+            raise _Respec  # a restarted learner: its spec first (run_ppo)
         import_weights(self.policy, weights_from_arrays(msg.arrays))
         self.version, self.incarnation = msg.version, msg.meta.get("incarnation", self.incarnation)
         lag, start = msg.meta.get("lag", 0), msg.meta.get("start", -1)
@@ -161,16 +197,27 @@ class Worker:
 
     # ---- PPO ---------------------------------------------------------------------------------------------
     def run_ppo(self) -> None:
+        """Rollouts until told to stop; a learner restarted (--resume: a new incarnation) is followed by
+        re-reading its run spec (it may differ) and rebuilding the envs and the policy from it."""
+        while True:
+            try:
+                return self._ppo()
+            except _Respec:
+                self.spec, self.episodes = self._fetch_spec()
+                self.policy = Policy(self.spec.policy).to(resolve_device(self.args.device))
+                self.expect = actor_expect(self.args.run, self.policy.state_dict())
+                self.version, self.start_version, self.uses, self.preempts = -1, -1, 0, {}
+
+    def _ppo(self) -> None:
         spec, a = self.spec, self.args
-        rng = np.random.default_rng([spec.seed, a.index])
+        rng, action_seed = worker_seeds(spec.seed, a.worker_id, self.entropy)  # never two workers alike
         eps = self.episodes
         from nav_common.data.field_service import fields_counts, worker_fields  # goal fields: no FMM on the hot path
         self.fields = worker_fields(self.bus, a.run, {e.scene_id for e in eps})
         self.env = env = PointNavBatchEnv(spec.env, spec.num_envs, lambda b: eps[int(rng.integers(len(eps)))],
                                           SceneLibrary(spec.scene_dir), fields=self.fields.store)
-        gen = torch.Generator().manual_seed(spec.seed * 100_003 + a.index)
+        gen = torch.Generator().manual_seed(action_seed)
         state = storage = None
-        rollouts = 0
 
         def should_stop(t: int) -> bool:
             if a.step_delay_s:
@@ -178,7 +225,7 @@ class Worker:
             self.poll_control()
             return self.stop or (self.preempt_at is not None and t >= self.preempt_at)
 
-        while not a.max_versions or rollouts < a.max_versions:
+        while not a.max_versions or self.rollouts < a.max_versions:
             t_wait = time.perf_counter()
             if self.may_reuse():  # collect the start version again, as the learner expects, unless it moved on
                 msg = self.next_weights(block=False)
@@ -193,7 +240,8 @@ class Worker:
             if state is None:
                 state = ActorState.initial(self.policy, env.reset())
                 storage = RolloutStorage.like(spec.rollout_steps, state.obs, state.hidden)
-            self.preempt_at = None
+            self.preempt_at = self.preempts.pop((self.version, self.uses), None)  # came before this rollout began
+            self.preempts = {k: v for k, v in self.preempts.items() if k > (self.version, self.uses)}
             t0 = time.perf_counter()
             state, bootstrap, ended, returns = collect_rollout(self.policy, env, storage, state, gen, should_stop)
             if self.stop:
@@ -201,22 +249,24 @@ class Worker:
             collect_s = time.perf_counter() - t0
             ended = [plain_metrics(m) for m in ended]
             # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)
+            self.sent += 1  # a chunk lost on the way (lose_chunks: a transport loss) must show in the ledger
             meta = {"steps": storage.step, "episodes": ended, "returns": returns, "collect_s": collect_s,
-                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time(),
+                    "wait_s": wait_s, "rejected": dict(self.rejections), "sent_at": time.time(), "sent": self.sent,
+                    "incarnation": self.incarnation,  # the learner drops another incarnation's chunks
                     **fields_counts(env, self.fields)}
-            if rollouts not in a.lose_chunks:
+            if self.rollouts not in a.lose_chunks:
                 self.pub.put(encode("chunk", a.run, a.worker_id, self.version, self.seq,
                                     storage_arrays(storage, bootstrap), meta))
             self.seq += 1
             self.recollect = False  # a request that came during the rollout asked for the chunk just sent
-            rollouts += 1
+            self.rollouts += 1
             self.publish_metrics(ended, returns, storage.step * spec.num_envs, collect_s)
 
     def publish_metrics(self, ended: list[dict], returns: list[float], steps: int, collect_s: float) -> None:
         """This worker's rollout on nav/<run>/metrics/<worker>: ended episodes' SR/SPL/return, its SPS."""
         row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
                "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
-               "rejected": sum(self.rejections.values())}
+               "rejected": sum(self.rejections.values()), "chunks_sent": self.sent}
         from nav_common.data.field_service import fields_counts
         row.update(fields_counts(getattr(self, "env", None), getattr(self, "fields", None)))
         if ended:

@@ -17,6 +17,8 @@ in rank order), scales its minibatch loss by (its valid steps / the minibatch's 
 so the all-reduced SUM of gradients is the gradient of the global masked mean; clipping and Adam then see the
 same gradient everywhere. Advantage normalisation (off by default) uses all-reduced moments.
 
+Each rank gathers with the single learner's loop (nav_learner.barrier collect: deadline, recollect, silent
+workers) restricted to its shard, and its preemption names its shard's workers (others' workers ignore it).
 Deviations from DD-PPO (habitat-lab ddppo): straggler preemption is counted per shard (habitat counts done
 workers over all ranks with a TCPStore); every rank subscribes to all chunks and ignores other shards' (R x
 the chunk traffic into the learner host; fine for a few ranks on one node); a worker that joins mid-version
@@ -38,10 +40,10 @@ import torch.nn as nn
 
 from nav_common.agent.rollout import RolloutBatch
 from nav_learner.gather import Gather, assemble
+from nav_learner.train_log import episode_stats
 from nav_learner.learner import HISTORY_ROWS, Learner
 from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
 
-_UNSEEN_S = 15.0  # past zenoh's default 10 s lease
 _METRICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 
 
@@ -178,6 +180,7 @@ class RankLearner(Learner):
             dist.barrier()
         if rank > 0:
             self.weights_msg = None  # its queryable stays silent: weights come from rank 0 only
+            self.serves_spec = False  # and rank 0 alone admits workers (nav_learner.join)
             if resume:  # the same checkpoint as rank 0: weights, Adam moments, counters, RNG
                 from pathlib import Path
                 own, self.out = self.out, Path(run_out)
@@ -198,15 +201,15 @@ class RankLearner(Learner):
     def save(self):
         return super().save() if self.rank == 0 else None
 
-    def _log(self, log, row: dict) -> dict:
+    def log_row(self, log, row: dict) -> dict:
         if self.rank == 0:
-            return super()._log(log, row)
+            return super().log_row(log, row)
         self.history.append(row)
         del self.history[:-HISTORY_ROWS]  # as Learner._log: a bounded tail
         return row
 
-    def _out_of_budget(self, t_start: float) -> bool:
-        flag = torch.tensor([int(super()._out_of_budget(t_start))])
+    def out_of_budget(self, t_start: float) -> bool:
+        flag = torch.tensor([int(super().out_of_budget(t_start))])
         return bool(_allreduce(flag, dist.ReduceOp.MAX)[0])  # every rank leaves the loop at the same update
 
     def gather(self) -> Gather:
@@ -216,37 +219,22 @@ class RankLearner(Learner):
             first = not self.history and time.monotonic() < self.t_run + 120  # as Learner.gather: start_workers
             need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
             while len(self.live.members) < need and not self.stopping:
-                self.live.poll()
+                self.inbox.look()
                 time.sleep(0.01)
                 if first and time.monotonic() > self.t_run + 120:
                     need = self.svc.min_workers
             shards = assign(list(self.live.members), self.world)
         shards = broadcast_json(shards if self.rank == 0 else None)
-        self.live.poll()
+        self.inbox.look()
         mine = set(shards[self.rank])
-        self.t_listen = time.time()
-        g = Gather(self.update, set(mine), self.cfg.ppo.rollout_steps, self.svc.preempt_frac, self.svc.min_steps_frac)
-        since = time.monotonic()
-        while g.expected - set(g.chunks) and not self.stopping:
-            left = self.poll_left()
-            for w in left:
-                g.leave(w)
-            if time.monotonic() - since > _UNSEEN_S:  # assigned by rank 0 but gone before this rank saw it join
-                for w in g.expected - set(g.chunks) - self.live.members:
-                    g.leave(w)
-            got = self._recv()
-            if got and got[0] in mine:
-                self._add(g, *got)  # Learner's: counts what the gather does not use
-            elif got is None:
-                time.sleep(0.0005)
-            if g.should_preempt():
-                g.preempted = True
-                self.control(g.version, cmd="preempt", min_steps=g.min_steps)
-        return g
+        self.inbox.t_listen = time.time()
+        # the single learner's loop, on this shard: its deadline, recollect and silent handling
+        return self.barrier.collect(self.update, mine - self.barrier.silent, shard=mine,
+                                    stopping=lambda: self.stopping)
 
     def step_ppo(self) -> dict:
         t0 = time.perf_counter()
-        self.chunk_path_s = 0.0
+        self.inbox.chunk_path_s = 0.0
         g = self.gather()
         if bool(_allreduce(torch.tensor([int(self.stopping)]), dist.ReduceOp.MAX)[0]):
             self.stopping = True  # all ranks skip this update together
@@ -254,10 +242,10 @@ class RankLearner(Learner):
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
         batch = assemble(chunks, self.cfg.ppo.rollout_steps) if chunks else None
-        if self.cfg.anneal_lr:
-            for grp in self.optimizer.param_groups:
-                grp["lr"] = self.cfg.ppo.lr * max(0.0, 1.0 - self.update / self.cfg.updates())
+        self.anneal()
+        saved = self.nan_guard.snapshot(self.policy, self.optimizer)
         metrics = dp_ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
+        self.guard(metrics, saved)  # the all-reduced gradient: every rank undoes the same update
         self.update += 1
         self.publish_weights()
         t2 = time.perf_counter()
@@ -267,21 +255,21 @@ class RankLearner(Learner):
         n_workers = int(_allreduce(torch.tensor([len(chunks)]))[0])
         ended = [e for m in chunks for e in m.meta.get("episodes", [])]
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
-        from nav_learner.local_trainer import _episode_stats
-        return {"update": self.update, "env_steps": self.env_steps, **_episode_stats(ended, returns), **metrics,
+        return {"update": self.update, "env_steps": self.env_steps, **episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
                 "collect_s": float(np.mean([float(m.meta.get("collect_s", 0.0)) for m in chunks])) if chunks else 0.0,
                 "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
                 "policy_lag": 0.0, "workers": n_workers, "ranks": self.world,
                 "rank_worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members),
-                "preempted": int(g.preempted), "dropped": sum(self.dropped.values()),
+                "preempted": int(g.preempted), "timed_out": len(g.timed_out), "recollects": self.barrier.recollects,
+                "dropped": sum(self.dropped.values()),
                 "rejected": sum(self.rejected.values())}
 
 
 # ---- processes ------------------------------------------------------------------------------------------------
 def _load(argv: list[str]):
     from nav_common.sim.scenes import SceneLibrary
-    from nav_learner.local_trainer import sample_episodes
+    from nav_learner.episodes import sample_episodes
     from nav_learner.service_config import parse_args
 
     cfg, svc = parse_args(argv)

@@ -35,12 +35,14 @@ class ServiceConfig:
     #   rollouts; actors idle during the update)
     barrier_timeout_s: float = 0.0  # stop waiting for a live worker's chunk after this long (a lost chunk, a hung
     #   or silent worker the lease does not catch); 0 = auto: 10 s + 3x the median rollout time of recent chunks
-    #   (none on an incarnation's first version); < 0 = never (wait for the lease)
+    #   (an incarnation's first version: of its own first chunks; 120 s before any came); < 0 = never (the lease)
     eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
     eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
     eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless
     #                      --eval.deterministic, seed --eval.seed, --eval.num_envs envs
     eval_episodes: int = 0  # the first n episodes of each split (0 = all)
+    nan_limit: int = 3  # an update with a non-finite loss or weights is undone and counted; this many in a row
+    #   stop the run (one line, exit 1); 0 = never stop
     ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); --ranks
 
 

@@ -3,8 +3,9 @@ liveliness, a latest-value queryable, explicit close.
 
 Facts this module encodes (see shared/DESIGN.md):
 - Chunks and weights go BLOCK + RELIABLE: the default DROP loses messages even on loopback.
-- Subscribers are bounded: FifoChannel(n) for chunks (back-pressure instead of hundreds of MB queued in the
-  default 256-deep handler), RingChannel(1) where only the newest value matters (weights).
+- Subscribers are bounded: RingChannel(1) where only the newest value matters (weights); the learner's chunks
+  go to a callback into its own bounded inbox (nav_learner.inbox): a full FifoChannel blocks zenoh's receive
+  thread, starving keep-alives and queries (zenoh #1876, #2709).
 - A stalled receiver gets its link closed after `.../congestion_control/block/wait_before_close` (5 s by
   default): we raise it to 60 s, above any learner update, unless the config file sets it.
 - Multicast scouting is off unless the config file turns it on: on a shared machine a session must not
@@ -146,22 +147,37 @@ class Bus:
         """A bounded FIFO subscriber: the sender blocks when `capacity` samples wait unread."""
         return self._keep(self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity)))
 
+    def subscribe(self, key: str, callback: Callable[[zenoh.Sample], None]) -> zenoh.Subscriber:
+        """A callback subscriber: `callback` runs on a zenoh thread for each sample and must not block (it holds
+        up that thread's other work: keep-alives, queries); nav_learner.inbox queues into its own bound."""
+        return self._keep(self.session.declare_subscriber(key, callback))
+
     def ring(self, key: str, capacity: int = 1) -> zenoh.Subscriber:
         """Keeps only the newest `capacity` samples (weights: an older version is useless)."""
         return self._keep(self.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity)))
 
     def serve_latest(self, key: str, latest: Callable[[], bytes | None]) -> zenoh.Queryable:
         """A queryable answering every query on `key` with `latest()` (no reply while it is None)."""
+        return self.serve(key, lambda params: latest())
+
+    def serve(self, key: str, answer: Callable[[dict[str, str]], bytes | None]) -> zenoh.Queryable:
+        """A queryable answering each query on `key` with `answer(its selector parameters)` (None: no reply).
+        `answer` runs on a zenoh thread: it must be quick and thread-safe."""
         def on_query(query: zenoh.Query) -> None:
-            payload = latest()
-            if payload is not None:
-                query.reply(key, payload)
-            query.drop()
+            try:
+                params = dict(kv.split("=", 1) for kv in str(query.parameters).split(";") if "=" in kv)
+                payload = answer(params)
+                if payload is not None:
+                    query.reply(key, payload)
+            finally:
+                query.drop()
         return self._keep(self.session.declare_queryable(key, on_query))
 
-    def query(self, key: str, timeout: float = 2.0) -> bytes | None:
-        """The first reply's payload to a query on `key`, or None when nobody answered in `timeout` s."""
-        for reply in self.session.get(key, timeout=timeout):
+    def query(self, key: str, timeout: float = 2.0, params: dict[str, str] | None = None) -> bytes | None:
+        """The first reply's payload to a query on `key` (with selector `params`: key chunks, no ';' or '='),
+        or None when nobody answered in `timeout` s."""
+        sel = key + ("?" + ";".join(f"{k}={v}" for k, v in params.items()) if params else "")
+        for reply in self.session.get(sel, timeout=timeout):
             if reply.ok is not None:
                 return reply.ok.payload.to_bytes()
         return None
