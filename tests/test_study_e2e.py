@@ -3,6 +3,7 @@ every output with its structure, a rerun that skips finished arms, and an arm ki
 groups SIGKILLed) that resumes from its last checkpoint, then continues further when its budget grows."""
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import shutil
@@ -20,9 +21,9 @@ from nav_learner.study.data import EVAL_SPLITS
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def study(out: Path, *extra: str, popen: bool = False):
-    argv = [sys.executable, "-m", "nav_learner.study.cli", "--preset", "tiny", "--out", str(out), "--no-progress",
-            *extra]
+def study(out: Path, *extra: str, popen: bool = False, preset: bool = True):
+    argv = [sys.executable, "-m", "nav_learner.study.cli", *(["--preset", "tiny"] if preset else []), "--out",
+            str(out), "--no-progress", *extra]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     if popen:
         return subprocess.Popen(argv, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -54,22 +55,45 @@ def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
         for split in EVAL_SPLITS:
             for m in ("success", "spl"):
                 p = a["pooled"][split][m]
-                assert 0.0 <= p["ci"][0] <= p["mean"] <= p["ci"][1] <= 1.0 and p["n"] >= 3
-                assert set(a["seeds"]["0"][split][m]) == {"mean", "ci", "n"}
+                assert 0.0 <= p["ci"][0] <= p["mean"] <= p["ci"][1] <= 1.0 and p["n"] >= 3 and p["seeds"] == 1
+                assert set(p["per_seed"]["0"]) == {"mean", "ci", "n"}
             assert a["curves"]["0"]["eval"][split], f"{arm}: no learning curve on {split}"
         run = out / "runs" / arm / "seed0"
         done = json.loads((run / "done.json").read_text())
         assert Path(done["checkpoint"]) == list_checkpoints(run / "checkpoints")[-1][1]
+        # the budget actually reached, in the arm's units, and the plateau evidence
+        reached = done["reached"]
+        if arm == "ppo":
+            assert reached["env_steps"] >= 32 and reached["updates"] >= 2 and done["budget_unit"] == "env steps"
+        else:
+            assert reached["epochs"] == 2 and reached["env_steps"] == 0 and reached["gradient_steps"] > 0
+        assert done["convergence"]["k"] == 3 and "reason" in done["convergence"]
+        ps = a["per_seed"]["0"]
+        assert ps["last_k_steps"] and len(ps["last_k_steps"]) <= 3 and ps["wall_s"] > 0
     learner_cfg = json.loads((out / "runs" / "bc_noisy" / "seed0" / "config.json").read_text())
     assert learner_cfg["train"]["bc"]["demo_noise"] == 0.2 and learner_cfg["train"]["algo"] == "bc"
-    assert [v["id"] for v in res["verdicts"]] == [1, 2, 3, 4, 5]
-    assert all(v["verdict"].startswith("inconclusive") for v in res["verdicts"])  # tiny: bc and co. not run
+    assert [v["id"] for v in res["verdicts"]] == ["1", "2", "3", "4", "5", "5b"]
+    assert all(v["verdict"].startswith("inconclusive (") for v in res["verdicts"])  # tiny: arms missing, one seed
+    assert set(res["expert_gap"]) == set(EVAL_SPLITS)  # the expert was evaluated (claim 4's margin)
+    with gzip.open(out / "results.json.gz", "rt") as f:
+        full = json.load(f)
+    rows = full["rows"]["ppo"]["0"]["unseen_pairs"]
+    assert len(rows) == res["arms"]["ppo"]["pooled"]["unseen_pairs"]["success"]["n"]
+    assert all("|" in k and 0.0 <= r["success"] <= 1.0 for k, r in rows.items())
     report = (out / "report.md").read_text()
-    for head in ("## compr", "## aug_bc", "## ablate_scenes", "## Verdicts", "## Timing", "## Learning curves"):
+    for head in ("## compr", "## aug_bc", "## ablate_scenes", "## Verdicts", "## Convergence and budgets",
+                 "## Diagnostics", "## Mechanism", "## Distribution shift", "## Learning curves", "Deviations"):
         assert head in report
     assert "0.968" in report  # the paper's number beside ours
     for png in ("compr", "aug_bc", "ablate_scenes", "proposals", "curves-ppo", "curves-bc_noisy"):
         assert (out / "figures" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # --report-only with no preset reads the study's own saved config, not the default (small) one
+    (out / "results.json").unlink()
+    r = study(out, "--report-only", preset=False)
+    assert r.returncode == 0, r.stderr
+    again = json.loads((out / "results.json").read_text())
+    assert again["settings"]["bootstrap"] == 200 and again["settings"]["plateau_k"] == 3
+    assert set(again["arms"]) == {"ppo", "bc_noisy"}
     # a rerun trains nothing: both arms are finished (nav-train's log is not touched)
     logs = {a: (out / "runs" / a / "seed0" / "nav-train.log").stat().st_mtime_ns for a in ("ppo", "bc_noisy")}
     r = study(out, "--arms", "ppo", "bc_noisy")

@@ -17,6 +17,7 @@ class Arm:
     view: str  # the dataset view it trains on: all | aug | one
     label: str  # the figures' legend
     what: str  # one line for the report
+    budget_scale: float = 1.0  # x the algorithm's budget (and cap): the scene ablation's equal-experience arms
 
     @property
     def one_scene(self) -> bool:
@@ -27,31 +28,60 @@ ARMS: dict[str, Arm] = {a.name: a for a in (
     Arm("ppo", "ppo", "all", "PPO", "PPO on the training scenes' train pairs"),
     Arm("bc", "bc", "all", "BC", "BC on the expert's shortest paths of the same train pairs"),
     Arm("bc_aug", "bc", "aug", "augmented BC", "BC on train + train_aug (as many extra pairs per scene)"),
-    Arm("ppo_1scene", "ppo", "one", "PPO (1 scene)", "PPO on the first training scene's train pairs only"),
-    Arm("bc_1scene", "bc", "one", "BC (1 scene)", "BC on the first training scene's train pairs only"),
+    Arm("ppo_1scene", "ppo", "one", "PPO (1 scene)", "PPO on the first training scene only, PPO's env steps "
+        "(equal total experience)"),
+    Arm("bc_1scene", "bc", "one", "BC (1 scene)", "BC on the first training scene only, BC's epochs (equal "
+        "per-scene experience)"),
+    Arm("ppo_1scene_ps", "ppo", "one", "PPO (1 scene, 1/N steps)", "PPO on the first training scene, 1/N of the env "
+        "steps (equal per-scene experience)", budget_scale=-1.0),
+    Arm("bc_1scene_tot", "bc", "one", "BC (1 scene, N x epochs)", "BC on the first training scene, N x the epochs "
+        "(equal total gradient steps)", budget_scale=-2.0),
     Arm("ppo_maxent", "ppo", "all", "PPO max-ent", "PPO with a stronger maximum-entropy term (the paper's proposal)"),
     Arm("bc_noisy", "bc", "all", "BC noisy demos", "BC on demos with random moves mixed in (the paper's proposal)"),
+    Arm("ppo_mc", "ppo", "all", "PPO lambda 1", "PPO with GAE lambda 1 (Monte-Carlo returns, no bootstrapped TD)"),
 )}
+
+
+def scale(arm: Arm, cfg: StudyConfig) -> float:
+    """The arm's budget factor: N = num_train_scenes for the scene ablation's equal-experience arms."""
+    return {-1.0: 1.0 / cfg.num_train_scenes, -2.0: float(cfg.num_train_scenes)}.get(arm.budget_scale,
+                                                                                      arm.budget_scale)
+
+
+def first_budget(arm: Arm, cfg: StudyConfig) -> int:
+    """PPO env steps or BC epochs of the arm's first training stretch."""
+    base = cfg.ppo_steps if arm.algo == "ppo" else cfg.bc_epochs
+    return max(1, round(base * scale(arm, cfg)))
+
+
+def cap_budget(arm: Arm, cfg: StudyConfig) -> int:
+    return max(first_budget(arm, cfg), round(first_budget(arm, cfg) * cfg.cap_factor))
+
+
+def extension(arm: Arm, cfg: StudyConfig) -> int:
+    return max(1, round(first_budget(arm, cfg) * cfg.extend_factor))
 
 VIEWS = {"all": (None, False), "aug": (None, True), "one": (1, False)}  # view -> (num_scenes, with train_aug)
 
 
 def learner_flags(arm: Arm, cfg: StudyConfig) -> list[str]:
-    """nav-learner flags (passed through nav-train) for this arm; cfg.learner_flags come last and win."""
+    """nav-learner flags (passed through nav-train) for this arm; cfg.learner_flags come last and win. The budget
+    (--bc.epochs, --steps) is budget_flags'."""
     c = cfg.camera
     flags = ["--algo", arm.algo, "--env.camera.width", str(c), "--env.camera.height", str(c),
              "--policy.depth", str(c), str(c), "--policy.hidden", str(cfg.hidden), "--env.max_steps", str(cfg.max_steps),
              "--ppo.rollout_steps", str(cfg.rollout_steps), "--ppo.epochs", str(cfg.ppo_epochs),
              "--ppo.num_minibatches", str(min(2, cfg.envs)), "--ppo.lr", str(cfg.ppo_lr),
              "--ppo.entropy_coef", str(cfg.maxent_entropy_coef if arm.name == "ppo_maxent" else cfg.entropy_coef),
-             "--bc.epochs", str(cfg.bc_epochs), "--bc.lr", str(cfg.bc_lr), "--bc.batch_size", str(cfg.bc_batch),
-             "--bc.max_grad_norm", "0.5", "--bc.demo_noise", str(cfg.demo_noise if arm.name == "bc_noisy" else 0.0)]
+             "--bc.lr", str(cfg.bc_lr), "--bc.batch_size", str(cfg.bc_batch),
+             "--bc.max_grad_norm", "0.5", "--bc.demo_noise", str(cfg.demo_noise if arm.name == "bc_noisy" else 0.0),
+             "--ppo.gae_lambda", str(1.0 if arm.name == "ppo_mc" else cfg.ppo_gae_lambda)]
     return flags + list(cfg.learner_flags)
 
 
-def budget_flags(arm: Arm, cfg: StudyConfig) -> list[str]:
-    """nav-train's budget: PPO env steps (cumulative over a resume: the learner restores its counter), BC
-    epochs (--bc.epochs above, also cumulative), both under the wall-time cap."""
-    steps = ["--steps", str(cfg.ppo_steps)] if arm.algo == "ppo" else []
+def budget_flags(arm: Arm, cfg: StudyConfig, budget: int) -> list[str]:
+    """nav-train's budget: PPO env steps (cumulative over a resume: the learner restores its counter) or BC
+    epochs (cumulative too; after learner_flags' --bc.epochs, so it wins), under the wall-time cap."""
+    steps = ["--steps", str(budget)] if arm.algo == "ppo" else ["--bc.epochs", str(budget)]
     every = cfg.ppo_checkpoint_every if arm.algo == "ppo" else cfg.bc_checkpoint_every
     return [*steps, "--minutes", str(cfg.minutes), "--eval-every", str(every)]

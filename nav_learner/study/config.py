@@ -12,14 +12,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-ALL_ARMS = ("ppo", "bc", "bc_aug", "ppo_1scene", "bc_1scene", "ppo_maxent", "bc_noisy")
+ALL_ARMS = ("ppo", "bc", "bc_aug", "ppo_1scene", "bc_1scene", "ppo_1scene_ps", "bc_1scene_tot", "ppo_maxent",
+            "bc_noisy", "ppo_mc")
 
 
 @dataclass
 class StudyConfig:
     PRESETS: ClassVar[dict[str, dict]] = {}
     out: str = "runs/study"  # the study folder: data/, runs/<arm>/seed<k>/, results.json, report.md, figures/
-    seeds: list[int] = field(default_factory=lambda: [0])  # training seeds (each arm runs once per seed)
+    # training seeds (each arm runs once per seed); with vary_data_seed, seed k also resamples the pairs (data seed
+    # data_seed + k) for every arm alike, so arms of one seed stay paired; the scene set (scene_set_seed) is fixed
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    vary_data_seed: bool = True
     arms: list[str] = field(default_factory=lambda: list(ALL_ARMS))  # which arms to run (see nav_learner.study.arms)
     # -- the dataset (the paper's splits; procedural scenes) ------------------------------------------------------
     scene_size: float = 0.6  # procgen size factor of every scene (1 = Gibson-sized apartments)
@@ -42,10 +46,10 @@ class StudyConfig:
     rollout_steps: int = 64  # PPO T
     ppo_epochs: int = 4
     ppo_lr: float = 1e-3
-    ppo_steps: int = 800_000  # env-step budget of each PPO arm
+    ppo_steps: int = 800_000  # first env-step budget of each PPO arm (then extended to a plateau, up to the cap)
     entropy_coef: float = 0.01  # PPO's entropy coefficient (DD-PPO's 0.01)
     maxent_entropy_coef: float = 0.05  # the ppo_maxent arm's stronger maximum-entropy term
-    bc_epochs: int = 60  # BC passes over the fixed demonstrations
+    bc_epochs: int = 60  # first BC budget: passes over the fixed demonstrations (then extended, up to the cap)
     bc_lr: float = 1e-3
     bc_batch: int = 16  # trajectories per BC step
     demo_noise: float = 0.2  # bc_noisy: share of demo steps replaced by a random move
@@ -55,9 +59,26 @@ class StudyConfig:
     learner_threads: int = 1  # torch threads of the learner's update (1 on a shared 2-core box)
     eval_workers: int = 1  # nav-eval's worker processes
     learner_flags: list[str] = field(default_factory=list)  # extra nav-learner flags for every arm
+    ppo_gae_lambda: float = 0.95  # GAE lambda of every PPO arm but ppo_mc (lambda 1: Monte-Carlo returns)
+    # -- convergence: an arm trains until its mean eval SR over the splits plateaus, or up to cap_factor x budget ---
+    plateau_k: int = 4  # the last k evaluations (>= 3)
+    plateau_delta: float = 0.03  # the last-k mean within this of the best k-window mean
+    cap_factor: float = 2.0  # budget cap = cap_factor x the first budget
+    extend_factor: float = 0.25  # each extension adds this x the first budget
+    # -- diagnostics beside the protocol's sampled numbers (final checkpoint) ---------------------------------------
+    greedy_eval: bool = True  # also evaluate the final checkpoint with argmax actions
+    extra_eval_seeds: int = 2  # and with this many further action-sampling seeds
+    expert_eval: bool = True  # evaluate the shortest-path expert (claim 4's margin: its own SR - SPL gap)
+    # -- tuning (nav-study --tune): lr x epochs per algorithm on a dev split that no verdict reads ----------------
+    tune_lr_factors: list[float] = field(default_factory=lambda: [0.33, 1.0, 3.0])
+    tune_ppo_epochs: list[int] = field(default_factory=lambda: [2, 4])
+    tune_bc_epochs: list[int] = field(default_factory=lambda: [30, 60])
+    tune_fraction: float = 0.5  # a tuning run's PPO env steps: this x ppo_steps
+    dev_pairs: int = 25  # per training scene, taken from train_aug (no verdict reads train_aug; bc_aug trains on it)
     # -- verdicts --------------------------------------------------------------------------------------------------
-    converged_sr: float = 0.8  # an arm below this SR on seen pairs is under-trained: its claims are inconclusive
-    margin: float = 0.05  # "about equal" means the 95 % CI of the difference lies inside +-margin
+    margin: float = 0.05  # the equivalence band +-margin: "about equal" inside it, "beats" needs more than it
+    gap_scale: float = 2.0  # claim 4's margin: max(gap_scale x the expert's SR - SPL gap on the split, gap_floor)
+    gap_floor: float = 0.02
     bootstrap: int = 2000  # bootstrap resamples of the CIs
     progress: bool = True  # rich progress on the console
 
@@ -73,7 +94,7 @@ class StudyConfig:
             raise ValueError(f"--seeds must be distinct and >= 0, got {self.seeds}")
         for name in ("num_train_scenes", "train", "seen_pairs", "unseen_pairs", "camera", "hidden", "max_steps",
                      "workers", "envs", "rollout_steps", "ppo_epochs", "ppo_steps", "bc_epochs", "bc_batch",
-                     "learner_threads", "eval_workers", "bootstrap"):
+                     "learner_threads", "eval_workers", "bootstrap", "plateau_k"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
         if self.seen_pairs > self.train:
@@ -84,8 +105,14 @@ class StudyConfig:
             raise ValueError("--num_val_scenes and --unseen_scenes must be >= 1 (the unseen-scenes split)")
         if not 0.0 <= self.demo_noise < 1.0:
             raise ValueError(f"--demo_noise must be in [0, 1), got {self.demo_noise}")
-        if not (0.0 < self.converged_sr <= 1.0 and 0.0 < self.margin < 1.0):
-            raise ValueError("--converged_sr must be in (0, 1] and --margin in (0, 1)")
+        if not 0.0 < self.margin < 1.0:
+            raise ValueError(f"--margin must be in (0, 1), got {self.margin}")
+        if self.plateau_k < 3:
+            raise ValueError(f"--plateau_k must be >= 3 (a slope and its interval), got {self.plateau_k}")
+        if self.cap_factor < 1.0 or self.extend_factor <= 0.0:
+            raise ValueError("--cap_factor must be >= 1 and --extend_factor > 0")
+        if not 0.0 <= self.ppo_gae_lambda <= 1.0:
+            raise ValueError(f"--ppo_gae_lambda must be in [0, 1], got {self.ppo_gae_lambda}")
         if not self.scene_size > 0 or not self.max_geodesic > 1.0 or not self.minutes > 0:
             raise ValueError("--scene_size and --minutes must be > 0 and --max_geodesic > 1 (m)")
         return self
@@ -97,14 +124,16 @@ class StudyConfig:
         return {k: getattr(self, k) for k in keys}
 
 
-# tiny: minutes end to end (tests, first contact: the pipeline, not the verdicts). small: the class defaults, one
-# seed in a few hours on a 2-core machine. paper: the paper's sizes (4 x 2000 pairs, 994 over 14 val scenes,
+# tiny: minutes end to end (tests, first contact: the pipeline, not the verdicts; one seed, no budget extension).
+# small: the class defaults, 3 seeds (see docs/study.md for its wall time on a 2-core machine). paper: the paper's sizes (4 x 2000 pairs, 994 over 14 val scenes,
 # 500-step episodes, 1-30 m) with DD-PPO's settings and network, budgets for a cluster.
 StudyConfig.PRESETS = {
     "tiny": dict(scene_size=0.5, num_train_scenes=2, num_val_scenes=1, train=6, seen_pairs=3, unseen_pairs=3,
                  train_aug=4, unseen_scenes=4, max_geodesic=2.5, camera=16, hidden=16, max_steps=24, workers=1,
                  envs=2, rollout_steps=8, ppo_epochs=1, ppo_steps=32, bc_epochs=2, minutes=3.0,
-                 ppo_checkpoint_every=1, bc_checkpoint_every=1, bootstrap=200),
+                 ppo_checkpoint_every=1, bc_checkpoint_every=1, bootstrap=200, seeds=[0], plateau_k=3, cap_factor=1.0,
+                 greedy_eval=False, extra_eval_seeds=0, tune_lr_factors=[1.0, 3.0], tune_ppo_epochs=[1],
+                 tune_bc_epochs=[2], dev_pairs=2),
     "small": {},
     "paper": dict(scene_size=1.0, num_train_scenes=4, num_val_scenes=14, train=2000, seen_pairs=200,
                   unseen_pairs=200, train_aug=2000, unseen_scenes=994, max_geodesic=30.0, camera=256, hidden=512,

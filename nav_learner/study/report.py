@@ -1,5 +1,6 @@
-"""report.md and the figures from results.json: the paper's three figures' tables next to its own numbers, one
-verdict line per claim, bar charts laid out like the paper's figures (one panel per split, SR and SPL per arm,
+"""report.md and the figures from results.json: the paper's three figures' tables next to its own numbers (and n),
+the verdicts with every part's numbers and tests, each arm's plateau evidence and budgets, the diagnostics and
+the mechanism analyses, bar charts laid out like the paper's figures (one panel per split, SR and SPL per arm,
 95 % CI error bars) and learning curves per arm (training return / BC loss, eval SR per split)."""
 from __future__ import annotations
 
@@ -11,9 +12,12 @@ from nav_learner.study.data import EVAL_SPLITS
 FIGURES = {  # the paper's figures (and one for its two proposals): name -> (caption, arms)
     "compr": ("PPO vs BC on the training and zero-shot tasks", ("bc", "ppo")),
     "aug_bc": ("BC, augmented BC and PPO", ("bc", "bc_aug", "ppo")),
-    "ablate_scenes": ("PPO and BC on 1 vs 4 training scenes", ("bc_1scene", "bc", "ppo_1scene", "ppo")),
-    "proposals": ("the paper's proposals: stronger max-entropy PPO, BC on noisy demos", ("ppo", "ppo_maxent", "bc",
-                                                                                          "bc_noisy")),
+    "ablate_scenes": ("PPO and BC on 1 vs 4 training scenes (PPO: same env steps; BC: same epochs)",
+                      ("bc_1scene", "bc", "ppo_1scene", "ppo")),
+    "ablate_budget": ("1 vs 4 scenes at the other budgets (PPO: 1/N env steps; BC: N x epochs)",
+                      ("bc_1scene_tot", "bc", "ppo_1scene_ps", "ppo")),
+    "proposals": ("the paper's proposals (max-entropy PPO, BC on noisy demos) and GAE lambda 1",
+                  ("ppo", "ppo_maxent", "ppo_mc", "bc", "bc_noisy")),
 }
 SPLIT_NAMES = {"seen_pairs": "seen (s0, g)", "unseen_pairs": "unseen (s0, g)", "unseen_scenes": "unseen scenes"}
 METRIC_NAMES = {"success": "SR", "spl": "SPL"}
@@ -31,17 +35,23 @@ def _paper(arm: dict, split: str, metric: str) -> str:
 
 
 def table(results: dict, arms: tuple[str, ...]) -> list[str]:
-    head = "| arm | " + " | ".join(f"{SPLIT_NAMES[s]} {METRIC_NAMES[m]} (paper)" for s in EVAL_SPLITS
-                                   for m in METRIC_NAMES) + " |"
-    lines = [head, "|" + "---|" * (1 + 2 * len(EVAL_SPLITS))]
+    head = "| arm | n (seeds x episodes) | " + " | ".join(f"{SPLIT_NAMES[s]} {METRIC_NAMES[m]} (paper)"
+                                                       for s in EVAL_SPLITS for m in METRIC_NAMES) + " |"
+    lines = [head, "|" + "---|" * (2 + 2 * len(EVAL_SPLITS))]
     for a in arms:
         r = results["arms"].get(a)
         if r is None:
-            lines.append(f"| {a} (not run) |" + " - |" * (2 * len(EVAL_SPLITS)))
+            lines.append(f"| {a} (not run) | - |" + " - |" * (2 * len(EVAL_SPLITS)))
             continue
+        n = " / ".join(f"{r['pooled'][s]['success'].get('seeds', 0)}x{r['pooled'][s]['success'].get('n', 0)}"
+                       for s in EVAL_SPLITS)
         cells = [f"{_fmt(r['pooled'][s][m])} ({_paper(r, s, m)})" for s in EVAL_SPLITS for m in METRIC_NAMES]
-        lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+        lines.append(f"| {r['label']} | {n} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _ci(c) -> str:
+    return "-" if c is None else f"[{c[0]:+.3f}, {c[1]:+.3f}]"
 
 
 def verdict_lines(results: dict) -> list[str]:
@@ -50,48 +60,107 @@ def verdict_lines(results: dict) -> list[str]:
         why = ""
         if v["missing"]:
             why = f" (arms not run: {', '.join(v['missing'])})"
-        elif v["under_trained"]:
-            why = " (seen-pairs SR below the bar: " + ", ".join(f"{a} {s:.2f}" for a, s in
-                                                                v["under_trained"].items()) + ")"
+        elif v["unconverged"]:
+            why = " (" + "; ".join(f"{a}: {r}" for a, r in v["unconverged"].items()) + ")"
+        if v.get("as_if"):
+            why += f"; the parts alone would say: {v['as_if']}"
         out.append(f"**({v['id']}) {v['claim']}: {v['verdict']}**{why}")
         for p in v["parts"]:
-            num = (f"{p['diff']:+.3f} [{p['ci'][0]:+.3f}, {p['ci'][1]:+.3f}]" if p.get("diff") is not None
-                   else "no data")
-            out.append(f"  - {p['part']}: {num} -> {p['result']}")
+            tag = "primary" if p["primary"] else "secondary"
+            if p.get("diff") is None:
+                out.append(f"  - [{tag}] {p['part']}: no data")
+                continue
+            out.append(f"  - [{tag}] {p['part']}: {p['diff']:+.3f} {_ci(p['ci'])} (seed-t {_ci(p.get('ci_seed_t'))}; "
+                       f"{p['seeds']} seeds, {p['n']} episodes, {p.get('scenes')} scenes; {p['margin_why']}; "
+                       f"fail-side p {p['p_fail']:.3f}, Holm {p['p_fail_holm']:.3f}) -> **{p['result']}**")
         out.append("")
     return out
+
+
+def convergence_lines(results: dict) -> list[str]:
+    lines = ["| arm | seed | converged | plateau evidence (last k evals) | budget reached / cap | env steps | "
+             "gradient steps | wall (min) |", "|---|---|---|---|---|---|---|---|"]
+    for a, r in results["arms"].items():
+        for seed, ps in r.get("per_seed", {}).items():
+            c = ps.get("convergence", {})
+            ev = c.get("reason", "?")
+            if c.get("slope_ci"):
+                ev += (f": slope {c['slope']:+.3f} {_ci(c['slope_ci'])} per window, last-{c['k']} mean "
+                       f"{c['last_k_mean']:.3f} vs best {c['best_k_mean']:.3f} (delta {c['delta']})")
+            rc = ps.get("reached", {})
+            lines.append(f"| {r['label']} | {seed} | {'yes' if c.get('converged') else 'NO'} | {ev} | "
+                         f"{ps.get('budget')} / {ps.get('cap')} {ps.get('budget_unit') or ''}"
+                         f"{' (wall-time cap)' if ps.get('wall_capped') else ''} | {rc.get('env_steps', '-')} | "
+                         f"{rc.get('gradient_steps', '-')} | {ps.get('wall_s', 0) / 60:.1f} |")
+    return lines
+
+
+def diagnostic_lines(results: dict) -> list[str]:
+    lines = ["SR / SPL per split (seen, unseen pairs, unseen scenes) of each seed's final checkpoint: sampled with "
+             "the protocol's seed, sampled with other seeds, greedy; and the final training-policy entropy.", "",
+             "| arm | seed | evaluation | seen | unseen pairs | unseen scenes | entropy |", "|---|---|---|---|---|---|---|"]
+    for a, r in results["arms"].items():
+        for seed, d in r.get("diagnostics", {}).items():
+            ent = d.get("entropy")
+            for name, by in d.items():
+                if name == "entropy":
+                    continue
+                cells = " | ".join(f"{by[s]['success']:.3f} / {by[s]['spl']:.3f}" if s in by else "-"
+                                   for s in EVAL_SPLITS)
+                lines.append(f"| {r['label']} | {seed} | {name} | {cells} | {'-' if ent is None else f'{ent:.3f}'} |")
+    return lines
+
+
+def mechanism_lines(results: dict) -> list[str]:
+    m = results.get("mechanism", {})
+    lines = ["Per episode, which arm succeeded (final checkpoints, summed over seeds); McNemar's exact test on the "
+             "discordant episodes (summed; per-seed p beside).", "", "| pair @ split | both | only A | only B | "
+             "neither | McNemar p (summed) | per seed |", "|---|---|---|---|---|---|---|"]
+    for key, c in m.get("contingency", {}).items():
+        t = list(c["total"].values())
+        per = ", ".join(f"{s}: {v['mcnemar_p']:.3g}" for s, v in c["per_seed"].items())
+        lines.append(f"| {key} | {t[0]} | {t[1]} | {t[2]} | {t[3]} | {c['mcnemar_p_summed']:.3g} | {per} |")
+    d = m.get("distance")
+    if d and "arms" in d:
+        e = d["edges_m"]
+        lines += ["", "Unseen-pair SR by distance to the nearest training pair (|s0 - s0'| + |g - g'|, m; terciles "
+                  + ", ".join(f"{e[i]:.2f}-{e[i + 1]:.2f}" for i in range(len(e) - 1)) + "):", ""]
+        for arm, b in d["arms"].items():
+            lines.append(f"- {arm}: " + ", ".join("-" if x["sr"] is None else f"{x['sr']:.3f} (n {x['n']})" for x in b))
+    elif d:
+        lines += ["", f"distance analysis: {d.get('error')}"]
+    return lines
 
 
 def write_report(results: dict, out: Path, title: str) -> Path:
     s = results["settings"]
     lines = [f"# {title}", "", f"Seeds: {', '.join(map(str, results['seeds']))}. Actions sampled at evaluation "
-             f"(the paper's protocol). Cells: pooled mean [95 % CI]; (paper) is the paper's number where its text "
-             "states one, `fig.` where it is only in a figure the source does not carry.", ""]
+             f"(the paper's protocol). Cells: last-{s['plateau_k']} mean [hierarchical 95 % CI] (seed -> scene on "
+             "unseen scenes -> episode); (paper) is the paper's number where its text states one, `fig.` where it "
+             "is only in a figure the source does not carry. n: seeds x episodes per split.", "",
+             "Deviations from the paper:", "", *[f"- {d}" for d in results.get("deviations", [])], ""]
     for name, (caption, arms) in FIGURES.items():
         lines += [f"## {name}: {caption}", "", *table(results, arms), "", f"![{name}](figures/{name}.png)", ""]
-    lines += ["## Verdicts", "", f"Tests on the 95 % CI of paired per-episode differences; margin m = {s['margin']}; "
-              f"an arm with seen-pairs SR < {s['converged_sr']} is under-trained. 'beats': lo > 0 holds, hi < 0 or "
-              "CI inside [-m, m] fails; 'close' (~): CI inside [-m, m] holds, outside fails; 'nearly matched by': "
-              "hi <= m holds, lo > m fails; otherwise inconclusive.", "", *verdict_lines(results)]
-    lines += ["## The paper's proposals (not among its claims: reported, not judged)", ""]
-    for new, base in (("ppo_maxent", "ppo"), ("bc_noisy", "bc")):
-        for split in ("unseen_pairs", "unseen_scenes"):
-            for m in METRIC_NAMES:
-                d = results["diffs"].get(f"{m}:{new}-{base}@{split}")
-                if d is not None:
-                    lines.append(f"- {METRIC_NAMES[m]} {new} - {base} on {split}: {d['mean']:+.3f} "
-                                 f"[{d['ci'][0]:+.3f}, {d['ci'][1]:+.3f}]")
-    lines += ["", "## Timing", "", "| arm | seed | wall (min) | PPO train wall to SR >= 0.9 on unseen pairs (min) | env steps "
-              "then | mean update cycle (s): gather / update / worker collect |", "|---|---|---|---|---|---|"]
-    for a, r in results["arms"].items():
-        for seed, w in r["wall_s"].items():
-            t = r["timing"].get(seed, {})
-            hit = t.get("wall_s_to_sr_0.9")
-            split = (f"{t['mean_cycle_s']:.2f}: {t['mean_gather_s']:.2f} / {t['mean_update_s']:.2f} / "
-                     f"{t['mean_collect_s']:.2f}" if t.get("mean_cycle_s") else "-")
-            lines.append(f"| {r['label']} | {seed} | {w / 60:.1f} | {'-' if hit is None else f'{hit / 60:.1f}'} | "
-                         f"{t.get('env_steps_to_sr_0.9', '-')} | {split} |")
-    lines += ["", "## Learning curves", ""] + [f"![{a}](figures/curves-{a}.png)" for a in results["arms"]]
+    lines += ["## Verdicts", "", f"margin m = {s['margin']}; claim 4's margin = max({s['gap_scale']} x the expert's "
+              f"SR - SPL gap on the split, {s['gap_floor']}); expert gaps: "
+              + (", ".join(f"{k} {v:.3f}" for k, v in results.get("expert_gap", {}).items()) or "not measured")
+              + ". Tests (nav_learner/study/inference.py): 'A > B' holds when the CI's lower end is > 0 and the "
+              "difference > m, is 'inside band' (counts as failing) when the CI lies in [-m, m], fails when the "
+              "CI's upper end is < 0; '~' holds inside [-m, m] and fails outside it. The fail side is Holm-"
+              "corrected within each claim; a claim holds when its primary parts all hold and nothing fails. One "
+              "seed: 'inconclusive (one seed)'; an arm that hit its cap unconverged: 'inconclusive (not converged)'.",
+              "", *verdict_lines(results)]
+    lines += ["## Reported, not judged: the paper's proposals and the TD vs Monte-Carlo ablation", ""]
+    for key, d in results["diffs"].items():
+        if any(key.split(":")[1].startswith(f"{n}-") for n in ("ppo_maxent", "bc_noisy", "ppo_mc")):
+            lines.append(f"- {key}: {d['mean']:+.3f} {_ci(d['ci'])}")
+    lines += ["", "## Convergence and budgets", "", *convergence_lines(results), "",
+              "## Diagnostics", "", *diagnostic_lines(results), "",
+              "## Mechanism", "", *mechanism_lines(results), "",
+              "## Distribution shift of the unseen scenes", "",
+              # HOOK (h20): their report function's lines go here once results["distribution_shift"] is filled
+              str(results.get("distribution_shift") or "not measured in this run (the procgen families' report)"), ""]
+    lines += ["## Learning curves", ""] + [f"![{a}](figures/curves-{a}.png)" for a in results["arms"]]
     lines += ["", "## How the intervals are made", "", results["ci_method"], ""]
     path = out / "report.md"
     path.write_text("\n".join(lines) + "\n")

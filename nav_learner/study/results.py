@@ -1,18 +1,21 @@
-"""results.json: every arm x split x metric per seed and pooled with 95 % CIs, the paired differences the
-claims test, the verdicts, the learning curves and the timings (read back from the run folders)."""
+"""results.json: every arm x split x metric (last-k mean over checkpoints, hierarchical 95 % CIs), the paired
+comparisons the claims test, the verdicts, each arm's plateau evidence and budgets, the diagnostics (greedy SR/SPL,
+other eval seeds, final entropy), the mechanism analyses, the deviations from the paper and n per cell.
+The per-episode rows go to results.json.gz beside it (the same dict plus `rows`)."""
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
 import numpy as np
 
 from nav_common.evaluation.output import read_jsonl
-from nav_learner.study import stats
+from nav_learner.study import convergence, mechanism, stats
 from nav_learner.study.arms import ARMS
 from nav_learner.study.config import StudyConfig
 from nav_learner.study.data import EVAL_SPLITS, episode_keys
-from nav_learner.study.verdicts import all_verdicts, needed_diffs
+from nav_learner.study.verdicts import all_verdicts, compute_diffs
 
 # The paper's own numbers. Its figures are images the LaTeX source does not carry, so only what the text states:
 # BC ~96 % SR and SPL on seen pairs, 13 points above PPO in SPL; PPO 96.75 % SR on unseen pairs; augmented BC
@@ -22,80 +25,119 @@ PAPER = {
     "bc": {"seen_pairs": {"success": 0.96, "spl": 0.96}},
     "bc_aug": {"seen_pairs": {"success": 1.0, "spl": 1.0}},
 }
+SCHEMA = 2
 
 
-def load_rows(done: dict) -> dict[str, dict[str, dict]]:
-    """{split: {episode key: row}} of one finished run's final evaluation."""
-    out = {}
-    for split in EVAL_SPLITS:
-        body = json.loads(Path(done["eval"][split]).read_text())
-        keys = episode_keys(Path(done["view"]), split)
-        out[split] = {keys[int(r["index"])]: r for r in body["episodes"]}
+def deviations(cfg: StudyConfig) -> list[str]:
+    """The preset's deviations from the paper's setup, one line each (the report lists them)."""
+    paper = {"num_train_scenes": 4, "num_val_scenes": 14, "train": 2000, "seen_pairs": 200, "unseen_pairs": 200,
+             "train_aug": 2000, "unseen_scenes": 994, "max_steps": 500}
+    out = [f"{k} = {getattr(cfg, k)} (the paper: {v})" for k, v in paper.items() if getattr(cfg, k) != v]
+    out += [f"procedural scenes (size {cfg.scene_size}) instead of Gibson; geodesic 1-{cfg.max_geodesic:g} m",
+            f"depth {cfg.camera}x{cfg.camera}, GRU-{cfg.hidden} (the paper: DD-PPO's ResNet + LSTM, its sensors)",
+            "budgets: to a plateau up to a cap (the paper: not stated) - see each arm's budget below",
+            "the 1-scene arms are evaluated on their one scene's pairs (the paper does not say)",
+            "final numbers are the mean of the last k checkpoints' evaluations (the paper: one final checkpoint)"]
     return out
+
+
+def load_eval(path: str | Path, keys: list[str]) -> dict[str, dict]:
+    body = json.loads(Path(path).read_text())
+    return {keys[int(r["index"])]: r for r in body["episodes"]}
+
+
+def summary(path: str | Path) -> dict:
+    agg = json.loads(Path(path).read_text())["aggregate"]
+    return {"success": agg["success"], "spl": agg["spl"], "n": agg["episodes"]}
+
+
+def final_entropy(run: Path) -> float | None:
+    """Mean policy entropy over the last 5 logged training rows (PPO logs it; None when absent)."""
+    vals = [r["entropy"] for r in read_jsonl(run / "log.jsonl") if r.get("entropy") is not None]
+    return float(np.mean(vals[-5:])) if vals else None
 
 
 def curves(run: Path) -> dict:
-    """Learning curves of one run: the learner's training rows and nav-eval's SR/SPL per split per checkpoint."""
-    train = []
-    for r in read_jsonl(run / "log.jsonl"):
-        if "update" in r or "epoch" in r:
-            train.append({k: r.get(k) for k in ("update", "epoch", "env_steps", "episode_return", "success", "spl",
-                                                 "sps", "cycle_s", "gather_s", "update_s", "collect_s",
-                                                 "chunk_path_s", "loss", "accuracy", "entropy") if k in r})
-    ev = {}
+    """Learning curves: the learner's training rows and nav-eval's SR / SPL per split per checkpoint."""
+    train = [{k: r.get(k) for k in ("update", "epoch", "env_steps", "episode_return", "success", "loss", "entropy",
+                                    "cycle_s") if k in r} for r in read_jsonl(run / "log.jsonl")
+             if "update" in r or "epoch" in r]
+    ev: dict = {}
     for r in read_jsonl(run / "eval.jsonl"):
-        ev.setdefault(r["split"], {})[r["step"]] = {"step": r["step"], "env_steps": r.get("env_steps"),
-                                                    "success": r["success"], "success_ci": r.get("success_ci"),
-                                                    "spl": r["spl"]}
+        if not r.get("greedy"):
+            ev.setdefault(r["split"], {})[r["step"]] = {"step": r["step"], "env_steps": r.get("env_steps"),
+                                                        "success": r["success"], "spl": r["spl"]}
     return {"train": train, "eval": {s: [v[k] for k in sorted(v)] for s, v in ev.items()}}
 
 
-def timing(c: dict, split: str = "unseen_pairs", bar: float = 0.9) -> dict:
-    """PPO's training wall time (sum of update cycles) to the first checkpoint with SR >= bar on `split`, and
-    where an update's time goes (means over the run)."""
-    train = [r for r in c["train"] if "cycle_s" in r]
-    out: dict = {}
-    if train:
-        for k in ("cycle_s", "gather_s", "update_s", "collect_s", "chunk_path_s", "sps"):
-            vals = [r[k] for r in train if r.get(k) is not None]
-            out[f"mean_{k}"] = float(np.mean(vals)) if vals else None
-        out["train_wall_s"] = float(sum(r["cycle_s"] for r in train))
-    hit = next((r for r in c["eval"].get(split, []) if r["success"] >= bar), None)
-    if hit is not None and train:
-        out[f"wall_s_to_sr_{bar:g}"] = float(sum(r["cycle_s"] for r in train if r.get("update", 0) <= hit["step"]))
-        out[f"env_steps_to_sr_{bar:g}"] = hit["env_steps"]
+def arm_rows(cfg: StudyConfig, rec: dict) -> tuple[dict, list[int]]:
+    run, view = Path(rec["checkpoint"]).parents[1], Path(rec["view"])
+    rows, steps = convergence.last_k_rows(run, EVAL_SPLITS, cfg.plateau_k, lambda s: episode_keys(view, s))
+    if not all(rows.get(s) for s in EVAL_SPLITS):  # no curve (an old run): the final evaluation alone
+        rows = {s: load_eval(rec["eval"][s], episode_keys(view, s)) for s in EVAL_SPLITS}
+        steps = []
+    return rows, steps
+
+
+def expert_gap(expert: dict[int, dict[str, str]]) -> dict:
+    """The expert's SR - SPL per split, averaged over the seeds' datasets. expert: {seed: {split: result file}}."""
+    out = {}
+    for split in EVAL_SPLITS:
+        g = [summary(f[split])["success"] - summary(f[split])["spl"] for f in expert.values() if split in f]
+        if g:
+            out[split] = float(np.mean(g))
     return out
 
 
-def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]]) -> dict:
-    """done: {arm: {seed: done.json record}} of the finished runs."""
-    rows = {arm: {seed: load_rows(rec) for seed, rec in seeds.items()} for arm, seeds in done.items()}
-    arms = {}
-    for arm, seeds in rows.items():
-        per_seed = {seed: {s: stats.run_summary(list(r[s].values()), seed, cfg.bootstrap) for s in EVAL_SPLITS}
-                    for seed, r in seeds.items()}
-        pooled = {s: stats.pooled_summary({seed: list(r[s].values()) for seed, r in seeds.items()}, 0, cfg.bootstrap)
-                  for s in EVAL_SPLITS}
-        runs = {seed: Path(rec["checkpoint"]).parents[1] for seed, rec in done[arm].items()}
-        cur = {seed: curves(run) for seed, run in runs.items()}
-        arms[arm] = {"label": ARMS[arm].label, "algo": ARMS[arm].algo, "what": ARMS[arm].what,
-                     "seeds": {str(k): v for k, v in per_seed.items()}, "pooled": pooled,
-                     "wall_s": {str(k): rec["wall_s"] for k, rec in done[arm].items()},
-                     "final_checkpoint": {str(k): rec["checkpoint"] for k, rec in done[arm].items()},
-                     "curves": {str(k): v for k, v in cur.items()},
-                     "timing": {str(k): timing(v) for k, v in cur.items()} if ARMS[arm].algo == "ppo" else {},
+def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: dict | None = None) -> dict:
+    """done: {arm: {seed: done.json record}} of the finished runs; expert: {seed: {split: expert result file}}."""
+    rows, arms = {}, {}
+    for arm, seeds in done.items():
+        rows[arm], used = {}, {}
+        for seed, rec in seeds.items():
+            rows[arm][seed], used[seed] = arm_rows(cfg, rec)
+        pooled = {s: {m: stats.pooled_summary({seed: {k: r[m] for k, r in rows[arm][seed][s].items()}
+                                               for seed in seeds}, m, s == "unseen_scenes", 0, cfg.bootstrap)
+                      for m in ("success", "spl")} for s in EVAL_SPLITS}
+        runs = {seed: Path(rec["checkpoint"]).parents[1] for seed, rec in seeds.items()}
+        diag = {str(seed): {name: {s: summary(p) for s, p in files.items()} for name, files in
+                            rec.get("diag", {}).items()} for seed, rec in seeds.items()}
+        for seed, rec in seeds.items():
+            diag[str(seed)]["final_checkpoint"] = {s: summary(rec["eval"][s]) for s in EVAL_SPLITS}
+            diag[str(seed)]["entropy"] = final_entropy(runs[seed])
+        arms[arm] = {"label": ARMS[arm].label, "algo": ARMS[arm].algo, "what": ARMS[arm].what, "pooled": pooled,
+                     "converged": all(rec.get("converged", False) for rec in seeds.values()),
+                     "convergence": {"reason": "; ".join(f"seed {s}: {rec.get('convergence', {}).get('reason', '?')}"
+                                                         for s, rec in seeds.items() if not rec.get("converged"))},
+                     "per_seed": {str(s): {"convergence": {k: v for k, v in rec.get("convergence", {}).items()},
+                                           "last_k_steps": used[s], "wall_s": rec["wall_s"],
+                                           "reached": rec.get("reached", {}), "budget": rec.get("budget"),
+                                           "cap": rec.get("cap"), "budget_unit": rec.get("budget_unit"),
+                                           "wall_capped": rec.get("wall_capped", False),
+                                           "checkpoint": rec["checkpoint"]} for s, rec in seeds.items()},
+                     "diagnostics": diag, "curves": {str(s): curves(r) for s, r in runs.items()},
                      "paper": PAPER.get(arm, {})}
-    diffs = {}
-    for p in needed_diffs():
-        if p.a not in rows or (p.b is not None and p.b not in rows):
-            continue
-        a = {seed: r[p.split] for seed, r in rows[p.a].items()}
-        b = None if p.b is None else {seed: r[p.split] for seed, r in rows[p.b].items()}
-        d = stats.paired_diff(a, b, p.kind, 0, cfg.bootstrap)
-        if d is not None:
-            diffs[p.key] = d
-    results = {"seeds": list(cfg.seeds), "arms": arms, "diffs": diffs,
-               "settings": {"converged_sr": cfg.converged_sr, "margin": cfg.margin, "bootstrap": cfg.bootstrap},
-               "ci_method": stats.__doc__.strip()}
-    results["verdicts"] = all_verdicts(results, cfg.converged_sr, cfg.margin)
+    diffs = compute_diffs(rows, 0, cfg.bootstrap)
+    views = {arm: {seed: Path(rec["view"]) for seed, rec in seeds.items()} for arm, seeds in done.items()}
+    results = {"schema": SCHEMA, "seeds": sorted({s for x in done.values() for s in x}), "arms": arms, "diffs": diffs,
+               "expert_gap": expert_gap(expert or {}),
+               "settings": {k: getattr(cfg, k) for k in ("margin", "gap_scale", "gap_floor", "bootstrap", "plateau_k",
+                                                          "plateau_delta", "cap_factor", "vary_data_seed")},
+               "deviations": deviations(cfg), "ci_method": stats.__doc__.strip(),
+               "mechanism": mechanism.analyses(rows, views),
+               "distribution_shift": None}  # HOOK (h20): the procgen families' distribution-shift report goes here
+    results["verdicts"] = all_verdicts(results, cfg.margin, 0.05, cfg.gap_scale, cfg.gap_floor)
+    results["rows"] = {arm: {str(s): r for s, r in x.items()} for arm, x in rows.items()}
     return results
+
+
+def write_results(results: dict, out: Path) -> tuple[Path, Path]:
+    """DIR/results.json (no per-episode rows, no bootstrap quantiles) and DIR/results.json.gz (everything)."""
+    gz = out / "results.json.gz"
+    with gzip.open(gz, "wt") as f:
+        json.dump(results, f)
+    slim = {k: v for k, v in results.items() if k != "rows"}
+    slim["diffs"] = {k: {a: b for a, b in d.items() if a != "q"} for k, d in results["diffs"].items()}
+    p = out / "results.json"
+    p.write_text(json.dumps(slim, indent=1) + "\n")
+    return p, gz

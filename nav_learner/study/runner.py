@@ -4,11 +4,13 @@
                               nav-train.log (its console), study-time.json (wall seconds of every attempt) and
                               done.json (written last: the final checkpoint and its three eval files)
 
-State of a run: `done` (done.json names a final checkpoint and eval files that exist) is skipped, unless
-the budget asked now is larger than the one it finished under (then it continues like `partial`); `partial`
+Training is in stretches: the first budget (arms.first_budget), then, while the plateau test (study.convergence)
+fails, one extension more (arms.extension) up to the cap (arms.cap_budget) or the wall-time cap. State of a run:
+`done` (done.json names a final checkpoint and eval files that exist) is skipped unless it is unconverged and the
+cap asked now is larger, or the first budget asked is larger (then it continues like `partial`); `partial`
 (checkpoints, no done.json: an interrupted attempt) continues with nav-train --service.resume from the newest
 intact checkpoint (the learner restores its update / env-step counters, so the budgets stay cumulative) - or,
-when that checkpoint already spent the budget, goes straight to the final evaluation; `new` starts fresh.
+when that checkpoint already spent the budget, goes straight to the plateau test; `new` starts fresh.
 
 The final checkpoint is evaluated by nav-eval on the three splits with the watcher's settings (same seed, actions
 sampled), so a result the watcher already wrote (eval/<ckpt>-<split>.json) is reused and a missing one is made
@@ -28,7 +30,8 @@ from pathlib import Path
 from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint
 from nav_common.errors import CheckpointError
 from nav_common.evaluation.output import result_path
-from nav_learner.study.arms import Arm, budget_flags, learner_flags
+from nav_learner.study import convergence
+from nav_learner.study.arms import Arm, budget_flags, cap_budget, extension, first_budget, learner_flags
 from nav_learner.study.config import StudyConfig
 from nav_learner.study.data import EVAL_SPLITS
 
@@ -53,13 +56,13 @@ def _env() -> dict:
             "OMP_WAIT_POLICY": "PASSIVE"}
 
 
-def read_done(run: Path) -> dict | None:
+def read_done(run: Path, splits=EVAL_SPLITS) -> dict | None:
     try:
         done = json.loads((run / DONE).read_text())
     except (OSError, ValueError):
         return None
     ok = Path(done.get("checkpoint", "")).is_file() and all(Path(p).is_file() for p in done.get("eval", {}).values())
-    return done if ok and set(done.get("eval", {})) == set(EVAL_SPLITS) else None
+    return done if ok and set(done.get("eval", {})) >= set(splits) else None
 
 
 def state(run: Path) -> str:
@@ -68,42 +71,40 @@ def state(run: Path) -> str:
     return "partial" if list_checkpoints(run / "checkpoints") else "new"
 
 
-def _budget_spent(arm: Arm, cfg: StudyConfig, path: Path) -> bool:
+def _reached(path: Path) -> tuple[int, int] | None:
+    """(update or epoch, env steps) of a checkpoint, None if it cannot be read."""
     try:
         ck = load_checkpoint(path)
     except CheckpointError:
-        return False
-    return ck.env_steps >= cfg.ppo_steps if arm.algo == "ppo" else ck.update >= cfg.bc_epochs
+        return None
+    return ck.update, ck.env_steps
 
 
-def budget_of(arm: Arm, cfg: StudyConfig) -> dict:
-    return {"ppo_steps": cfg.ppo_steps} if arm.algo == "ppo" else {"bc_epochs": cfg.bc_epochs}
+def _budget_spent(arm: Arm, path: Path, budget: int) -> bool:
+    r = _reached(path)
+    return r is not None and (r[1] if arm.algo == "ppo" else r[0]) >= budget
 
 
-def budget_grown(arm: Arm, cfg: StudyConfig, done: dict) -> bool:
-    """The arm finished under a smaller step / epoch budget than the one asked now (--ppo_steps, --bc_epochs)."""
-    was = done.get("budget", {})
-    return any(v > was.get(k, v) for k, v in budget_of(arm, cfg).items())
-
-
-def train_argv(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, resume: bool) -> list[str]:
-    splits = [f for s in EVAL_SPLITS for f in ("--eval-split", s)]
+def train_argv(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, resume: bool, budget: int,
+               splits=EVAL_SPLITS) -> list[str]:
+    sp = [f for s in splits for f in ("--eval-split", s)]
     return [sys.executable, "-m", "nav_learner.nav_train", "--out", str(run), "--dataset", str(view),
-            "--workers", str(cfg.workers), "--envs", str(cfg.envs), "--seed", str(seed), *splits,
+            "--workers", str(cfg.workers), "--envs", str(cfg.envs), "--seed", str(seed), *sp,
             "--eval-workers", str(cfg.eval_workers), "--eval-wait", "3600", "--learner-threads",
-            str(cfg.learner_threads), "--no-dashboard", *budget_flags(arm, cfg), *learner_flags(arm, cfg),
+            str(cfg.learner_threads), "--no-dashboard", *learner_flags(arm, cfg), *budget_flags(arm, cfg, budget),
             *(["--service.resume"] if resume else [])]
 
 
-def eval_argv(cfg: StudyConfig, seed: int, ckpt: Path, run: Path, view: Path, split: str) -> list[str]:
+def eval_argv(cfg: StudyConfig, seed: int, ckpt: Path, out: Path, view: Path, split: str,
+              greedy: bool = False) -> list[str]:
     return [sys.executable, "-m", "nav_common.evaluation.cli", "--dataset", str(view), "--split", split,
-            "--checkpoint", str(ckpt), "--out", str(run), "--seed", str(seed), "--workers", str(cfg.eval_workers),
-            "--no-progress"]
+            "--checkpoint", str(ckpt), "--out", str(out), "--seed", str(seed), "--workers", str(cfg.eval_workers),
+            "--no-progress", *(["--greedy"] if greedy else [])]
 
 
-def progress_of(arm: Arm, cfg: StudyConfig, run: Path) -> tuple[float, float]:
+def progress_of(arm: Arm, cfg: StudyConfig, run: Path, total: float | None = None) -> tuple[float, float]:
     """(done, total) of the arm's budget from the learner's log.jsonl (env steps for PPO, epochs for BC)."""
-    total = cfg.ppo_steps if arm.algo == "ppo" else cfg.bc_epochs
+    total = float(total or first_budget(arm, cfg))
     last = 0.0
     try:
         with open(run / "log.jsonl", "rb") as f:
@@ -116,7 +117,7 @@ def progress_of(arm: Arm, cfg: StudyConfig, run: Path) -> tuple[float, float]:
                 last = float(row.get("env_steps", 0) if arm.algo == "ppo" else row.get("epoch", last))
     except OSError:
         pass
-    return min(last, total), float(total)
+    return min(last, total), total
 
 
 def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
@@ -150,46 +151,90 @@ def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
         raise StudyError(f"{what} exited with code {p.returncode}: {tail[0].strip()[:300]} (see {log})")
 
 
-def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None) -> dict:
-    """Train (or resume) and evaluate one arm for one seed; returns its done.json record."""
+
+
+def _train_to(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, budget: int, tick, splits) -> bool:
+    """Train (or resume) to `budget`; False when the wall-time cap ended it first."""
+    found = list_checkpoints(run / "checkpoints")
+    if found and _budget_spent(arm, found[-1][1], budget):
+        return True
+    t1 = time.monotonic()
+    _run(train_argv(arm, cfg, seed, run, view, bool(found), budget, splits), run / "nav-train.log",
+         f"nav-train ({arm.name}, seed {seed})", tick)
+    found = list_checkpoints(run / "checkpoints")
+    if not found:
+        raise StudyError(f"{arm.name} seed {seed}: nav-train left no checkpoint in {run / 'checkpoints'}")
+    if _budget_spent(arm, found[-1][1], budget):
+        return True
+    if time.monotonic() - t1 < 60 * cfg.minutes:  # before its budget and before the wall-time cap: stopped
+        raise StudyError(f"nav-train ({arm.name}, seed {seed}) stopped before its budget (see "
+                         f"{run / 'nav-train.log'}); rerun nav-study to resume it")
+    return False
+
+
+def _evaluate(cfg: StudyConfig, seed: int, final: Path, run: Path, view: Path, out: Path, split: str, tick, what: str,
+              greedy: bool = False) -> str:
+    res = result_path(out, final.stem, split)
+    if not res.is_file():
+        _run(eval_argv(cfg, seed, final, out, view, split, greedy), run / "nav-eval-final.log", what, tick)
+    return str(res)
+
+
+def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None, splits=EVAL_SPLITS) -> dict:
+    """Train one arm for one seed until its plateau test passes or its cap (resumable: every stretch continues
+    from the newest checkpoint), evaluate the final checkpoint (and the diagnostics); returns its done.json."""
     run = run_dir(cfg, arm.name, seed)
-    done = read_done(run)
-    if done and not budget_grown(arm, cfg, done):
+    first, cap = first_budget(arm, cfg), cap_budget(arm, cfg)
+    done = read_done(run, splits)
+    if done and done.get("first_budget", 0) >= first and (done.get("converged") or done.get("budget", 0) >= cap
+                                                          or done.get("wall_capped")):
         return done
-    if done:  # finished under a smaller budget: continue it from its final checkpoint to the new one
+    budget = max(first, done.get("budget", 0)) if done and not done.get("converged") else first
+    if done:  # asked for more than it finished under: continue it from its final checkpoint
         (run / DONE).unlink()
     run.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     try:
-        found = list_checkpoints(run / "checkpoints")
-        if not (found and _budget_spent(arm, cfg, found[-1][1])):
-            t1 = time.monotonic()
-            _run(train_argv(arm, cfg, seed, run, view, resume=bool(found)), run / "nav-train.log",
-                 f"nav-train ({arm.name}, seed {seed})", tick)
-            found = list_checkpoints(run / "checkpoints")
-            if not found:
-                raise StudyError(f"{arm.name} seed {seed}: nav-train left no checkpoint in {run / 'checkpoints'}")
-            # stopped before its step / epoch budget and before the wall-time cap: someone stopped it
-            if not _budget_spent(arm, cfg, found[-1][1]) and time.monotonic() - t1 < 60 * cfg.minutes:
-                raise StudyError(f"nav-train ({arm.name}, seed {seed}) stopped before its budget (see "
-                                 f"{run / 'nav-train.log'}); rerun nav-study to resume it")
-        final = found[-1][1]
-        evals = {}
-        for split in EVAL_SPLITS:
-            res = result_path(run, final.stem, split)
-            if not res.is_file():
-                _run(eval_argv(cfg, seed, final, run, view, split), run / "nav-eval-final.log",
-                     f"nav-eval ({arm.name}, seed {seed}, {split})", tick)
-            evals[split] = str(res)
+        while True:
+            in_time = _train_to(arm, cfg, seed, run, view, budget, tick, splits)
+            conv = convergence.check(run, splits, arm.algo, cfg.plateau_k, cfg.plateau_delta)
+            if conv["converged"] or budget >= cap or not in_time:
+                break
+            budget = min(cap, budget + extension(arm, cfg))
+        final = list_checkpoints(run / "checkpoints")[-1][1]
+        what = f"nav-eval ({arm.name}, seed {seed})"
+        evals = {s: _evaluate(cfg, seed, final, run, view, run, s, tick, what) for s in splits}
+        diag = {}
+        if cfg.greedy_eval:
+            diag["greedy"] = {s: _evaluate(cfg, seed, final, run, view, run / "diag" / "greedy", s, tick, what, True)
+                              for s in splits}
+        for j in range(cfg.extra_eval_seeds):
+            out = run / "diag" / f"evalseed{j + 1}"
+            diag[f"evalseed{j + 1}"] = {s: _evaluate(cfg, 1000 * (j + 1) + seed, final, run, view, out, s, tick, what)
+                                        for s in splits}
     finally:  # every attempt's wall time, interrupted ones included (not a SIGKILLed one)
         (run / "study-time.json").write_text(json.dumps(_times(run) + [time.monotonic() - t0]) + "\n")
     times = _times(run)
-    record = {"arm": arm.name, "seed": seed, "checkpoint": str(final), "eval": evals, "view": str(view),
-              "wall_s": sum(times), "attempts": len(times), "budget": budget_of(arm, cfg)}
+    update, env_steps = _reached(final) or (0, 0)
+    record = {"arm": arm.name, "seed": seed, "checkpoint": str(final), "eval": evals, "diag": diag,
+              "view": str(view), "wall_s": sum(times), "attempts": len(times), "first_budget": first, "cap": cap,
+              "budget": budget, "budget_unit": "env steps" if arm.algo == "ppo" else "epochs",
+              "converged": bool(conv["converged"]), "wall_capped": not in_time, "convergence": conv,
+              "reached": {"updates" if arm.algo == "ppo" else "epochs": update, "env_steps": env_steps,
+                          "gradient_steps": gradient_steps(arm, cfg, view, update)}}
     tmp = run / (DONE + ".tmp")
     tmp.write_text(json.dumps(record, indent=2) + "\n")
     tmp.replace(run / DONE)
     return record
+
+
+def gradient_steps(arm: Arm, cfg: StudyConfig, view: Path, update: int) -> int:
+    """Optimizer steps: PPO epochs x minibatches per update; BC ceil(trajectories / batch) per epoch."""
+    if arm.algo == "ppo":
+        return update * cfg.ppo_epochs * min(2, cfg.envs)
+    from nav_learner.study.data import episodes_of
+
+    return update * -(-len(episodes_of(view, "train")) // cfg.bc_batch)
 
 
 def _times(run: Path) -> list[float]:

@@ -1,128 +1,128 @@
-"""The paper's five claims as pure functions of a results dict -> holds / fails / inconclusive.
+"""Verdicts: the claims (nav_learner.study.claims) judged on per-episode rows -> holds / fails / inconclusive.
 
-Each claim is a conjunction of parts; a part is a test on the 95 % CI [lo, hi] of one paired difference
-(nav_learner.study.stats.paired_diff, results["diffs"][key]) with the equivalence margin m:
-    beats      (A > B):   holds if lo > 0;  fails if hi < 0 or the CI lies inside [-m, m] (no difference worth
-                          the name);  else inconclusive
-    close      (A ~ B):   holds if the CI lies inside [-m, m];  fails if lo > m or hi < -m;  else inconclusive
-    not_worse  (B nearly matches A, d = A - B):  holds if hi <= m;  fails if lo > m;  else inconclusive
-A claim holds when every part holds, fails when any part fails, else is inconclusive. Before that: a claim
-whose arms are missing is `inconclusive (missing arms)`, and one resting on an arm whose pooled SR on seen
-pairs is below `converged_sr` is `inconclusive (under-trained)` - the parts are still shown, never a silent verdict.
+compute_diffs turns per-episode rows into each part's hierarchical-bootstrap distribution (nav_learner.study.stats);
+judge reads them. A claim, in this order:
+    inconclusive (missing arms)    an arm it needs was not run
+    inconclusive (one seed)        fewer than 2 training seeds: seed-to-seed variation is unmeasured
+    inconclusive (not converged)   an arm it needs hit its cap without passing the plateau test
+    fails                          any part (primary or secondary) fails or lies inside the band, Holm-corrected
+                                   over the claim's parts at alpha = 0.05
+    holds                          every primary part holds (and nothing fails)
+    inconclusive                   otherwise
+The parts and their numbers are always shown, whatever the verdict.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from nav_learner.study import inference, stats
+from nav_learner.study.claims import CLAIMS, Part, arms_of, episode_value, needed_parts, parts_of
 
-HOLDS, FAILS, INCONCLUSIVE = "holds", "fails", "inconclusive"
-UNDER_TRAINED, MISSING = "inconclusive (under-trained)", "inconclusive (missing arms)"
-ZERO_SHOT = ("unseen_pairs", "unseen_scenes")
+HOLDS, FAILS, INCONCLUSIVE, INSIDE_BAND = (inference.HOLDS, inference.FAILS, inference.INCONCLUSIVE,
+                                           inference.INSIDE_BAND)
+MISSING, ONE_SEED, NOT_CONVERGED = ("inconclusive (missing arms)", "inconclusive (one seed)",
+                                    "inconclusive (not converged)")
 
-
-@dataclass(frozen=True)
-class Part:
-    kind: str  # success | spl | gap | adv_sr_minus_spl (stats.episode_value)
-    a: str
-    b: str | None
-    split: str
-    test: str  # beats | close | not_worse
-
-    @property
-    def key(self) -> str:
-        return diff_key(self.kind, self.a, self.b, self.split)
-
-    def text(self) -> str:
-        what = {"success": "SR", "spl": "SPL", "gap": "SR-SPL gap", "adv_sr_minus_spl": "SR lead - SPL lead"}[self.kind]
-        rel = {"beats": ">", "close": "~", "not_worse": "nearly matched by"}[self.test]
-        rhs = self.b if self.b is not None else "0"
-        return f"{what} {self.a} {rel} {rhs} on {self.split}"
+Rows = dict  # {arm: {seed: {split: {episode key: row}}}}
 
 
-def diff_key(kind: str, a: str, b: str | None, split: str) -> str:
-    return f"{kind}:{a}-{b or ''}@{split}"
-
-
-def _both(kind_a: str, kind_b: str, a: str, b: str, splits, test: str) -> list[Part]:
-    return [Part(k, a, b, s, test) for s in splits for k in (kind_a, kind_b)]
-
-
-CLAIMS: list[dict] = [
-    {"id": 1, "text": "BC beats PPO on seen pairs (SR and SPL)", "arms": ("ppo", "bc"),
-     "parts": _both("success", "spl", "bc", "ppo", ["seen_pairs"], "beats")},
-    {"id": 2, "text": "PPO beats BC on unseen pairs and unseen scenes, more in SR than in SPL", "arms": ("ppo", "bc"),
-     "parts": _both("success", "spl", "ppo", "bc", ZERO_SHOT, "beats")
-     + [Part("adv_sr_minus_spl", "ppo", "bc", s, "beats") for s in ZERO_SHOT]},
-    {"id": 3, "text": "augmented BC nearly matches PPO in SPL but not in SR (unseen pairs, unseen scenes)",
-     "arms": ("ppo", "bc_aug"),
-     "parts": [p for s in ZERO_SHOT for p in (Part("spl", "ppo", "bc_aug", s, "not_worse"),
-                                              Part("success", "ppo", "bc_aug", s, "beats"))]},
-    {"id": 4, "text": "BC's SR ~ SPL while PPO's SPL < SR (its SR-SPL gap exceeds BC's)", "arms": ("ppo", "bc"),
-     "parts": [p for s in ("seen_pairs", *ZERO_SHOT) for p in (Part("gap", "bc", None, s, "close"),
-                                                                 Part("gap", "ppo", "bc", s, "beats"))]},
-    {"id": 5, "text": "more training scenes (4 vs 1) help on unseen scenes and hurt on unseen pairs (PPO and BC, SR)",
-     "arms": ("ppo", "ppo_1scene", "bc", "bc_1scene"),
-     "parts": [Part("success", four, one, "unseen_scenes", "beats") for four, one in (("ppo", "ppo_1scene"),
-                                                                                        ("bc", "bc_1scene"))]
-     + [Part("success", one, four, "unseen_pairs", "beats") for four, one in (("ppo", "ppo_1scene"),
-                                                                              ("bc", "bc_1scene"))]},
-]
-
-
-def needed_diffs() -> list[Part]:
-    """Every comparison the claims (and the proposals' lines) need: what the results builder computes."""
-    parts = {p.key: p for c in CLAIMS for p in c["parts"]}
-    for base, new in (("ppo", "ppo_maxent"), ("bc", "bc_noisy")):
-        for s in ZERO_SHOT:
-            for k in ("success", "spl"):
-                p = Part(k, new, base, s, "beats")
-                parts[p.key] = p
-    return list(parts.values())
-
-
-def test_ci(test: str, lo: float, hi: float, margin: float) -> str:
-    inside = -margin <= lo and hi <= margin
-    if test == "beats":
-        return HOLDS if lo > 0 else FAILS if hi < 0 or inside else INCONCLUSIVE
-    if test == "close":
-        return HOLDS if inside else FAILS if lo > margin or hi < -margin else INCONCLUSIVE
-    if test == "not_worse":
-        return HOLDS if hi <= margin else FAILS if lo > margin else INCONCLUSIVE
-    raise ValueError(f"unknown test {test!r}")
-
-
-def seen_sr(results: dict, arm: str) -> float | None:
-    try:
-        return float(results["arms"][arm]["pooled"]["seen_pairs"]["success"]["mean"])
-    except (KeyError, TypeError):
-        return None
-
-
-def judge(claim: dict, results: dict, converged_sr: float, margin: float) -> dict:
-    missing = [a for a in claim["arms"] if a not in results.get("arms", {})]
-    under = [a for a in claim["arms"] if a not in missing and (seen_sr(results, a) or 0.0) < converged_sr]
-    parts, outcomes = [], []
-    for p in claim["parts"]:
-        d = results.get("diffs", {}).get(p.key)
-        if d is None:
-            parts.append({"part": p.text(), "key": p.key, "test": p.test, "result": INCONCLUSIVE, "diff": None})
-            outcomes.append(INCONCLUSIVE)
+def _values(rows: Rows, p: Part, split: str) -> dict[int, dict[str, float]]:
+    """{seed: {key: per-episode value}}: arm a's, or a - b on the episodes both ran in the same seed."""
+    out = {}
+    for seed, by_split in rows.get(p.a, {}).items():
+        ra = by_split.get(split, {})
+        rb = None if p.b is None else rows.get(p.b, {}).get(seed, {}).get(split)
+        if p.b is not None and not rb:
             continue
-        r = test_ci(p.test, d["ci"][0], d["ci"][1], margin)
-        parts.append({"part": p.text(), "key": p.key, "test": p.test, "result": r, "diff": d["mean"], "ci": d["ci"]})
-        outcomes.append(r)
+        keys = [k for k in ra if rb is None or k in rb]
+        out[seed] = {k: episode_value(p.kind, ra[k]) - (0.0 if rb is None else episode_value(p.kind, rb[k]))
+                     for k in keys}
+    return out
+
+
+def diff_of(rows: Rows, p: Part, seed: int = 0, resamples: int = 2000) -> dict | None:
+    comps = [(1.0, p.split)] + ([(-1.0, p.minus_split)] if p.minus_split else [])
+    groups = [(w, {s: stats.group_by_scene(v) for s, v in _values(rows, p, split).items() if v})
+              for w, split in comps]
+    if any(not g for _, g in groups):
+        return None
+    return stats.hier_boot(groups, p.cluster, seed, resamples)
+
+
+def compute_diffs(rows: Rows, seed: int = 0, resamples: int = 2000, parts: list[Part] | None = None) -> dict:
+    out = {}
+    for p in parts if parts is not None else needed_parts():
+        if p.a in rows and (p.b is None or p.b in rows):
+            d = diff_of(rows, p, seed, resamples)
+            if d is not None:
+                out[p.key] = d
+    return out
+
+
+def part_margin(p: Part, margin: float, expert_gap: dict, gap_scale: float, gap_floor: float) -> tuple[float, str]:
+    if p.margin_rule == "expert_gap":
+        g = expert_gap.get(p.split)
+        if g is None:
+            return margin, f"margin {margin:g} (no expert evaluation of {p.split})"
+        m = max(gap_scale * g, gap_floor)
+        return m, f"margin {m:.3f} = max({gap_scale:g} x the expert's SR-SPL gap {g:.3f}, {gap_floor:g})"
+    return margin, f"margin {margin:g}"
+
+
+def judge(claim: dict, results: dict, margin: float = 0.05, alpha: float = inference.ALPHA, gap_scale: float = 2.0,
+          gap_floor: float = 0.02) -> dict:
+    arms = results.get("arms", {})
+    missing = [a for a in arms_of(claim) if a not in arms]
+    unconverged = {a: arms[a].get("convergence", {}).get("reason", "not converged") for a in arms_of(claim)
+                   if a in arms and not arms[a].get("converged", True)}
+    diffs = results.get("diffs", {})
+    primary = {p.key for p in claim["primary"]}
+    parts, inputs = [], []
+    for p in parts_of(claim):
+        d = diffs.get(p.key)
+        m, why = part_margin(p, margin, results.get("expert_gap", {}), gap_scale, gap_floor)
+        thr = (1.0 - margin) if p.test == "exceeds" and p.threshold is None else p.threshold
+        row = {"part": p.text(), "key": p.key, "test": p.test, "primary": p.key in primary, "margin": m,
+               "margin_why": why, "diff": None if d is None else d["mean"]}
+        if thr is not None:
+            row["threshold"] = thr
+        if d is not None:
+            row.update(ci=d["ci"], ci_seed_t=d.get("ci_seed_t"), seeds=d["seeds"], n=d["n"], scenes=d.get("scenes"))
+            inputs.append({"test": p.test, "mean": d["mean"], "ci": d["ci"], "q": d["q"], "margin": m,
+                           "threshold": thr or 0.0})
+        else:
+            inputs.append(None)
+        parts.append(row)
+    outcomes = inference.judge_parts(inputs, alpha)
+    for row, inp, o in zip(parts, inputs, outcomes):
+        row["result"] = o if inp is not None else "no data"
+        if inp is not None:
+            row["p_fail"], row["p_fail_holm"] = inp["p_fail"], inp["p_fail_holm"]
+    seeds = min([r["seeds"] for r in parts if r.get("seeds")] or [0])
     if missing:
         verdict = MISSING
-    elif under:
-        verdict = UNDER_TRAINED
-    elif any(o == FAILS for o in outcomes):
+    elif seeds < 2:
+        verdict = ONE_SEED
+    elif unconverged:
+        verdict = NOT_CONVERGED
+    elif any(o in (FAILS, INSIDE_BAND) for inp, o in zip(inputs, outcomes) if inp is not None):
         verdict = FAILS
-    elif all(o == HOLDS for o in outcomes):
+    elif all(r["result"] == HOLDS for r in parts if r["primary"]):
         verdict = HOLDS
     else:
         verdict = INCONCLUSIVE
-    return {"id": claim["id"], "claim": claim["text"], "verdict": verdict, "missing": missing,
-            "under_trained": {a: seen_sr(results, a) for a in under}, "parts": parts}
+    return {"id": claim["id"], "claim": claim["text"], "verdict": verdict, "missing": missing, "seeds": seeds,
+            "unconverged": unconverged, "parts": parts,
+            "as_if": _as_if(parts, outcomes, inputs) if verdict.startswith("inconclusive (") else None}
 
 
-def all_verdicts(results: dict, converged_sr: float = 0.8, margin: float = 0.05) -> list[dict]:
-    return [judge(c, results, converged_sr, margin) for c in CLAIMS]
+def _as_if(parts, outcomes, inputs) -> str:
+    """What the parts alone would say (shown beside a gated verdict: the gate, not the numbers, decided it)."""
+    if any(o in (FAILS, INSIDE_BAND) for i, o in zip(inputs, outcomes) if i is not None):
+        return FAILS
+    if all(r["result"] == HOLDS for r in parts if r["primary"]) and any(r["primary"] for r in parts):
+        return HOLDS
+    return INCONCLUSIVE
+
+
+def all_verdicts(results: dict, margin: float = 0.05, alpha: float = inference.ALPHA, gap_scale: float = 2.0,
+                 gap_floor: float = 0.02) -> list[dict]:
+    return [judge(c, results, margin, alpha, gap_scale, gap_floor) for c in CLAIMS]
