@@ -2,6 +2,8 @@
 test_study_verdicts.py)."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,85 @@ def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
     assert got["bc_1scene"].bc.epochs == cfg.bc_epochs
     assert cap_budget(ARMS["ppo"], cfg) == round(cfg.ppo_steps * cfg.cap_factor)
     assert (len(cfg.seeds) >= 3) == (preset != "tiny")  # every preset but tiny: >= 3 seeds by default
+
+
+def test_tune_choice_applies_under_the_flags(tmp_path):
+    from nav_learner.study.cli import parse
+    from nav_learner.study.tune import TUNE_FILE, grid
+
+    out = tmp_path / "study"
+    out.mkdir()
+    base, _ = parse(["--preset", "tiny", "--out", str(out)])
+    assert len(grid(base)) == len(base.tune_lr_factors) * (len(base.tune_ppo_epochs) + len(base.tune_bc_epochs))
+    (out / TUNE_FILE).write_text(json.dumps({"chosen": {"ppo": {"ppo_lr": 0.003, "ppo_epochs": 2},
+                                                        "bc": {"bc_lr": 0.0003, "bc_epochs": 7}}}))
+    cfg, _ = parse(["--preset", "tiny", "--out", str(out)])
+    assert (cfg.ppo_lr, cfg.ppo_epochs, cfg.bc_lr, cfg.bc_epochs) == (0.003, 2, 0.0003, 7)
+    cfg, _ = parse(["--preset", "tiny", "--out", str(out), "--bc_epochs", "3"])  # a flag still wins
+    assert cfg.bc_epochs == 3 and cfg.ppo_lr == 0.003
+    cfg, _ = parse(["--preset", "tiny", "--out", str(out), "--tune"])  # a new sweep starts from the preset
+    assert cfg.ppo_lr == base.ppo_lr
+
+
+def _fake_run(run, curve_sr, keys=("a|0", "a|1")):
+    """A run folder as nav-eval leaves it: eval.jsonl lines and eval/<ckpt>-<split>.json per checkpoint."""
+    (run / "eval").mkdir(parents=True)
+    lines = []
+    for step, sr in enumerate(curve_sr, 1):
+        for split in ("seen_pairs", "unseen_pairs", "unseen_scenes"):
+            f = run / "eval" / f"ckpt-{step:06d}-{split}.json"
+            eps = [{"index": i, "success": float(i < round(sr * len(keys))), "spl": 0.5 * float(i < round(sr * len(keys)))}
+                   for i in range(len(keys))]
+            f.write_text(json.dumps({"episodes": eps, "aggregate": {}}))
+            lines.append(json.dumps({"step": step, "env_steps": 100 * step, "split": split, "success": sr, "spl": sr / 2,
+                                     "greedy": False, "result": str(f)}))
+    lines.append(json.dumps({"step": 1, "split": "seen_pairs", "success": 1.0, "spl": 1.0, "greedy": True,
+                             "result": "x"}))  # a greedy line: not part of the protocol's curve
+    (run / "eval.jsonl").write_text("\n".join(lines) + "\n")
+
+
+def test_convergence_reads_the_curve_and_averages_the_last_k(tmp_path):
+    from nav_learner.study import convergence
+
+    splits = ("seen_pairs", "unseen_pairs", "unseen_scenes")
+    _fake_run(tmp_path / "r", [0.0, 0.5, 1.0, 0.5, 1.0, 1.0, 1.0])
+    c = convergence.curve(tmp_path / "r", splits)
+    assert [p["step"] for p in c] == [1, 2, 3, 4, 5, 6, 7] and c[0]["success"]["seen_pairs"] == 0.0
+    ok = convergence.check(tmp_path / "r", splits, "ppo", k=3, delta=0.03)
+    assert ok["converged"] and ok["last_steps"] == [5, 6, 7] and ok["curve"][0] == [100.0, 0.0]
+    rows, steps = convergence.last_k_rows(tmp_path / "r", splits, 4, lambda s: ["a|0", "a|1"])
+    assert steps == [4, 5, 6, 7]
+    assert rows["unseen_pairs"]["a|0"]["success"] == 1.0 and rows["unseen_pairs"]["a|1"]["success"] == 0.75
+    assert rows["unseen_pairs"]["a|1"]["spl"] == pytest.approx(0.375) and rows["seen_pairs"]["a|1"]["evals"] == 4
+    assert rows["unseen_pairs"]["a|1"]["last_success"] == 1.0  # the final checkpoint's 0/1 (McNemar)
+    dropped = convergence.check(_mk(tmp_path / "d", [0.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]), splits, "ppo", 3, 0.03)
+    assert not dropped["converged"] and "below the best" in dropped["reason"]
+    rising = convergence.check(_mk(tmp_path / "s", [0.1, 0.2, 0.3, 0.4, 0.5]), splits, "bc", k=3, delta=0.03)
+    assert not rising["converged"]
+
+
+def _mk(run, curve):
+    _fake_run(run, curve)
+    return run
+
+
+def test_mechanism_contingency_and_distance_strata(tmp_path):
+    from nav_common.data.dataset import write_split
+    from nav_common.sim.episode import Episode
+    from nav_learner.study import mechanism
+
+    r = lambda s: {"success": float(s), "spl": float(s)}  # noqa: E731
+    ppo = {f"x|{i}": r(s) for i, s in enumerate([1, 1, 1, 1, 0, 0])}
+    bc = {f"x|{i}": r(s) for i, s in enumerate([1, 0, 0, 0, 1, 0])}
+    rows = {"ppo": {0: {"unseen_pairs": ppo}, 1: {"unseen_pairs": ppo}}, "bc": {0: {"unseen_pairs": bc}}}
+    c = mechanism.contingency(rows, "ppo", "bc", "unseen_pairs")
+    assert c["total"] == {"both": 1, "only_ppo": 3, "only_bc": 1, "neither": 1}  # seed 1 has no bc: left out
+    assert c["mcnemar_p_summed"] == pytest.approx(0.625)  # exact binomial, 3 vs 1
+    ep = lambda i, s, g: Episode(str(i), "x", [s, 0.0, 0.0], [0, 0, 0, 1], [g, 0.0, 0.0])  # noqa: E731
+    write_split(tmp_path, "train", [ep(100, 0.0, 1.0)])
+    write_split(tmp_path, "unseen_pairs", [ep(i, 0.1 * i, 1.0) for i in range(6)])
+    d = mechanism.nearest_train_distance(tmp_path)
+    assert d["x|0"] == pytest.approx(0.0) and d["x|5"] == pytest.approx(0.5)
+    strata = mechanism.by_distance(rows, {"ppo": {0: tmp_path, 1: tmp_path}, "bc": {0: tmp_path}}, arms=("ppo", "bc"))
+    assert [b["sr"] for b in strata["arms"]["ppo"]] == [1.0, 1.0, 0.0]  # near pairs solved, far ones not
+    assert sum(b["n"] for b in strata["arms"]["ppo"]) == 12 and sum(b["n"] for b in strata["arms"]["bc"]) == 6
