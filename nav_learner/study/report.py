@@ -138,6 +138,9 @@ def write_report(results: dict, out: Path, title: str) -> Path:
              f"(the paper's protocol). Cells: last-{s['plateau_k']} mean [hierarchical 95 % CI] (seed -> scene on "
              "unseen scenes -> episode); (paper) is the paper's number where its text states one, `fig.` where it "
              "is only in a figure the source does not carry. n: seeds x episodes per split.", "",
+             ("Seed k is training seed k and data seed data_seed + k for every arm alike (the pairs resampled, the "
+              "scene set fixed): the algorithm claims (1-4) vary both, the scene claim (5) keeps its scenes."
+              if s.get("vary_data_seed") else "Seed k is training seed k; the pairs (data seed) are fixed."), "",
              "Deviations from the paper:", "", *[f"- {d}" for d in results.get("deviations", [])], ""]
     for name, (caption, arms) in FIGURES.items():
         lines += [f"## {name}: {caption}", "", *table(results, arms), "", f"![{name}](figures/{name}.png)", ""]
@@ -157,9 +160,9 @@ def write_report(results: dict, out: Path, title: str) -> Path:
     lines += ["", "## Convergence and budgets", "", *convergence_lines(results), "",
               "## Diagnostics", "", *diagnostic_lines(results), "",
               "## Mechanism", "", *mechanism_lines(results), "",
-              "## Distribution shift of the unseen scenes", "",
-              # HOOK (h20): their report function's lines go here once results["distribution_shift"] is filled
-              str(results.get("distribution_shift") or "not measured in this run (the procgen families' report)"), ""]
+              "## Distribution shift of the unseen scenes", "",  # filled by results.distribution_shift (HOOK, h20)
+              *((results.get("distribution_shift") or {}).get("lines")
+                or ["not measured in this run (the procgen families' distribution-shift report)"]), ""]
     lines += ["## Learning curves", ""] + [f"![{a}](figures/curves-{a}.png)" for a in results["arms"]]
     lines += ["", "## How the intervals are made", "", results["ci_method"], ""]
     path = out / "report.md"

@@ -89,6 +89,13 @@ def expert_gap(expert: dict[int, dict[str, str]]) -> dict:
     return out
 
 
+def distribution_shift(cfg: StudyConfig, views: dict) -> dict | None:
+    """HOOK (h20, datasets / procgen families): how far the unseen scenes are from the training scenes, from their
+    distribution-shift report function. Return {"summary": {...}, "lines": [markdown lines]}; the report prints
+    `lines` under "Distribution shift of the unseen scenes" and results.json keeps the dict. None until wired in."""
+    return None
+
+
 def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: dict | None = None) -> dict:
     """done: {arm: {seed: done.json record}} of the finished runs; expert: {seed: {split: expert result file}}."""
     rows, arms = {}, {}
@@ -125,7 +132,7 @@ def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: di
                                                           "plateau_delta", "cap_factor", "vary_data_seed")},
                "deviations": deviations(cfg), "ci_method": stats.__doc__.strip(),
                "mechanism": mechanism.analyses(rows, views),
-               "distribution_shift": None}  # HOOK (h20): the procgen families' distribution-shift report goes here
+               "distribution_shift": distribution_shift(cfg, views)}
     results["verdicts"] = all_verdicts(results, cfg.margin, 0.05, cfg.gap_scale, cfg.gap_floor)
     results["rows"] = {arm: {str(s): r for s, r in x.items()} for arm, x in rows.items()}
     return results
