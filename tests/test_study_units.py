@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 
 import numpy as np
+
+from nav_learner.study.config import StudyConfig
 import pytest
 
 from nav_learner.study import stats
@@ -160,3 +162,19 @@ def test_mechanism_contingency_and_distance_strata(tmp_path):
     strata = mechanism.by_distance(rows, {"ppo": {0: tmp_path, 1: tmp_path}, "bc": {0: tmp_path}}, arms=("ppo", "bc"))
     assert [b["sr"] for b in strata["arms"]["ppo"]] == [1.0, 1.0, 0.0]  # near pairs solved, far ones not
     assert sum(b["n"] for b in strata["arms"]["ppo"]) == 12 and sum(b["n"] for b in strata["arms"]["bc"]) == 6
+
+
+def test_report_only_reads_the_studys_saved_config(tmp_path):
+    from nav_common.config import from_dict, to_dict
+    from nav_learner.study.cli import CONFIG_FILE, parse
+
+    out = tmp_path / "study"
+    out.mkdir()
+    saved = from_dict(StudyConfig, {"preset": "tiny", "out": str(out), "seeds": [3, 4], "margin": 0.07})
+    (out / CONFIG_FILE).write_text(json.dumps(to_dict(saved)))
+    cfg, _ = parse(["--out", str(out), "--report-only"])  # no preset, no --config: the runs' own settings
+    assert (cfg.seeds, cfg.margin, cfg.bootstrap, cfg.hidden) == ([3, 4], 0.07, 200, 16)
+    cfg, _ = parse(["--out", str(out), "--report-only", "--margin", "0.1"])  # a flag still wins
+    assert cfg.margin == 0.1 and cfg.seeds == [3, 4]
+    cfg, _ = parse(["--out", str(out)])  # a training run starts from the preset (small) as before
+    assert cfg.seeds == [0, 1, 2] and cfg.bootstrap == 2000

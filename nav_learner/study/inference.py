@@ -90,7 +90,7 @@ def plateau(x: list[float], y: list[float], k: int, delta: float) -> dict:
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
     out = {"k": k, "points": int(x.size), "delta": delta}
     if x.size < k or k < 3:
-        return {**out, "converged": False, "reason": f"{x.size} evaluations, the test needs k = {k} >= 3"}
+        return {**out, "converged": False, "reason": f"{x.size} evaluations: the test needs the last k = {k} (>= 3)"}
     xs, ys = x[-k:], y[-k:]
     span = float(xs[-1] - xs[0]) or 1.0
     u = (xs - xs[0]) / span  # slope in SR per last-k window: comparable across arms and budgets

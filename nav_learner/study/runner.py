@@ -186,10 +186,11 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None, splits
     run = run_dir(cfg, arm.name, seed)
     first, cap = first_budget(arm, cfg), cap_budget(arm, cfg)
     done = read_done(run, splits)
-    if done and done.get("first_budget", 0) >= first and (done.get("converged") or done.get("budget", 0) >= cap
+    was = done.get("budget") if done and isinstance(done.get("budget"), int) else 0  # a dict: before plateaus
+    if done and done.get("first_budget", 0) >= first and (done.get("converged") or was >= cap
                                                           or done.get("wall_capped")):
         return done
-    budget = max(first, done.get("budget", 0)) if done and not done.get("converged") else first
+    budget = max(first, was) if done and not done.get("converged") else first
     if done:  # asked for more than it finished under: continue it from its final checkpoint
         (run / DONE).unlink()
     run.mkdir(parents=True, exist_ok=True)
