@@ -72,6 +72,8 @@ def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
     assert got["bc_noisy"].bc.demo_noise == cfg.demo_noise > 0 and got["bc"].bc.demo_noise == 0.0
     assert {t.algo for t in got.values()} == {"ppo", "bc"} and got["ppo"].env.camera.width == cfg.camera
     assert got["ppo_mc"].ppo.gae_lambda == 1.0 and got["ppo"].ppo.gae_lambda == cfg.ppo_gae_lambda < 1.0
+    assert got["ppo_absgoal"].env.goal_frame == "start" and got["ppo"].env.goal_frame == "agent"
+    assert got["ppo_nodist"].env.distance_reward == 0.0 and got["ppo"].env.distance_reward == 1.0
     # the scene ablation's budgets: equal total (same env steps / N x epochs) and equal per-scene (1/N / same)
     n = cfg.num_train_scenes
     assert first_budget(ARMS["ppo_1scene"], cfg) == first_budget(ARMS["ppo"], cfg) == cfg.ppo_steps

@@ -53,6 +53,12 @@ class EnvConfig:
     # SPL's l. "sim" (default, habitat-lab's SPL): the simulator's geodesic start-goal distance at reset;
     # "episode": the episode's recorded info.geodesic_distance (older habitat-lab), "sim" when it has none.
     spl_distance: Literal["sim", "episode"] = "sim"
+    # The study's ablations (the paper's section 2.2 and 3.2); the defaults are habitat's PointNav task.
+    distance_reward: float = 1.0  # x (d_prev - d) in the reward; 0: no distance-change reward
+    # "agent": habitat's pointgoal_with_gps_compass (goal relative to the agent's current pose, every step);
+    # "start": habitat-lab's PointGoalSensor (goal relative to the episode's start pose, fixed for the episode:
+    # the paper's "absolute goal", no GPS+compass update)
+    goal_frame: Literal["agent", "start"] = "agent"
 
 
 EpisodeSource = Callable[[int], "Episode | None"]  # env index -> next episode (None: this env is finished)
@@ -94,6 +100,7 @@ class PointNavBatchEnv:
         self.active = np.zeros(b, bool)
         self.slot = np.zeros(b, np.int64)
         self.goal = np.zeros((b, 3))
+        self._start_goal = np.zeros((b, 2), np.float32)  # goal_frame "start": the goal vector fixed at reset
         self.episodes: list[Episode | None] = [None] * b
         self._field = [None] * b
         self._grid = [None] * b
@@ -147,6 +154,8 @@ class PointNavBatchEnv:
         recorded = self.cfg.spl_distance == "episode" and ep.geodesic_distance is not None
         self.start_distance[b] = ep.geodesic_distance if recorded else d
         self.goal[b] = ep.goal_position
+        self._start_goal[b] = pointgoal(start[None], np.sin([ep.start_yaw]), np.cos([ep.start_yaw]),
+                                        self.goal[b][None])[0]
         self._field[b] = fld
         self._grid[b] = grid
         self._fwd_yaw[b] = np.nan  # the grid (its cell size) may have changed
@@ -190,6 +199,10 @@ class PointNavBatchEnv:
         if self.renderer is not None and n + k:
             self.renderer.render(slots, pos, yaw, depth, rgb, sincos=sc)
         pg = pointgoal(pos, *sc, goals)
+        if self.cfg.goal_frame == "start":  # the episode's start frame: rows' own, finals' as they ended
+            pg[:n] = self._start_goal[rows]
+            for i, f in enumerate(final):
+                pg[n + i] = f[5]
         obs = {"depth": depth[:n], "pointgoal_with_gps_compass": pg[:n]}
         if rgb is not None:
             obs["rgb"] = rgb[:n]
@@ -274,7 +287,7 @@ class PointNavBatchEnv:
         self.collisions += collided  # only active envs move
         stop = a == STOP
         success = stop & (self.distance < cfg.success_distance)
-        rewards = np.where(act, (d_prev - self.distance) + cfg.slack_reward
+        rewards = np.where(act, cfg.distance_reward * (d_prev - self.distance) + cfg.slack_reward
                            + np.where(success, cfg.success_reward, 0.0), 0.0).astype(np.float32)
         terminated = stop | (act & (self.collisions >= cfg.max_collisions))
         truncated = act & ~terminated & (self.steps >= cfg.max_steps)
@@ -283,8 +296,8 @@ class PointNavBatchEnv:
         else:
             infos = [{"collided": c} if x else {} for x, c in zip(act.tolist(), collided.tolist())]
         ended = (terminated | truncated).nonzero()[0].tolist()
-        finals = [(b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]), self.goal[b].copy())
-                  for b in ended if truncated[b]]
+        finals = [(b, self.pos[b].copy(), float(self.yaw[b]), int(self.slot[b]), self.goal[b].copy(),
+                   self._start_goal[b].copy()) for b in ended if truncated[b]]
         for b in ended:
             infos[b]["metrics"] = self.episode_metrics(b, bool(success[b]))
         for b in ended:

@@ -39,7 +39,12 @@ ARMS: dict[str, Arm] = {a.name: a for a in (
     Arm("ppo_maxent", "ppo", "all", "PPO max-ent", "PPO with a stronger maximum-entropy term (the paper's proposal)"),
     Arm("bc_noisy", "bc", "all", "BC noisy demos", "BC on demos with random moves mixed in (the paper's proposal)"),
     Arm("ppo_mc", "ppo", "all", "PPO lambda 1", "PPO with GAE lambda 1 (Monte-Carlo returns, no bootstrapped TD)"),
+    Arm("ppo_absgoal", "ppo", "all", "PPO start-frame goal", "PPO with the goal in the episode's start frame, not "
+        "updated as it moves (the paper's absolute goal: -40 % SR in one room)"),
+    Arm("ppo_nodist", "ppo", "all", "PPO no distance reward", "PPO without the distance-change reward (the paper: "
+        "fails completely)"),
 )}
+ENV_FLAGS = {"ppo_absgoal": ["--env.goal_frame", "start"], "ppo_nodist": ["--env.distance_reward", "0"]}
 
 
 def scale(arm: Arm, cfg: StudyConfig) -> float:
@@ -75,7 +80,7 @@ def learner_flags(arm: Arm, cfg: StudyConfig) -> list[str]:
              "--ppo.entropy_coef", str(cfg.maxent_entropy_coef if arm.name == "ppo_maxent" else cfg.entropy_coef),
              "--bc.lr", str(cfg.bc_lr), "--bc.batch_size", str(cfg.bc_batch),
              "--bc.max_grad_norm", "0.5", "--bc.demo_noise", str(cfg.demo_noise if arm.name == "bc_noisy" else 0.0),
-             "--ppo.gae_lambda", str(1.0 if arm.name == "ppo_mc" else cfg.ppo_gae_lambda)]
+             "--ppo.gae_lambda", str(1.0 if arm.name == "ppo_mc" else cfg.ppo_gae_lambda), *ENV_FLAGS.get(arm.name, [])]
     return flags + list(cfg.learner_flags)
 
 

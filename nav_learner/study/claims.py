@@ -114,7 +114,8 @@ def needed_parts() -> list[Part]:
     return list(out.values())
 
 
-REPORTED = (("ppo_maxent", "ppo"), ("bc_noisy", "bc"), ("ppo_mc", "ppo"))  # not the paper's claims: reported only
+REPORTED = (("ppo_maxent", "ppo"), ("bc_noisy", "bc"), ("ppo_mc", "ppo"), ("ppo_absgoal", "ppo"),
+            ("ppo_nodist", "ppo"))  # the proposals and ablations: not the paper's claims, reported only
 
 
 def episode_value(kind: str, row: dict) -> float:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 ALL_ARMS = ("ppo", "bc", "bc_aug", "ppo_1scene", "bc_1scene", "ppo_1scene_ps", "bc_1scene_tot", "ppo_maxent",
-            "bc_noisy", "ppo_mc")
+            "bc_noisy", "ppo_mc", "ppo_absgoal", "ppo_nodist")
 
 
 @dataclass

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from nav_learner.study.claims import REPORTED
 from nav_learner.study.data import EVAL_SPLITS
 
 FIGURES = {  # the paper's figures (and one for its two proposals): name -> (caption, arms)
@@ -16,8 +17,9 @@ FIGURES = {  # the paper's figures (and one for its two proposals): name -> (cap
                       ("bc_1scene", "bc", "ppo_1scene", "ppo")),
     "ablate_budget": ("1 vs 4 scenes at the other budgets (PPO: 1/N env steps; BC: N x epochs)",
                       ("bc_1scene_tot", "bc", "ppo_1scene_ps", "ppo")),
-    "proposals": ("the paper's proposals (max-entropy PPO, BC on noisy demos) and GAE lambda 1",
-                  ("ppo", "ppo_maxent", "ppo_mc", "bc", "bc_noisy")),
+    "proposals": ("the paper's proposals: max-entropy PPO, BC on noisy demos", ("ppo", "ppo_maxent", "bc", "bc_noisy")),
+    "ablations": ("PPO ablations: GAE lambda 1 (Monte-Carlo), goal in the start frame, no distance-change reward",
+                  ("ppo", "ppo_mc", "ppo_absgoal", "ppo_nodist")),
 }
 SPLIT_NAMES = {"seen_pairs": "seen (s0, g)", "unseen_pairs": "unseen (s0, g)", "unseen_scenes": "unseen scenes"}
 METRIC_NAMES = {"success": "SR", "spl": "SPL"}
@@ -153,9 +155,11 @@ def write_report(results: dict, out: Path, title: str) -> Path:
               "corrected within each claim; a claim holds when its primary parts all hold and nothing fails. One "
               "seed: 'inconclusive (one seed)'; an arm that hit its cap unconverged: 'inconclusive (not converged)'.",
               "", *verdict_lines(results)]
-    lines += ["## Reported, not judged: the paper's proposals and the TD vs Monte-Carlo ablation", ""]
+    lines += ["## Reported, not judged: the paper's proposals and the ablations", "",
+              "The paper: an absolute goal costs PPO 40 % of its SR (one room); without the distance-change reward "
+              "PPO fails completely. Differences to the base arm (last-k means, hierarchical 95 % CI):", ""]
     for key, d in results["diffs"].items():
-        if any(key.split(":")[1].startswith(f"{n}-") for n in ("ppo_maxent", "bc_noisy", "ppo_mc")):
+        if any(key.split(":")[1].startswith(f"{n}-") for n, _ in REPORTED):
             lines.append(f"- {key}: {d['mean']:+.3f} {_ci(d['ci'])}")
     lines += ["", "## Convergence and budgets", "", *convergence_lines(results), "",
               "## Diagnostics", "", *diagnostic_lines(results), "",
