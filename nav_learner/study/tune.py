@@ -4,7 +4,8 @@ verdict reads (nav_learner.study.plan.dev_view), the choice saved as DIR/tune.js
 
 Grid: lr in {f x ppo_lr} / {f x bc_lr} for f in tune_lr_factors; PPO epochs in tune_ppo_epochs (PPO env steps
 tune_fraction x ppo_steps, no extension), BC epochs in tune_bc_epochs. One seed (the study's first). Score: the
-last-k mean of dev SR, SPL breaking ties. Runs go to DIR/tune/runs/<algo>-lr<lr>-ep<epochs>/seed<k> and resume.
+last-k mean of dev SR, then SPL, then closeness to the preset (ties keep its values). Runs go to
+DIR/tune/runs/<algo>-lr<lr>-ep<epochs>/seed<k> and resume.
 """
 from __future__ import annotations
 
@@ -60,7 +61,10 @@ def run_tune(cfg: StudyConfig, view: Path, run_arm, tick_for=lambda name, arm, t
                      "wall_s": rec["wall_s"], "reached": rec.get("reached")})
     chosen = {}
     for algo in ("ppo", "bc"):
-        best = max((r for r in rows if r["algo"] == algo), key=lambda r: (r["dev_sr"], r["dev_spl"]))
+        base = {"ppo_lr": cfg.ppo_lr, "bc_lr": cfg.bc_lr, "ppo_epochs": cfg.ppo_epochs, "bc_epochs": cfg.bc_epochs}
+        # ties (a dev split of a few dozen pairs has them) keep the preset's value
+        best = max((r for r in rows if r["algo"] == algo), key=lambda r: (r["dev_sr"], r["dev_spl"], sum(
+            r[k] == base[k] for k in TUNED_KEYS[algo])))
         chosen[algo] = {k: best[k] for k in TUNED_KEYS[algo]}
     body = {"chosen": chosen, "grid": rows, "seed": seed, "dev": f"{cfg.dev_pairs} train_aug pairs per training "
             "scene (no verdict reads train_aug)", "score": f"last-{cfg.plateau_k} mean dev SR, then SPL"}
