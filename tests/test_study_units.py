@@ -1,76 +1,15 @@
-"""nav-study's pure parts: the verdict logic on fixed numbers, the intervals, the config, the noisy demos."""
+"""nav-study's pure parts: the intervals, the config, the arms' commands, the noisy demos (the verdicts:
+test_study_verdicts.py)."""
 from __future__ import annotations
 
+import json
+
 import numpy as np
+
+from nav_learner.study.config import StudyConfig
 import pytest
 
 from nav_learner.study import stats
-from nav_learner.study.verdicts import (CLAIMS, FAILS, HOLDS, INCONCLUSIVE, MISSING, UNDER_TRAINED, all_verdicts,
-                                        test_ci as ci_test)
-
-ARMS = ("ppo", "bc", "bc_aug", "ppo_1scene", "bc_1scene")
-
-
-def results_with(diff: dict[str, tuple[float, float, float]], seen_sr: dict[str, float] | None = None,
-                 default=(0.2, 0.1, 0.3)) -> dict:
-    """A results dict: every arm converged (seen SR 0.95) unless `seen_sr` says otherwise, every diff the claims
-    need set to `default` (mean, lo, hi) unless `diff` overrides it by key."""
-    sr = {a: 0.95 for a in ARMS} | (seen_sr or {})
-    arms = {a: {"pooled": {"seen_pairs": {"success": {"mean": s}}}} for a, s in sr.items()}
-    diffs = {}
-    for c in CLAIMS:
-        for p in c["parts"]:
-            m, lo, hi = diff.get(p.key, default)
-            diffs[p.key] = {"mean": m, "ci": [lo, hi]}
-    return {"arms": arms, "diffs": diffs}
-
-
-def holding(claim_id: int) -> dict:
-    """Numbers under which claim `claim_id`'s every part holds: 'beats' parts clearly positive, 'close' and
-    'not_worse' parts inside the margin."""
-    out = {}
-    for p in next(c for c in CLAIMS if c["id"] == claim_id)["parts"]:
-        out[p.key] = (0.2, 0.1, 0.3) if p.test == "beats" else (0.01, -0.02, 0.03)
-    return out
-
-
-def verdict(results: dict, claim_id: int) -> str:
-    return next(v for v in all_verdicts(results, 0.8, 0.05) if v["id"] == claim_id)["verdict"]
-
-
-@pytest.mark.parametrize("claim_id", [1, 2, 3, 4, 5])
-def test_each_claim_holds_fails_inconclusive_and_under_trained(claim_id):
-    good = holding(claim_id)
-    assert verdict(results_with(good), claim_id) == HOLDS
-    parts = next(c for c in CLAIMS if c["id"] == claim_id)["parts"]
-    first = parts[0]
-    # the first part contradicted: a 'beats' that goes the other way, or a 'close'/'not_worse' far outside the margin
-    contra = (-0.2, -0.3, -0.1) if first.test == "beats" else (0.3, 0.2, 0.4)
-    assert verdict(results_with({**good, first.key: contra}), claim_id) == FAILS
-    # a CI straddling zero and reaching past the margin decides nothing
-    assert verdict(results_with({**good, first.key: (0.02, -0.1, 0.12)}), claim_id) == INCONCLUSIVE
-    # an arm below the seen-pairs SR bar: under-trained, even though every part holds
-    arm = next(c for c in CLAIMS if c["id"] == claim_id)["arms"][-1]
-    res = results_with(good, seen_sr={arm: 0.5})
-    v = next(x for x in all_verdicts(res, 0.8, 0.05) if x["id"] == claim_id)
-    assert v["verdict"] == UNDER_TRAINED and v["under_trained"] == {arm: 0.5}
-    assert all(p["result"] == HOLDS for p in v["parts"])  # the numbers are still shown
-    del res["arms"][arm]
-    assert verdict(res, claim_id) == MISSING
-
-
-def test_ci_tests_on_fixed_numbers():
-    assert ci_test("beats", 0.01, 0.2, 0.05) == HOLDS
-    assert ci_test("beats", -0.03, 0.04, 0.05) == FAILS  # equivalent within the margin: no win
-    assert ci_test("beats", -0.2, -0.01, 0.05) == FAILS
-    assert ci_test("beats", -0.03, 0.2, 0.05) == INCONCLUSIVE
-    assert ci_test("close", -0.04, 0.04, 0.05) == HOLDS
-    assert ci_test("close", 0.06, 0.2, 0.05) == FAILS
-    assert ci_test("close", 0.0, 0.2, 0.05) == INCONCLUSIVE
-    assert ci_test("not_worse", -0.3, 0.05, 0.05) == HOLDS  # the newcomer even better: still "nearly matches"
-    assert ci_test("not_worse", 0.06, 0.1, 0.05) == FAILS
-    assert ci_test("not_worse", 0.0, 0.1, 0.05) == INCONCLUSIVE
-
 
 def test_intervals():
     lo, hi = stats.wilson(80, 100)
@@ -83,19 +22,6 @@ def test_intervals():
     assert stats.t_interval([0.5]) is None
     lo, hi = stats.t_interval([0.4, 0.5, 0.6])
     assert lo < 0.5 < hi and hi - lo == pytest.approx(2 * 4.302653 * 0.1 / np.sqrt(3), rel=1e-4)
-
-
-def test_paired_diff_pairs_by_episode_and_seed():
-    row = lambda s, p: {"success": s, "spl": p}  # noqa: E731
-    a = {0: {"x|1": row(1, 0.5), "x|2": row(1, 0.9), "y|3": row(0, 0)}, 1: {"x|1": row(1, 0.6), "x|2": row(1, 1)}}
-    b = {0: {"x|1": row(0, 0), "x|2": row(1, 0.9)}, 1: {"x|1": row(1, 0.6), "x|2": row(0, 0)}}
-    d = stats.paired_diff(a, b, "success")
-    assert d["n"] == 2 and d["seeds"] == 2  # y|3 has no partner in b: left out
-    assert d["mean"] == pytest.approx(0.5)  # seed 0: (1 + 0) / 2, seed 1: (0 + 1) / 2
-    assert d["ci_seeds"] is not None and d["ci"][0] <= min(d["ci_seeds"][0], d["ci_episodes"][0])
-    gap = stats.paired_diff(a, None, "gap")  # an arm's own SR - SPL
-    assert gap["mean"] == pytest.approx(np.mean([(0.5 + 0.1 + 0) / 3, (0.4 + 0) / 2]))
-    assert stats.paired_diff(a, {5: a[0]}, "spl") is None  # no common seed
 
 
 def test_config_errors_are_one_line(capsys):
@@ -136,11 +62,121 @@ def test_noisy_demos_are_seeded_and_sub_optimal():
 def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
     from nav_common.config import from_dict
     from nav_learner.learner import parse_args
-    from nav_learner.study.arms import ARMS, learner_flags
+    from nav_learner.study.arms import ARMS, cap_budget, first_budget, learner_flags
     from nav_learner.study.config import StudyConfig
 
     cfg = from_dict(StudyConfig, {"preset": preset}).check()
-    got = {name: parse_args(learner_flags(arm, cfg))[0] for name, arm in ARMS.items()}  # the learner's own checks
+    budget = lambda arm: ["--bc.epochs", str(first_budget(arm, cfg))] if arm.algo == "bc" else []  # noqa: E731
+    got = {name: parse_args(learner_flags(arm, cfg) + budget(arm))[0] for name, arm in ARMS.items()}  # its checks
     assert got["ppo_maxent"].ppo.entropy_coef > got["ppo"].ppo.entropy_coef
     assert got["bc_noisy"].bc.demo_noise == cfg.demo_noise > 0 and got["bc"].bc.demo_noise == 0.0
     assert {t.algo for t in got.values()} == {"ppo", "bc"} and got["ppo"].env.camera.width == cfg.camera
+    assert got["ppo_mc"].ppo.gae_lambda == 1.0 and got["ppo"].ppo.gae_lambda == cfg.ppo_gae_lambda < 1.0
+    assert got["ppo_absgoal"].env.goal_frame == "start" and got["ppo"].env.goal_frame == "agent"
+    assert got["ppo_nodist"].env.distance_reward == 0.0 and got["ppo"].env.distance_reward == 1.0
+    # the scene ablation's budgets: equal total (same env steps / N x epochs) and equal per-scene (1/N / same)
+    n = cfg.num_train_scenes
+    assert first_budget(ARMS["ppo_1scene"], cfg) == first_budget(ARMS["ppo"], cfg) == cfg.ppo_steps
+    assert first_budget(ARMS["ppo_1scene_ps"], cfg) == round(cfg.ppo_steps / n)
+    assert first_budget(ARMS["bc_1scene_tot"], cfg) == n * cfg.bc_epochs == n * got["bc"].bc.epochs
+    assert got["bc_1scene"].bc.epochs == cfg.bc_epochs
+    assert cap_budget(ARMS["ppo"], cfg) == round(cfg.ppo_steps * cfg.cap_factor)
+    assert (len(cfg.seeds) >= 3) == (preset != "tiny")  # every preset but tiny: >= 3 seeds by default
+
+
+def test_tune_choice_applies_under_the_flags(tmp_path):
+    from nav_learner.study.cli import parse
+    from nav_learner.study.tune import TUNE_FILE, grid
+
+    out = tmp_path / "study"
+    out.mkdir()
+    base, _ = parse(["--preset", "tiny", "--out", str(out)])
+    assert len(grid(base)) == len(base.tune_lr_factors) * (len(base.tune_ppo_epochs) + len(base.tune_bc_epochs))
+    (out / TUNE_FILE).write_text(json.dumps({"chosen": {"ppo": {"ppo_lr": 0.003, "ppo_epochs": 2},
+                                                        "bc": {"bc_lr": 0.0003, "bc_epochs": 7}}}))
+    cfg, _ = parse(["--preset", "tiny", "--out", str(out)])
+    assert (cfg.ppo_lr, cfg.ppo_epochs, cfg.bc_lr, cfg.bc_epochs) == (0.003, 2, 0.0003, 7)
+    cfg, _ = parse(["--preset", "tiny", "--out", str(out), "--bc_epochs", "3"])  # a flag still wins
+    assert cfg.bc_epochs == 3 and cfg.ppo_lr == 0.003
+    cfg, _ = parse(["--preset", "tiny", "--out", str(out), "--tune"])  # a new sweep starts from the preset
+    assert cfg.ppo_lr == base.ppo_lr
+
+
+def _fake_run(run, curve_sr, keys=("a|0", "a|1")):
+    """A run folder as nav-eval leaves it: eval.jsonl lines and eval/<ckpt>-<split>.json per checkpoint."""
+    (run / "eval").mkdir(parents=True)
+    lines = []
+    for step, sr in enumerate(curve_sr, 1):
+        for split in ("seen_pairs", "unseen_pairs", "unseen_scenes"):
+            f = run / "eval" / f"ckpt-{step:06d}-{split}.json"
+            eps = [{"index": i, "success": float(i < round(sr * len(keys))), "spl": 0.5 * float(i < round(sr * len(keys)))}
+                   for i in range(len(keys))]
+            f.write_text(json.dumps({"episodes": eps, "aggregate": {}}))
+            lines.append(json.dumps({"step": step, "env_steps": 100 * step, "split": split, "success": sr, "spl": sr / 2,
+                                     "greedy": False, "result": str(f)}))
+    lines.append(json.dumps({"step": 1, "split": "seen_pairs", "success": 1.0, "spl": 1.0, "greedy": True,
+                             "result": "x"}))  # a greedy line: not part of the protocol's curve
+    (run / "eval.jsonl").write_text("\n".join(lines) + "\n")
+
+
+def test_convergence_reads_the_curve_and_averages_the_last_k(tmp_path):
+    from nav_learner.study import convergence
+
+    splits = ("seen_pairs", "unseen_pairs", "unseen_scenes")
+    _fake_run(tmp_path / "r", [0.0, 0.5, 1.0, 0.5, 1.0, 1.0, 1.0])
+    c = convergence.curve(tmp_path / "r", splits)
+    assert [p["step"] for p in c] == [1, 2, 3, 4, 5, 6, 7] and c[0]["success"]["seen_pairs"] == 0.0
+    ok = convergence.check(tmp_path / "r", splits, "ppo", k=3, delta=0.03)
+    assert ok["converged"] and ok["last_steps"] == [5, 6, 7] and ok["curve"][0] == [100.0, 0.0]
+    rows, steps = convergence.last_k_rows(tmp_path / "r", splits, 4, lambda s: ["a|0", "a|1"])
+    assert steps == [4, 5, 6, 7]
+    assert rows["unseen_pairs"]["a|0"]["success"] == 1.0 and rows["unseen_pairs"]["a|1"]["success"] == 0.75
+    assert rows["unseen_pairs"]["a|1"]["spl"] == pytest.approx(0.375) and rows["seen_pairs"]["a|1"]["evals"] == 4
+    assert rows["unseen_pairs"]["a|1"]["last_success"] == 1.0  # the final checkpoint's 0/1 (McNemar)
+    dropped = convergence.check(_mk(tmp_path / "d", [0.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5]), splits, "ppo", 3, 0.03)
+    assert not dropped["converged"] and "below the best" in dropped["reason"]
+    rising = convergence.check(_mk(tmp_path / "s", [0.1, 0.2, 0.3, 0.4, 0.5]), splits, "bc", k=3, delta=0.03)
+    assert not rising["converged"]
+
+
+def _mk(run, curve):
+    _fake_run(run, curve)
+    return run
+
+
+def test_mechanism_contingency_and_distance_strata(tmp_path):
+    from nav_common.data.dataset import write_split
+    from nav_common.sim.episode import Episode
+    from nav_learner.study import mechanism
+
+    r = lambda s: {"success": float(s), "spl": float(s)}  # noqa: E731
+    ppo = {f"x|{i}": r(s) for i, s in enumerate([1, 1, 1, 1, 0, 0])}
+    bc = {f"x|{i}": r(s) for i, s in enumerate([1, 0, 0, 0, 1, 0])}
+    rows = {"ppo": {0: {"unseen_pairs": ppo}, 1: {"unseen_pairs": ppo}}, "bc": {0: {"unseen_pairs": bc}}}
+    c = mechanism.contingency(rows, "ppo", "bc", "unseen_pairs")
+    assert c["total"] == {"both": 1, "only_ppo": 3, "only_bc": 1, "neither": 1}  # seed 1 has no bc: left out
+    assert c["mcnemar_p_summed"] == pytest.approx(0.625)  # exact binomial, 3 vs 1
+    ep = lambda i, s, g: Episode(str(i), "x", [s, 0.0, 0.0], [0, 0, 0, 1], [g, 0.0, 0.0])  # noqa: E731
+    write_split(tmp_path, "train", [ep(100, 0.0, 1.0)])
+    write_split(tmp_path, "unseen_pairs", [ep(i, 0.1 * i, 1.0) for i in range(6)])
+    d = mechanism.nearest_train_distance(tmp_path)
+    assert d["x|0"] == pytest.approx(0.0) and d["x|5"] == pytest.approx(0.5)
+    strata = mechanism.by_distance(rows, {"ppo": {0: tmp_path, 1: tmp_path}, "bc": {0: tmp_path}}, arms=("ppo", "bc"))
+    assert [b["sr"] for b in strata["arms"]["ppo"]] == [1.0, 1.0, 0.0]  # near pairs solved, far ones not
+    assert sum(b["n"] for b in strata["arms"]["ppo"]) == 12 and sum(b["n"] for b in strata["arms"]["bc"]) == 6
+
+
+def test_report_only_reads_the_studys_saved_config(tmp_path):
+    from nav_common.config import from_dict, to_dict
+    from nav_learner.study.cli import CONFIG_FILE, parse
+
+    out = tmp_path / "study"
+    out.mkdir()
+    saved = from_dict(StudyConfig, {"preset": "tiny", "out": str(out), "seeds": [3, 4], "margin": 0.07})
+    (out / CONFIG_FILE).write_text(json.dumps(to_dict(saved)))
+    cfg, _ = parse(["--out", str(out), "--report-only"])  # no preset, no --config: the runs' own settings
+    assert (cfg.seeds, cfg.margin, cfg.bootstrap, cfg.hidden) == ([3, 4], 0.07, 200, 16)
+    cfg, _ = parse(["--out", str(out), "--report-only", "--margin", "0.1"])  # a flag still wins
+    assert cfg.margin == 0.1 and cfg.seeds == [3, 4]
+    cfg, _ = parse(["--out", str(out)])  # a training run starts from the preset (small) as before
+    assert cfg.seeds == [0, 1, 2] and cfg.bootstrap == 2000
