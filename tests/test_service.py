@@ -140,7 +140,7 @@ def test_ppo_end_to_end_ratio_one_stale_and_malformed_counted(cluster_factory):
     assert {r["worker"] for r in actor_rows} == {"w0", "w1"} and all(r["steps"] == T * B for r in actor_rows)
     h = c.learner.history
     assert [r["update"] for r in h] == [1, 2, 3]
-    assert all(r["workers"] == 2 and r["num_valid"] == 2 * T * B for r in h)
+    assert all(r["workers"] == 2 and r["num_valid"] == 2 * T * B for r in h), [(r["workers"], r["num_valid"], r.get("worker_ids"), r.get("preempted"), r.get("timed_out")) for r in h]
     assert h[0]["first_ratio_max_abs_dev"] <= RATIO_TOL  # actors and learner agree through the wire
     last = h[-1]
     assert last["rejected_garbage"] == 1 and last["rejected_truncated"] == 1 and last["rejected_run"] == 1
