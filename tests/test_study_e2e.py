@@ -68,6 +68,8 @@ def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
         else:
             assert reached["epochs"] == 2 and reached["env_steps"] == 0 and reached["gradient_steps"] > 0
         assert done["convergence"]["k"] == 3 and "reason" in done["convergence"]
+        final = int(Path(done["checkpoint"]).stem.split("-")[1])
+        assert done["convergence"]["last_steps"][-1] == final  # the plateau test saw the final checkpoint
         ps = a["per_seed"]["0"]
         assert ps["last_k_steps"] and len(ps["last_k_steps"]) <= 3 and ps["wall_s"] > 0
     learner_cfg = json.loads((out / "runs" / "bc_noisy" / "seed0" / "config.json").read_text())

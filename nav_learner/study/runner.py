@@ -172,6 +172,17 @@ def _train_to(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, budg
     return False
 
 
+def _complete_evals(cfg: StudyConfig, seed: int, run: Path, view: Path, splits, tick, what: str) -> None:
+    """Evaluate the checkpoints nav-train's watcher had not finished when nav-train exited (it waits for part of
+    the final checkpoint's evaluation only), so the plateau test and the last-k rows see the newest ones."""
+    done = {p["step"] for p in convergence.curve(run, splits)}
+    last = max(done, default=-1)
+    for step, path in list_checkpoints(run / "checkpoints"):
+        if step > last:
+            for s in splits:
+                _evaluate(cfg, seed, path, run, view, run, s, tick, what)
+
+
 def _evaluate(cfg: StudyConfig, seed: int, final: Path, run: Path, view: Path, out: Path, split: str, tick, what: str,
               greedy: bool = False) -> str:
     res = result_path(out, final.stem, split)
@@ -198,6 +209,7 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None, splits
     try:
         while True:
             in_time = _train_to(arm, cfg, seed, run, view, budget, tick, splits)
+            _complete_evals(cfg, seed, run, view, splits, tick, f"nav-eval ({arm.name}, seed {seed})")
             conv = convergence.check(run, splits, arm.algo, cfg.plateau_k, cfg.plateau_delta)
             if conv["converged"] or budget >= cap or not in_time:
                 break
