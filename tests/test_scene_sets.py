@@ -83,6 +83,8 @@ def test_changed_scene_file_is_refused(tmp_path, shared_data, capsys):
 def test_bad_scene_is_one_line_and_leaves_nothing(tmp_path, shared_data, capsys, case, words):
     out = tmp_path / "out"
     earlier = tmp_path / "earlier"  # a dataset already at --out survives a failed rebuild
+    if case != "not-a-scene":  # (that one fails before the build folder is made)
+        (tmp_path / ".out.building-999999999").mkdir()  # left by a build killed by a signal: cleared
     if case == "not-a-scene":
         (tmp_path / "notes.txt").write_text("hello")
         scene = tmp_path / "notes.txt"
@@ -197,3 +199,22 @@ def test_study_uses_a_built_mesh_dataset(mesh_ds, tmp_path, shared_data):
     assert all(store.get(e.scene_id, lib.get(e.scene_id).grid, e.goal_position) is not None for e in train)
     with pytest.raises(DatasetError, match="not a nav-dataset build folder"):
         use_dataset(tmp_path)
+
+
+def test_split_from_beside_procedural_training_scenes(tmp_path, shared_data):
+    """Procedural training scenes, habitat's episodes as unseen scenes: no procedural validation scene is
+    sampled, listed or given fields."""
+    lib = SceneLibrary(shared_data)
+    sid = "van-gogh-room.navmesh"
+    grid = lib.get(sid).grid
+    rng = np.random.default_rng(3)
+    official = tmp_path / "val.json.gz"
+    official.write_bytes(dumps([sample_episode(grid, sid, rng, str(i)) for i in range(2)]))
+    out = tmp_path / "ds"
+    assert main(["build", "--out", str(out), "--scene-dir", str(shared_data), "--scene-size", "0.5",
+                 "--num-train-scenes", "1", "--train", "2", "--seen", "1", "--unseen", "1", "--aug", "0",
+                 "--split-from", f"unseen_scenes={official}"]) == 0
+    m = json.loads((out / "dataset.json").read_text())
+    assert m["scenes"] == {"train": ["proc://train/0?seed=0&size=0.5"], "val": [sid]}
+    assert sorted(p.stem for p in (out / "fields").glob("*.npz")) == ["train_0_seed_0_size_0.5", "van-gogh-room"]
+    assert [e.episode_id for e in read_split(out, "unseen_scenes")] == ["0", "1"]

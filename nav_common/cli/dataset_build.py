@@ -218,7 +218,8 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
     lib = scene_library(a, "nav-dataset")
     train_ids = scene_set.scene_ids("train")[: sizes.num_train_scenes]
     val_ids = scene_set.scene_ids("val")[: sizes.num_val_scenes]
-    if from_files and not sizes.unseen_scenes:
+    own_val = not from_files and "unseen_scenes" not in taken  # the procedural set's own val scenes, as before
+    if not own_val and not sizes.unseen_scenes:
         val_ids = []  # nothing to sample there (e.g. unseen_scenes from --split-from)
     if from_files:
         _check_scenes(lib, train_ids + val_ids, rules, a.scene_dir)
@@ -228,8 +229,8 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
     with _progress() as prog:
         task = prog.add_task("sampling episodes" + (" and storing their fields" if a.fields else ""), total=None)
         try:
-            splits = build_splits(scene_set, dataclasses.replace(sizes, num_val_scenes=len(val_ids)) if from_files
-                                  else sizes, a.seed, rules,
+            splits = build_splits(scene_set, sizes if own_val else
+                                  dataclasses.replace(sizes, num_val_scenes=len(val_ids)), a.seed, rules,
                                   workers=a.jobs, fields_dir=fields, scene_dir=a.scene_dir,
                                   scenes=lib if a.jobs <= 1 else None,
                                   progress=lambda done, total: prog.update(task, completed=done, total=total))
