@@ -115,8 +115,10 @@ def resolve_scene_args(items: list[str], scene_dir=None, config=None, what: str 
             if stages is not None and item in stages:
                 paths.append(stages[item])
                 continue
-            hint = f"; {cfg_path.name} has no scene {item!r}" if cfg_path else (
-                "; bare scene ids need a habitat *.scene_dataset_config.json (--scene-dataset or in --scene-dir)")
+            bare = "/" not in item and p.suffix.lower() not in SCENE_SUFFIXES
+            hint = f"; {cfg_path.name} has no scene {item!r}" if cfg_path and bare else (
+                "; bare scene ids need a habitat *.scene_dataset_config.json (--scene-dataset or in --scene-dir)"
+                if bare else "")
             raise SceneError(f"{what} {item}: no such file or folder{' under --scene-dir ' + str(scene_dir) if scene_dir else ''}{hint}")
     out: dict[str, None] = {}
     for f in paths:
