@@ -152,3 +152,20 @@ def test_bad_input_is_one_line_and_exit_2(dataset, bad_inputs, case, words):
     assert err.startswith("nav-eval: error:") and "\n" not in err and "Traceback" not in err, err
     for w in words:
         assert w in err, err
+
+
+def test_success_rate_interval_is_wilson_and_never_collapses():
+    """0/4 successes: the percentile bootstrap said [0, 0]; Wilson says [0, 0.49] (and 4/4: [0.51, 1])."""
+    from nav_common.evaluation.stats import wilson
+
+    rows = [{m: 0.0 for m in ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions",
+                              "steps")} for _ in range(4)]
+    agg = aggregate(rows)
+    lo, hi = agg["success_ci"]
+    assert lo == 0.0 and hi == pytest.approx(0.4899, abs=1e-4)  # z^2 / (n + z^2) at k = 0, n = 4
+    for r in rows:
+        r["success"] = 1.0
+    lo, hi = aggregate(rows)["success_ci"]
+    assert hi == 1.0 and lo == pytest.approx(1 - 0.4899, abs=1e-4)
+    lo, hi = wilson(80, 100)
+    assert lo == pytest.approx(0.7112, abs=1e-4) and hi == pytest.approx(0.8666, abs=1e-4)  # textbook values

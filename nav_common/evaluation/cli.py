@@ -54,7 +54,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0, help="seeds action sampling and the bootstrap")
     ap.add_argument("--greedy", action="store_true", help="argmax actions instead of sampling")
     ap.add_argument("--episodes", type=int, default=0, help="only the first N episodes of each split (0: all)")
-    ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs")
+    ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs of SPL and the other means (SR: Wilson score interval)")
     ap.add_argument("--viz", type=int, default=0, metavar="K", help="top-down PNGs of the first K episodes per split")
     ap.add_argument("--scene-dir", help="folder that relative scene paths resolve against")
     ap.add_argument("--poll", type=float, default=2.0, help="--watch: seconds between folder scans")

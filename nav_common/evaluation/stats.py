@@ -1,7 +1,24 @@
-"""Aggregates of per-episode rows with seeded percentile-bootstrap 95 % confidence intervals (numpy only)."""
+"""Aggregates of per-episode rows with 95 % confidence intervals (numpy only): the Wilson score interval for the
+success rate (a proportion: 0/4 gives [0, 0.49], not the bootstrap's [0, 0]), seeded percentile-bootstrap
+intervals of the mean for every other metric."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+Z95 = 1.959963984540054  # the standard normal's 97.5 % quantile
+
+
+def wilson(k: float, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a proportion k/n (never outside [0, 1]; not zero-width at k = 0 or n)."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = k / n
+    den = 1 + z * z / n
+    mid = (p + z * z / (2 * n)) / den
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return max(0.0, min(p, mid - half)), min(1.0, max(p, mid + half))  # float: keep p inside at k = 0 or n
 
 METRICS = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions", "steps")
 
@@ -25,5 +42,8 @@ def aggregate(rows: list[dict], seed: int = 0, resamples: int = 1000) -> dict:
     for m in METRICS:
         v = [float(r[m]) for r in rows]
         out[m] = float(np.mean(v)) if v else float("nan")
-        out[m + "_ci"] = list(bootstrap_ci(v, seed, resamples))  # one seed: the same resamples for every metric
+        if m == "success":  # a proportion: Wilson (as nav-study does); the bootstrap collapses at 0/n and n/n
+            out[m + "_ci"] = list(wilson(sum(v), len(v)))
+        else:
+            out[m + "_ci"] = list(bootstrap_ci(v, seed, resamples))  # one seed: the same resamples for every metric
     return out
