@@ -169,3 +169,27 @@ def test_success_rate_interval_is_wilson_and_never_collapses():
     assert hi == 1.0 and lo == pytest.approx(1 - 0.4899, abs=1e-4)
     lo, hi = wilson(80, 100)
     assert lo == pytest.approx(0.7112, abs=1e-4) and hi == pytest.approx(0.8666, abs=1e-4)  # textbook values
+
+
+def test_video_is_an_animated_gif_of_the_evaluated_episode(dataset, tmp_path):
+    """--video 1: one GIF per split whose frames are the episode's steps (+ an outcome frame), for a checkpoint's
+    sampled policy; the re-run in the video is the evaluated episode (same per-episode seed: same steps)."""
+    from PIL import Image
+
+    ckpt = make_checkpoint(tmp_path / "run")
+    lines = []
+    assert run(["--dataset", str(dataset), "--split", "unseen_pairs", "--checkpoint", str(ckpt), "--video", "1",
+                "--viz", "1", "--no-progress", "--episodes", "2"], on_line=lines.append) == 0
+    gif = tmp_path / "run" / "eval" / "video" / ckpt.stem / "unseen_pairs-0000.gif"
+    body = json.loads(Path(lines[0]["result"]).read_text())
+    steps = body["episodes"][0]["steps"]
+    with Image.open(gif) as im:
+        assert im.format == "GIF" and im.n_frames == steps + 1  # one per action taken, then the outcome
+        w, h = im.size
+        assert w > 300 and h > 150
+    assert not (gif.parent / "unseen_pairs-0001.gif").exists()
+    png = tmp_path / "run" / "eval" / "viz" / ckpt.stem / "unseen_pairs-0000.png"
+    import cv2
+
+    img = cv2.imread(str(png))
+    assert img.shape[1] >= 260  # the legend strip is at least that wide: it names every colour

@@ -11,7 +11,8 @@ Actions are sampled (the paper's protocol) unless --greedy. The checkpoint's own
 flags override it, and a camera that differs from the one the checkpoint was trained for is an error, as is
 any --policy.* setting the checkpoint's architecture does not have. Outputs go to the run folder (or --out):
 eval/{ckpt}-{split}.json (per-episode rows + aggregate), a line per (checkpoint, split) in eval.jsonl, and
-with --viz K, eval/viz/{ckpt}/{split}-NNNN.png. Bad input: one line on stderr, exit 2.
+with --viz K, eval/viz/{ckpt}/{split}-NNNN.png (map, paths, legend, scale bar); with --video K,
+eval/video/{ckpt}/{split}-NNNN.gif (nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
 """
 from __future__ import annotations
 
@@ -56,6 +57,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=int, default=0, help="only the first N episodes of each split (0: all)")
     ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs of SPL and the other means (SR: Wilson score interval)")
     ap.add_argument("--viz", type=int, default=0, metavar="K", help="top-down PNGs of the first K episodes per split")
+    ap.add_argument("--video", type=int, default=0, metavar="K",
+                    help="an animated GIF of each of the first K episodes per split: depth, map with the path so far, "
+                         "goal vector, action (eval/video/)")
     ap.add_argument("--scene-dir", help="folder that relative scene paths resolve against")
     ap.add_argument("--poll", type=float, default=2.0, help="--watch: seconds between folder scans")
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
@@ -184,6 +188,8 @@ class Evaluator:
                 self.curves.add(out_dir, line)
             if a.viz:
                 output.draw_rows(rows, eps, SceneLibrary(a.scene_dir), out_dir / "eval" / "viz" / name, split)
+            if a.video:
+                self._videos(spec, eps, env_cfg, out_dir / "eval" / "video" / name, split)
             if self.on_line is not None:
                 self.on_line(line)
             self.console.print(f"{name} {split}: success {agg['success']:.3f} spl {agg['spl']:.3f} "
@@ -191,6 +197,16 @@ class Evaluator:
             lines.append(line)
         self.lines += lines
         return lines
+
+    def _videos(self, spec, eps, env_cfg, folder: Path, split: str) -> None:
+        from nav_common.evaluation.runner import _make_actor
+        from nav_common.evaluation.video import episode_video
+        from nav_common.sim.scenes import SceneLibrary
+
+        actor, scenes = _make_actor(spec), SceneLibrary(self.a.scene_dir)
+        for i in range(min(self.a.video, len(eps))):
+            path, _ = episode_video(actor, eps[i], i, scenes, env_cfg, folder / f"{split}-{i:04d}.gif")
+            self.console.print(f"video {path}")
 
     def _run(self, spec, eps, env_cfg, label: str) -> list[dict]:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn

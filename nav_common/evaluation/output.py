@@ -94,7 +94,7 @@ class TensorBoardCurves:
 
 
 # ---- pictures ------------------------------------------------------------------------------------------------------
-AGENT = (40, 40, 230)  # BGR red: the agent's path; the shortest path is topdown's green
+AGENT = (40, 40, 230)  # BGR red: the agent's path (= topdown.AGENT_PATH, in its legend); the shortest path is green
 
 
 def draw_rows(rows: list[dict], episodes, scenes, folder: Path, split: str, px: float = 40.0) -> list[Path]:
@@ -123,7 +123,7 @@ def draw_rows(rows: list[dict], episodes, scenes, folder: Path, split: str, px: 
         title = f"#{r['index']} {'success' if r['success'] else 'fail'} SPL {r['spl']:.2f} {r['steps']} st"
         p = folder / f"{split}-{r['index']:04d}.png"
         p.parent.mkdir(parents=True, exist_ok=True)
-        cv2.imwrite(str(p), td.titled(td.crop_around(img, grid, pts, px), title))
+        cv2.imwrite(str(p), td.with_legend(td.titled(td.crop_around(img, grid, pts, px), title), px))
         written.append(p)
     return written
 

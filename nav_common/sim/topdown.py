@@ -124,3 +124,49 @@ def render_start(asset, ep: Episode, camera) -> dict:
     rgb = np.zeros((1, camera.height, camera.width, 3), np.uint8) if camera.rgb else None
     r.render(np.zeros(1, np.int64), pos[None], np.array([ep.start_yaw]), depth, rgb)
     return {"depth": depth[0], **({"rgb": rgb[0]} if rgb is not None else {})}
+
+
+AGENT_PATH = (40, 40, 230)  # the agent's realised path (nav-eval --viz / --video; BGR red)
+LEGEND = (("navigable", MAIN), ("other island", _TINTS[0]), ("island < 1.5 m", SMALL_ISLAND),
+          ("too close to a wall", OBSTACLE), ("no floor", NO_FLOOR), ("start", START), ("goal", GOAL),
+          ("shortest path", GEODESIC), ("agent", AGENT_PATH))
+
+
+def with_legend(img: np.ndarray, px: float = 40.0, items=LEGEND) -> np.ndarray:
+    """img with a strip below it: a scale bar (1 m, or 0.5 m on narrow maps) and one swatch per colour."""
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.38
+    w = max(img.shape[1], 260)
+    cells, x, y, rows = [], 6, 0, [[]]
+    for name, colour in items:  # flow the swatches into rows that fit the width
+        cw = 16 + cv2.getTextSize(name, font, fs, 1)[0][0] + 10
+        if x + cw > w and rows[-1]:
+            rows.append([])
+            x = 6
+        rows[-1].append((x, name, colour))
+        x += cw
+    strip = np.full((26 + 16 * len(rows), w, 3), 255, np.uint8)
+    metres = 1.0 if px * 1.0 <= w / 2 else 0.5
+    bar = int(round(metres * px))
+    cv2.rectangle(strip, (6, 8), (6 + bar, 12), (0, 0, 0), -1)
+    cv2.putText(strip, f"{metres:g} m", (12 + bar, 14), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
+    for r, row in enumerate(rows):
+        y = 22 + 16 * r
+        for x, name, colour in row:
+            cv2.rectangle(strip, (x, y), (x + 11, y + 11), colour, -1)
+            cv2.rectangle(strip, (x, y), (x + 11, y + 11), (0, 0, 0), 1)
+            cv2.putText(strip, name, (x + 15, y + 10), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
+    out = np.full((img.shape[0], w, 3), 255, np.uint8)
+    out[:, : img.shape[1]] = img
+    return np.vstack([out, strip])
+
+
+def depth_colorbar(height: int, max_depth_m: float | None = None, width: int = 14) -> np.ndarray:
+    """A vertical colour bar matching depth_image (near = bright at the top), labelled near / far (or metres)."""
+    ramp = np.linspace(1.0, 0.0, height, dtype=np.float32)[:, None]
+    bar = cv2.applyColorMap((255 * ramp).astype(np.uint8).repeat(width, 1), cv2.COLORMAP_VIRIDIS)
+    out = np.full((height, width + 42, 3), 255, np.uint8)
+    out[:, :width] = bar
+    top, bottom = ("0 m", f"{max_depth_m:g} m") if max_depth_m else ("near", "far")
+    cv2.putText(out, top, (width + 3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(out, bottom, (width + 3, height - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    return out
