@@ -119,7 +119,7 @@ def draw_rows(rows: list[dict], episodes, scenes, folder: Path, split: str, px: 
         img = td.draw_episode(td.map_image(grid, px), grid, ep, px, geodesic_path=geo)
         td.draw_path(img, grid, r["path"], AGENT, px, 2)
         pts = [ep.start_position, ep.goal_position, *r["path"], *([] if geo is None else geo)]
-        # titled() keeps ~width/7 characters: the short facts first, the split is in the file name
+        # titled() wraps a long title; the split is in the file name
         title = f"#{r['index']} {'success' if r['success'] else 'fail'} SPL {r['spl']:.2f} {r['steps']} st"
         p = folder / f"{split}-{r['index']:04d}.png"
         p.parent.mkdir(parents=True, exist_ok=True)

@@ -112,5 +112,5 @@ def episode_video(actor, ep, index: int, scenes, env_cfg, path: Path, px: float 
         s["path_so_far"] = [x["pos"] for x in steps[: k + 1]]
         frames.append(compose(s, k, grid, ep, base, pts, px, env_cfg.camera.max_depth))
     outcome = f"#{index} {'success' if row['success'] else 'fail'} SPL {row['spl']:.2f} {row['steps']} steps"
-    frames.append(td.titled(frames[-1][22:], outcome))  # a last frame with the outcome
+    frames.append(td.titled(frames[-1][22:], outcome))  # a last frame with the outcome (titles are 1 line here)
     return write_gif(frames, path), row

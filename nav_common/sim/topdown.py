@@ -85,9 +85,20 @@ def rgb_image(rgb: np.ndarray, size: int = 256) -> np.ndarray:
 
 
 def titled(img: np.ndarray, title: str) -> np.ndarray:
-    bar = np.full((22, img.shape[1], 3), 255, np.uint8)
-    cv2.putText(bar, title[: max(1, img.shape[1] // 7)], (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
-                cv2.LINE_AA)
+    """img under a title bar; a title wider than the image wraps onto more lines (never cut off)."""
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.45
+    lines, cur = [], ""
+    for word in title.split():
+        trial = f"{cur} {word}".strip()
+        if cur and cv2.getTextSize(trial, font, fs, 1)[0][0] > img.shape[1] - 8:
+            lines.append(cur)
+            cur = word
+        else:
+            cur = trial
+    lines.append(cur)
+    bar = np.full((22 + 16 * (len(lines) - 1), img.shape[1], 3), 255, np.uint8)
+    for k, line in enumerate(lines):
+        cv2.putText(bar, line, (4, 15 + 16 * k), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
     return np.vstack([bar, img])
 
 
@@ -107,9 +118,14 @@ def crop_around(img: np.ndarray, grid: NavGrid, points, px: float = 40.0, margin
     """The part of a map image around some world points (an episode's start, goal and paths)."""
     p = to_px(grid, np.asarray(points).reshape(-1, 3), px)
     m = round(margin * px)
-    c0, r0 = np.maximum(p.min(0) - m, 0)
-    c1, r1 = np.minimum(p.max(0) + m, [img.shape[1], img.shape[0]])
-    return img[r0:r1, c0:c1]
+    c0, r0 = p.min(0) - m
+    c1, r1 = p.max(0) + m
+    # A window past the map's edge is padded (no floor there), not cut: markers and arrows near the edge stay.
+    pad = [max(0, -int(r0)), max(0, int(r1) - img.shape[0]), max(0, -int(c0)), max(0, int(c1) - img.shape[1])]
+    if any(pad):
+        img = cv2.copyMakeBorder(img, *pad, cv2.BORDER_CONSTANT, value=NO_FLOOR)
+        r0, r1, c0, c1 = r0 + pad[0], r1 + pad[0], c0 + pad[2], c1 + pad[2]
+    return img[int(r0):int(r1), int(c0):int(c1)]
 
 
 def render_start(asset, ep: Episode, camera) -> dict:
