@@ -286,6 +286,7 @@ def _main(argv: list[str]) -> int:
         raise
 
     stop, failed = {"sig": None, "finished": False}, {}
+    learner = None  # bound before the handler can run
 
     def on_signal(signum, frame):
         stop["sig"] = signum
@@ -293,7 +294,7 @@ def _main(argv: list[str]) -> int:
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     kids = Children(out, f"{out.resolve()}:{os.getpid()}")
-    dash = learner = None
+    dash = None
     try:
         learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
