@@ -85,9 +85,20 @@ def rgb_image(rgb: np.ndarray, size: int = 256) -> np.ndarray:
 
 
 def titled(img: np.ndarray, title: str) -> np.ndarray:
-    bar = np.full((22, img.shape[1], 3), 255, np.uint8)
-    cv2.putText(bar, title[: max(1, img.shape[1] // 7)], (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1,
-                cv2.LINE_AA)
+    """img under a title bar; a title wider than the image wraps onto more lines (never cut off)."""
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.45
+    lines, cur = [], ""
+    for word in title.split():
+        trial = f"{cur} {word}".strip()
+        if cur and cv2.getTextSize(trial, font, fs, 1)[0][0] > img.shape[1] - 8:
+            lines.append(cur)
+            cur = word
+        else:
+            cur = trial
+    lines.append(cur)
+    bar = np.full((22 + 16 * (len(lines) - 1), img.shape[1], 3), 255, np.uint8)
+    for k, line in enumerate(lines):
+        cv2.putText(bar, line, (4, 15 + 16 * k), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
     return np.vstack([bar, img])
 
 
@@ -107,9 +118,14 @@ def crop_around(img: np.ndarray, grid: NavGrid, points, px: float = 40.0, margin
     """The part of a map image around some world points (an episode's start, goal and paths)."""
     p = to_px(grid, np.asarray(points).reshape(-1, 3), px)
     m = round(margin * px)
-    c0, r0 = np.maximum(p.min(0) - m, 0)
-    c1, r1 = np.minimum(p.max(0) + m, [img.shape[1], img.shape[0]])
-    return img[r0:r1, c0:c1]
+    c0, r0 = p.min(0) - m
+    c1, r1 = p.max(0) + m
+    # A window past the map's edge is padded (no floor there), not cut: markers and arrows near the edge stay.
+    pad = [max(0, -int(r0)), max(0, int(r1) - img.shape[0]), max(0, -int(c0)), max(0, int(c1) - img.shape[1])]
+    if any(pad):
+        img = cv2.copyMakeBorder(img, *pad, cv2.BORDER_CONSTANT, value=NO_FLOOR)
+        r0, r1, c0, c1 = r0 + pad[0], r1 + pad[0], c0 + pad[2], c1 + pad[2]
+    return img[int(r0):int(r1), int(c0):int(c1)]
 
 
 def render_start(asset, ep: Episode, camera) -> dict:
@@ -124,3 +140,49 @@ def render_start(asset, ep: Episode, camera) -> dict:
     rgb = np.zeros((1, camera.height, camera.width, 3), np.uint8) if camera.rgb else None
     r.render(np.zeros(1, np.int64), pos[None], np.array([ep.start_yaw]), depth, rgb)
     return {"depth": depth[0], **({"rgb": rgb[0]} if rgb is not None else {})}
+
+
+AGENT_PATH = (40, 40, 230)  # the agent's realised path (nav-eval --viz / --video; BGR red)
+LEGEND = (("navigable", MAIN), ("other island", _TINTS[0]), ("island < 1.5 m", SMALL_ISLAND),
+          ("too close to a wall", OBSTACLE), ("no floor", NO_FLOOR), ("start", START), ("goal", GOAL),
+          ("shortest path", GEODESIC), ("agent", AGENT_PATH))
+
+
+def with_legend(img: np.ndarray, px: float = 40.0, items=LEGEND) -> np.ndarray:
+    """img with a strip below it: a scale bar (1 m, or 0.5 m on narrow maps) and one swatch per colour."""
+    font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.38
+    w = max(img.shape[1], 260)
+    cells, x, y, rows = [], 6, 0, [[]]
+    for name, colour in items:  # flow the swatches into rows that fit the width
+        cw = 16 + cv2.getTextSize(name, font, fs, 1)[0][0] + 10
+        if x + cw > w and rows[-1]:
+            rows.append([])
+            x = 6
+        rows[-1].append((x, name, colour))
+        x += cw
+    strip = np.full((26 + 16 * len(rows), w, 3), 255, np.uint8)
+    metres = 1.0 if px * 1.0 <= w / 2 else 0.5
+    bar = int(round(metres * px))
+    cv2.rectangle(strip, (6, 8), (6 + bar, 12), (0, 0, 0), -1)
+    cv2.putText(strip, f"{metres:g} m", (12 + bar, 14), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
+    for r, row in enumerate(rows):
+        y = 22 + 16 * r
+        for x, name, colour in row:
+            cv2.rectangle(strip, (x, y), (x + 11, y + 11), colour, -1)
+            cv2.rectangle(strip, (x, y), (x + 11, y + 11), (0, 0, 0), 1)
+            cv2.putText(strip, name, (x + 15, y + 10), font, fs, (0, 0, 0), 1, cv2.LINE_AA)
+    out = np.full((img.shape[0], w, 3), 255, np.uint8)
+    out[:, : img.shape[1]] = img
+    return np.vstack([out, strip])
+
+
+def depth_colorbar(height: int, max_depth_m: float | None = None, width: int = 14) -> np.ndarray:
+    """A vertical colour bar matching depth_image (near = bright at the top), labelled near / far (or metres)."""
+    ramp = np.linspace(1.0, 0.0, height, dtype=np.float32)[:, None]
+    bar = cv2.applyColorMap((255 * ramp).astype(np.uint8).repeat(width, 1), cv2.COLORMAP_VIRIDIS)
+    out = np.full((height, width + 42, 3), 255, np.uint8)
+    out[:, :width] = bar
+    top, bottom = ("0 m", f"{max_depth_m:g} m") if max_depth_m else ("near", "far")
+    cv2.putText(out, top, (width + 3, 12), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(out, bottom, (width + 3, height - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    return out
