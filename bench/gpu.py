@@ -6,7 +6,8 @@ paper preset (DD-PPO's ResNet-50 + 2-layer LSTM-512) at 256x256, on whatever --d
 
 Per model, on a fixed synthetic batch (random depth in [0, 1], 10 % episode starts; the update's cost does not
 depend on the values): `samples_per_s` of ppo_update itself (epochs included: T x envs / seconds, median of
---reps after one warm-up), and one instrumented pass of the same steps (ppo_loss, backward, clip + Adam) split
+--reps after one warm-up; cpu_us_per_sample: the process's CPU time, the cost on a shared CPU box without the
+wait for a core), and one instrumented pass of the same steps (ppo_loss, backward, clip + Adam) split
 into stages (ms, summed over the update, device-synchronised): h2d (batch to the device), forward (policy +
 loss), backward, optimizer (clip + step), export (weights to CPU numpy once, as the learner publishes them).
 Peak memory: torch.cuda.max_memory_allocated on CUDA; on CPU the process's peak RSS (ru_maxrss, MiB).
@@ -100,19 +101,22 @@ def run_model(name: str, pcfg: PolicyConfig, T: int, N: int, a, dev: torch.devic
     run = lambda: ppo_update(policy, opt, batch, cfg, torch.Generator().manual_seed(0),  # noqa: E731
                              reference=a.reference, amp=a.amp)
     run()  # warm-up (allocator, kernels, compile)
-    secs = []
+    secs, cpu = [], []
     for _ in range(a.reps):
         _sync(dev)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         run()
         _sync(dev)
         secs.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     s = statistics.median(secs)
     row = {"policy": {"encoder": pcfg.encoder, "rnn": pcfg.rnn, "layers": pcfg.rnn_layers, "hidden": pcfg.hidden,
                       "depth": list(pcfg.depth)},
            "params": sum(p.numel() for p in policy.parameters()), "samples": T * N, "T": T, "envs": N,
            "epochs": a.epochs, "minibatches": a.minibatches, "update_s": round(s, 4),
            "samples_per_s": round(T * N / s, 2), "us_per_sample": round(s / (T * N) * 1e6, 1),
+           # this process's CPU seconds: on a shared CPU box the cost without the wait for a core
+           "cpu_us_per_sample": round(statistics.median(cpu) / (T * N) * 1e6, 1),
            "stages_ms": stages(policy, opt, batch, cfg, dev, a.reference, a.amp)}
     if dev.type == "cuda":
         row["peak_mem_mib"] = round(torch.cuda.max_memory_allocated(dev) / 2 ** 20, 1)
