@@ -117,8 +117,10 @@ def bc_loss(policy: nn.Module, batch: BCBatch):
 
 
 def bc_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: BCBatch, cfg: BCConfig) -> dict[str, float]:
-    """One gradient step on one padded batch; metrics are measured before the step."""
-    loss, m = bc_loss(policy, batch)
+    """One gradient step on one padded batch (moved to the policy's device); metrics are measured before the
+    step."""
+    p = next(policy.parameters())
+    loss, m = bc_loss(policy, batch.to(p.device) if batch.actions.device != p.device else batch)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     m["grad_norm"] = nn.utils.clip_grad_norm_(policy.parameters(), cfg.max_grad_norm)

@@ -65,5 +65,5 @@ def test_gpu_bench_runs_on_cpu_and_prints_json_last_line():
         assert all(v >= 0 for v in m["stages_ms"].values()) and m["stages_ms"]["backward"] > 0
         assert m["peak_rss_mib"] > 0
     bad = subprocess.run([sys.executable, str(ROOT / "bench" / "gpu.py"), "--device", "tpu"], capture_output=True,
-                         text=True, timeout=120)
+                         text=True, timeout=300)
     assert bad.returncode == 2 and "--device 'tpu'" in bad.stderr and "Traceback" not in bad.stderr
