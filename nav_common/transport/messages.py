@@ -121,8 +121,9 @@ def check_checkpoint_meta(msg: Message) -> None:
 
 
 def chunk_specs(obs: dict, hidden_shape: tuple[int, int], num_actions: int) -> dict[str, ArraySpec]:
-    specs = {f"obs/{k}": ArraySpec(dt, ("T", "B", *shape), bound=(-_BIG, _BIG) if dt[1] == "f" else None)
-             for k, (shape, dt) in obs.items()}
+    # float16 depth (PolicyConfig.depth_dtype) is checked against a bound float16 can hold (1e6 overflows it)
+    fbound = {"<f2": (-6.5e4, 6.5e4), "<f4": (-_BIG, _BIG), "<f8": (-_BIG, _BIG)}
+    specs = {f"obs/{k}": ArraySpec(dt, ("T", "B", *shape), bound=fbound.get(dt)) for k, (shape, dt) in obs.items()}
     for name in STEP_FIELDS:
         rng = (0, num_actions) if name in ("actions", "prev_actions") else None
         specs[name] = ArraySpec(_STEP_DTYPES[name], ("T", "B"), range=rng, bound=_STEP_BOUNDS.get(name))
