@@ -19,8 +19,9 @@ from nav_learner.gather import Gather
 from nav_learner.inbox import Inbox
 
 UNSEEN_S = 15.0  # --ranks: past zenoh's default 10 s lease
-FIRST_DEADLINE_S = 120.0  # auto deadline before an incarnation has seen any chunk (a first rollout's scene
-#                           loading and compilation included)
+FIRST_DEADLINE_S = 60.0  # auto deadline of an incarnation's first version, before any rollout time is known:
+#   first rollouts include compilation and scene loading and vary a lot between workers (a rule from the first
+#   chunk's time cut slow starters on a loaded machine); its only job there is that a ghost never wedges it
 
 
 class Barrier:
@@ -51,11 +52,11 @@ class Barrier:
                    timeout_s=self.timeout())
         # which collection of the version this is: lag 1 trains on its start version twice (the worker counts too)
         use = 2 if self.svc.policy_lag and update == self.start_version + 1 else 1
-        auto_deadline = self.svc.barrier_timeout_s == 0 and not self.recent_collect_s
         held, self.ahead = self.ahead, {}
         for w, m in sorted(held.items()):
             self._add(g, w, m)
-        g.timeout_s = self.timeout()  # (the held chunks' rollout times count)
+        if held:
+            g.timeout_s = self.timeout()  # (the held chunks' rollout times count)
         # a rank may end with no chunks (its shard empty or gone): the ranks update in lockstep regardless
         done = g.complete if shard is None else lambda: g.expected <= set(g.chunks)
         while not done() and not stopping():
@@ -72,8 +73,6 @@ class Barrier:
             got = self.inbox.recv({want(update), want(update + 1)})
             if got and (shard is None or got[0] in shard):
                 self._add(g, *got)
-                if auto_deadline:  # an incarnation's first chunks: the rollout time is known from now on
-                    g.timeout_s = self.timeout()
             elif got is None:
                 time.sleep(0.0005)
             if g.should_preempt():
@@ -96,9 +95,9 @@ class Barrier:
         self.recollects += 1
 
     def timeout(self) -> float | None:
-        """--service.barrier_timeout_s; auto: 10 s + 3x the median rollout time of recent chunks (this gather's
-        own once they come), FIRST_DEADLINE_S before any chunk of the incarnation came (then the deadline only
-        asks for the version again: harmless to a worker still collecting its first rollout)."""
+        """--service.barrier_timeout_s; auto: 10 s + 3x the median rollout time of recent chunks, FIRST_DEADLINE_S
+        for an incarnation's first version (with no chunk at all it only asks for the version again: harmless to
+        a worker still collecting its first rollout)."""
         t = self.svc.barrier_timeout_s
         if t != 0:
             return t if t > 0 else None

@@ -33,7 +33,7 @@ class ServiceConfig:
     #   rollouts; actors idle during the update)
     barrier_timeout_s: float = 0.0  # stop waiting for a live worker's chunk after this long (a lost chunk, a hung
     #   or silent worker the lease does not catch); 0 = auto: 10 s + 3x the median rollout time of recent chunks
-    #   (an incarnation's first version: of its own first chunks; 120 s before any came); < 0 = never (the lease)
+    #   (an incarnation's first version: 60 s); < 0 = never (wait for the lease)
     eval_data: str | None = None  # dataset folder (habitat layout) with the held-out eval splits
     eval_splits: list[str] = field(default_factory=lambda: ["unseen_pairs"])  # splits of eval_data to evaluate
     eval_every: int = 0  # evaluate every k updates and at the end (0 = never); actions sampled unless

@@ -55,3 +55,62 @@ def test_preemption_fires_once_at_the_fraction_of_the_expected_set():
     g.leave("w3")
     g.leave("w4")
     assert g.complete()
+
+
+def test_chunks_through_the_wire_and_assemble_train_like_to_batch():
+    """Two workers' rollouts: (a) their storages joined along envs -> to_batch -> ppo_update (what one process
+    with both workers' envs would train on), (b) each encoded as a chunk, decoded, assemble -> ppo_update.
+    The same generator, the same start weights: the same weights after the update, to float32 rounding."""
+    import copy
+
+    import torch
+
+    from nav_common.agent.policy import Policy, PolicyConfig
+    from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
+    from nav_common.sim.env import EnvConfig, PointNavBatchEnv
+    from nav_common.sim.render import CameraSpec
+    from nav_common.sim.scenes import SceneLibrary
+    from nav_common.transport.messages import learner_expect, obs_spec_of, storage_arrays
+    from nav_common.transport.wire import decode, encode
+    from nav_learner.episodes import sample_episodes
+    from nav_learner.gather import assemble
+    from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update
+
+    T, B, HW = 8, 2, 40
+    scenes = SceneLibrary()
+    eps = sample_episodes(scenes, ["proc://room/0?w=4&d=4"], 4, seed=0)
+    env_cfg = EnvConfig(camera=CameraSpec(HW, HW), max_steps=5)  # episodes end inside the rollout
+    torch.manual_seed(0)
+    policy = Policy(PolicyConfig(depth=(HW, HW), hidden=32))
+    parts = []
+    for w in range(2):
+        rng = np.random.default_rng(w)
+        env = PointNavBatchEnv(env_cfg, B, lambda b: eps[int(rng.integers(len(eps)))], scenes)
+        state = ActorState.initial(policy, env.reset())
+        st = RolloutStorage.like(T, state.obs, state.hidden)
+        _, boot, _, _ = collect_rollout(policy, env, st, state, torch.Generator().manual_seed(w))
+        parts.append((st, boot))
+    cfg = PPOConfig(rollout_steps=T, epochs=2, num_minibatches=2)
+    # (a) one storage of 2B envs, the two rollouts side by side
+    both = RolloutStorage.like(T, {k: np.concatenate([p[0].obs[k][0] for p in parts]) for k in parts[0][0].obs},
+                               torch.cat([torch.from_numpy(np.asarray(p[0].hidden)) for p in parts], 1))
+    for name in vars(both):
+        a0, a1 = getattr(parts[0][0], name), getattr(parts[1][0], name)
+        if isinstance(a0, np.ndarray) and a0.ndim >= 2 and a0.shape[1] == B:
+            setattr(both, name, np.concatenate([a0, a1], axis=1))
+        elif isinstance(a0, dict):
+            setattr(both, name, {k: np.concatenate([a0[k], a1[k]], axis=1) for k in a0})
+    both.step = T
+    ref = copy.deepcopy(policy)
+    ppo_update(ref, make_optimizer(ref, cfg.lr, cfg.adam_eps), both.to_batch(np.concatenate([p[1] for p in parts])),
+               cfg, torch.Generator().manual_seed(5))
+    # (b) through the wire
+    expect = learner_expect("r", obs_spec_of((HW, HW), False), (1, 32), 4, T, 64, 100)
+    chunks = [decode(encode("chunk", "r", f"w{w}", 0, 0, storage_arrays(st, boot)), expect)
+              for w, (st, boot) in enumerate(parts)]
+    got = copy.deepcopy(policy)
+    ppo_update(got, make_optimizer(got, cfg.lr, cfg.adam_eps), assemble(chunks, T), cfg,
+               torch.Generator().manual_seed(5))
+    diffs = [float((a - b).abs().max()) for a, b in zip(ref.state_dict().values(), got.state_dict().values())]
+    moved = max(float((a - b).abs().max()) for a, b in zip(ref.state_dict().values(), policy.state_dict().values()))
+    assert max(diffs) <= 1e-5 and moved > 1e-4, (max(diffs), moved)

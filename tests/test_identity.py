@@ -110,6 +110,7 @@ def test_a_second_live_worker_with_an_id_in_use_is_refused_in_one_line(cluster_f
     assert all(r["worker_ids"] == "d0" for r in c.learner.history)  # the holder kept training alone
 
 
+@pytest.mark.slow  # the first version's auto deadline is 60 s
 def test_first_version_has_a_deadline_under_the_default_auto_timeout(cluster_factory):
     """A liveliness token that never sends, from the start, with --service.barrier_timeout_s at its default
     (auto). Old: no deadline until some update had finished: the first update waited forever."""

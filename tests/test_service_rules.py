@@ -164,3 +164,19 @@ def test_lag_1_chunks_carry_the_behaviour_versions_log_probs(cluster_factory):
         newer, _ = logp(v + 1, chunks[v])
         assert float((own - b.old_log_probs).abs().max()) <= RATIO_TOL
         assert float((newer - b.old_log_probs).abs().max()) > 100 * RATIO_TOL  # the weights moved in between
+
+
+def test_lag_1_preemption_of_the_start_version_spares_the_fast_workers_second_rollout(cluster_factory):
+    """Lag 1 trains the start version twice. Update 1's preempt (w0 delivered, w1 a straggler) must cut w1's
+    first rollout, not w0's second one, which w0 is collecting when the preempt goes out. Old (one-shot, by
+    version only): both of update 2's chunks were partial."""
+    c = cluster_factory(train_cfg(num_updates=3), checkpoint_every=0, min_workers=2, start_workers=2,
+                        preempt_frac=0.5, min_steps_frac=0.25, policy_lag=1)
+    c.thread.start()
+    c.start_worker("w0", 0)
+    c.start_worker("w1", 1, step_delay_s=0.05)  # 16 steps take >= 0.8 s
+    c.wait(lambda: not c.thread.is_alive(), what="3 updates")
+    h = c.learner.history
+    assert [r["workers"] for r in h] == [2, 2, 2]
+    assert h[0]["preempted"] == 1 and h[0]["partial_chunks"] == 1  # the straggler's first rollout cut
+    assert h[1]["preempted"] == 1 and h[1]["partial_chunks"] == 1, h[1]  # and only its second: w0's is whole
