@@ -204,6 +204,7 @@ class Worker:
                 self.policy = Policy(self.spec.policy)
                 self.expect = actor_expect(self.args.run, self.policy.state_dict())
                 self.version, self.start_version, self.uses, self.preempts = -1, -1, 0, {}
+                self.sent = 0  # the ledger is per incarnation (nav_learner.ledger)
 
     def _ppo(self) -> None:
         spec, a = self.spec, self.args
@@ -260,7 +261,7 @@ class Worker:
         """This worker's rollout on nav/<run>/metrics/<worker>: ended episodes' SR/SPL/return, its SPS."""
         row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
                "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
-               "rejected": sum(self.rejections.values()), "chunks_sent": self.sent}
+               "rejected": sum(self.rejections.values()), "chunks_sent": self.sent, "incarnation": self.incarnation}
         if ended:
             row.update(success=float(np.mean([e.get("success", 0.0) for e in ended])),
                        spl=float(np.mean([e.get("spl", 0.0) for e in ended])),

@@ -34,6 +34,7 @@ class Inbox:
         self._lock = threading.Lock()
         self.overflow = 0
         self.rejected, self.dropped = Rejections(), Counter()
+        self.metrics_rejected = Rejections()  # (not the ledger's: only chunk-key messages count there)
         self.ledger = Ledger()
         self.chunk_path_s = 0.0  # encode + transport + decode seconds of the chunks of the current update
         self.t_listen = time.time()  # when the current gather started listening
@@ -84,10 +85,10 @@ class Inbox:
             self.rejected["sender"] += 1
             return False
         if msg.kind == "chunk":
-            self.ledger.saw(worker, msg.meta, "sent")
             if msg.meta.get("incarnation", self.incarnation) != self.incarnation:
                 self.dropped["incarnation"] += 1  # collected for the learner before a restart: not ours
-                return False
+                return False  # (nor in our ledger: the worker counts its chunks per incarnation)
+            self.ledger.saw(worker, msg.meta, "sent")
         if msg.version in usable and worker not in self.live.members:
             self.look()  # its token came before the chunk but sits in another queue
             if worker not in self.live.members:
@@ -119,8 +120,9 @@ class Inbox:
     def read_worker_metrics(self) -> None:
         """The actors' metrics rows: their chunks_sent counts, for the ledger."""
         while (s := self.worker_metrics.try_recv()) is not None:
-            msg = self.rejected.decode_or_count(s.payload.to_bytes(), self.expect)
-            if msg is not None and msg.kind == "metrics" and msg.meta.get("row") == "actor":
+            msg = self.metrics_rejected.decode_or_count(s.payload.to_bytes(), self.expect)
+            if (msg is not None and msg.kind == "metrics" and msg.meta.get("row") == "actor"
+                    and msg.meta.get("incarnation", self.incarnation) == self.incarnation):
                 self.ledger.saw(msg.sender, msg.meta, "chunks_sent")
 
     def drops(self) -> dict[str, int]:
@@ -139,5 +141,8 @@ class Inbox:
         return n
 
     def close_ledger(self) -> dict:
+        """The ledger of this incarnation (another's chunks are counted apart: other_incarnation)."""
         self.read_worker_metrics()
-        return self.ledger.summary(self.drops(), self.rejected)
+        drops = self.drops()
+        other = drops.pop("incarnation", 0)
+        return {**self.ledger.summary(drops, self.rejected), "other_incarnation": other}
