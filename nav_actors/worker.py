@@ -207,6 +207,7 @@ class Worker:
                 self.policy = Policy(self.spec.policy).to(resolve_device(self.args.device))
                 self.expect = actor_expect(self.args.run, self.policy.state_dict())
                 self.version, self.start_version, self.uses, self.preempts = -1, -1, 0, {}
+                self.sent = 0  # the ledger is per incarnation (nav_learner.ledger)
 
     def _ppo(self) -> None:
         spec, a = self.spec, self.args
@@ -266,7 +267,7 @@ class Worker:
         """This worker's rollout on nav/<run>/metrics/<worker>: ended episodes' SR/SPL/return, its SPS."""
         row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
                "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
-               "rejected": sum(self.rejections.values()), "chunks_sent": self.sent}
+               "rejected": sum(self.rejections.values()), "chunks_sent": self.sent, "incarnation": self.incarnation}
         from nav_common.data.field_service import fields_counts
         row.update(fields_counts(getattr(self, "env", None), getattr(self, "fields", None)))
         if ended:
