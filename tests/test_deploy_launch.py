@@ -21,36 +21,24 @@ C, R, Z = envvars.CONNECT, envvars.RUN, envvars.ZENOH_CONFIG
 READS = {"nav-actor": {C, R, Z}, "nav-eval": {C, R, Z}, "nav-router": {C, Z}, "nav-learner": {R, Z}, "nav-dataset": set()}
 
 
-# Flags another branch adds in parallel (issue 19: --device auto|cpu|cuda|cuda:N on nav-learner / nav-actor):
-# dropped before parsing only while the command's parser does not know them yet, so once merged they are checked.
-PENDING = {"--device": {"cpu", "cuda"}}
+# The launch files ask for a GPU only where it is used (--device cuda on the learner, cpu on the actors). This
+# machine has none, and the parser refuses a device torch cannot see (one line at start-up, the behaviour a user
+# wants): the spelling is checked here, then the flag is parsed as --device cpu.
+DEVICES = {"cpu", "cuda"}
 
 
-def _known(cmd: str, flag: str) -> bool:
-    if cmd == "nav-learner":
-        from nav_learner.service_config import parser
-    elif cmd == "nav-actor":
-        from nav_actors.main import parser
-    else:
-        return True
-    return any(flag in a.option_strings for a in parser()._actions)
-
-
-def drop_pending(cmd: str, argv: list[str]) -> list[str]:
-    out, i = [], 0
-    while i < len(argv):
-        if argv[i] in PENDING and not _known(cmd, argv[i]):
-            assert argv[i + 1] in PENDING[argv[i]], f"{cmd} {argv[i]} {argv[i + 1]}"
-            i += 2
-            continue
-        out.append(argv[i])
-        i += 1
+def cpu_for_cuda(cmd: str, argv: list[str]) -> list[str]:
+    out = list(argv)
+    for i, a in enumerate(out[:-1]):
+        if a == "--device":
+            assert out[i + 1] in DEVICES, f"{cmd} --device {out[i + 1]}"
+            out[i + 1] = "cpu"
     return out
 
 
 def parse_flags(cmd: str, argv: list[str]) -> None:
     """The command's own parser on argv (UsageError on an unknown flag or a bad value)."""
-    argv = drop_pending(cmd, argv)
+    argv = cpu_for_cuda(cmd, argv)
     with _one_line_argparse():
         if cmd == "nav-learner":
             from nav_learner.service_config import parse_args
