@@ -336,7 +336,10 @@ class Learner:
         self.barrier.drop_held()
         self.dropped["at_stop"] += self.inbox.drain(drain_s)
         led = self.inbox.close_ledger()
-        (self.out / "ledger.json").write_text(json.dumps(led, indent=1) + "\n")
+        try:
+            (self.out / "ledger.json").write_text(json.dumps(led, indent=1) + "\n")
+        except OSError as e:  # a full disk: the checkpoint's error is the one to report, not this
+            print(f"nav-learner: warning: {self.out / 'ledger.json'} not written ({e.strerror or e})", file=sys.stderr)
         return led
 
     def run(self) -> list[dict]:
@@ -368,10 +371,12 @@ class Learner:
             if not self.stopping and self.last_eval != self.update:
                 self.evaluate(log)
         finally:
-            log.close()
             try:
                 try:
-                    self.save()
+                    try:
+                        log.close()  # TensorBoard's flush fails on a full disk too: never skip what follows
+                    finally:
+                        self.save()  # its error (the previous checkpoint is intact) is the one reported
                 finally:  # the actors are told even when the last checkpoint failed (a full disk)
                     if self.svc.stop_actors:
                         self.control(self.update, cmd="stop")

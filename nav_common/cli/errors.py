@@ -83,6 +83,12 @@ def run_cli(main: Callable[[list[str]], Any], argv: list[str] | None = None, pro
     if VERSION_FLAG in argv:
         print(version_line(prog))  # every command, before its parser (required flags) and its imports
         return EXIT_OK
+    if not debug:  # a library's background thread (TensorBoard's writer on a full disk) reports in one line too
+        import threading
+
+        threading.excepthook = lambda a: print(f"{prog}: error in thread {a.thread.name if a.thread else '?'}: "
+                                               f"{type(a.exc_value).__name__}: {one_line(a.exc_value)}",
+                                               file=sys.stderr)
     try:
         with _one_line_argparse():
             result = main(argv)
