@@ -115,12 +115,12 @@ def workers(folder: Path, kills: int = 5, lease_ms: int = 2000, **_) -> dict:
         run.worker("v0", 100)
         for i in range(kills):
             victim = f"v{i}"
-            run.wait(lambda: any(victim in ids(r) for r in run.rows()), 120, f"{victim} in an update")
+            run.wait(lambda victim=victim: any(victim in ids(r) for r in run.rows()), 120, f"{victim} in an update")
             time.sleep(0.2)  # mid-rollout: workers always are, between their chunks
             n = len(run.rows())
             os.kill(run.workers[victim].pid, signal.SIGKILL)
             t = time.monotonic()
-            run.wait(lambda: len(run.rows()) > n and victim not in ids(run.rows()[-1]), 60, "an update after a kill")
+            run.wait(lambda n=n, victim=victim: len(run.rows()) > n and victim not in ids(run.rows()[-1]), 60, "an update after a kill")
             gaps.append(round(time.monotonic() - t, 3))
             run.worker(f"v{i + 1}", 101 + i)
         run.wait(lambda: "w1" in ids(run.rows()[-1]), 60, "w1 in an update")

@@ -318,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         delays = [float(d) for d in a.delays.split(",")]
         rounds = [[run_once(lab, d, a, use_netem) for d in delays] for _ in range(a.rounds)]  # interleaved
     results = []
-    for i, d in enumerate(delays):
+    for i in range(len(delays)):
         runs = sorted((r[i] for r in rounds), key=lambda x: x["sps"])
         results.append({**runs[len(runs) // 2], "sps_rounds": [x["sps"] for x in runs]})
     base = results[0]["sps"]

@@ -238,7 +238,7 @@ def _remove_if_empty(made: list[Path]) -> None:
     """Remove the folders this command made (innermost first) and empty folders under them; files stay."""
     if not made:
         return
-    for root, dirs, files in os.walk(made[0], topdown=False):
+    for root, _dirs, files in os.walk(made[0], topdown=False):
         if not files and not os.listdir(root):
             os.rmdir(root)
     for d in made[1:]:

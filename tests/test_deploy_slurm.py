@@ -7,9 +7,7 @@ their parsers in test_deploy_launch.py; what --service.resume auto does with the
 import os
 import shlex
 import shutil
-import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest

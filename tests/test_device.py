@@ -2,7 +2,6 @@
 the same code (and uint8 depth on the wire through the real learner and workers); what cannot work is one line."""
 import subprocess
 import sys
-from dataclasses import replace
 
 import pytest
 import torch

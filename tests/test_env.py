@@ -73,7 +73,7 @@ def test_sliding_along_wall_and_collision_flag(room):
 
 def test_step_cap_truncates_at_500(room):
     env, _ = _env(room, (0, 0, 0), 0.0, (2, 0, 1))
-    for t in range(499):
+    for _ in range(499):
         _, _, te, tr, _ = env.step([TURN_LEFT])
         assert not te[0] and not tr[0]
     _, _, te, tr, infos = env.step([TURN_LEFT])

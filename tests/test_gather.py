@@ -85,7 +85,7 @@ def test_chunks_through_the_wire_and_assemble_train_like_to_batch():
     parts = []
     for w in range(2):
         rng = np.random.default_rng(w)
-        env = PointNavBatchEnv(env_cfg, B, lambda b: eps[int(rng.integers(len(eps)))], scenes)
+        env = PointNavBatchEnv(env_cfg, B, lambda b, rng=rng: eps[int(rng.integers(len(eps)))], scenes)
         state = ActorState.initial(policy, env.reset())
         st = RolloutStorage.like(T, state.obs, state.hidden)
         _, boot, _, _ = collect_rollout(policy, env, st, state, torch.Generator().manual_seed(w))

@@ -2,7 +2,6 @@
 under an id in use is refused, and the chunk ledger (sent = used + dropped + lost) closes. Real router, real
 spawned workers and `nav-actor` processes on loopback."""
 import json
-import os
 import subprocess
 import sys
 import time

@@ -264,7 +264,10 @@ def test_learner_kill9_then_resume_continues_counters(tmp_path):
 
     endpoint, run, out = f"tcp/127.0.0.1:{free_port()}", f"resume{os.getpid()}", tmp_path / "run"
     log = out / "log.jsonl"
-    rows = lambda: [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+
+    def rows():
+        return [json.loads(x) for x in log.read_text().splitlines()] if log.exists() else []
+
     procs = []
     try:
         procs.append(subprocess.Popen(learner_cmd(endpoint, run, out, 1000), stdout=subprocess.DEVNULL))
@@ -340,9 +343,9 @@ def test_policy_lag_1_joiners_with_newer_weights_do_not_stall_the_barrier(cluste
     c.wait(lambda: len(h) >= 3, what="3 updates")
     for i in (1, 2, 3):
         c.start_worker(f"w{i}", i)
-        c.wait(lambda: any(f"w{i}" in r["worker_ids"] for r in h), what=f"joiner w{i}'s first chunk")
+        c.wait(lambda i=i: any(f"w{i}" in r["worker_ids"] for r in h), what=f"joiner w{i}'s first chunk")
         n = len(h)
-        c.wait(lambda: len(h) >= n + 3, what=f"3 updates after w{i} joined")
+        c.wait(lambda n=n: len(h) >= n + 3, what=f"3 updates after w{i} joined")
     both = [r for r in h if r["worker_ids"] == "w0,w1,w2,w3"]
     assert both and all(r["policy_lag_max"] <= 1 for r in h[1:])
 

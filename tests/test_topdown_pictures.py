@@ -1,7 +1,6 @@
 """The pictures' helpers: titles wrap instead of being cut, a crop near the map's edge is padded instead of cut
 (the start marker stays whole), the legend strip names every colour and carries a scale bar of the right
 length, the depth colour bar runs bright (near) to dark (far) like depth_image."""
-import cv2
 import numpy as np
 
 from conftest import box_room

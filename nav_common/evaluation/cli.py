@@ -264,7 +264,11 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
             raise EvalError(str(e)) from None
         announcements = announcements if announcements is not None else link.announcements
         user_line = on_line
-        on_line = (lambda line: (link.publish(line), user_line and user_line(line)))
+
+        def on_line(line, user_line=user_line):
+            link.publish(line)
+            if user_line:
+                user_line(line)
     try:
         return _run(a, splits, announcements, on_line, stop)
     finally:

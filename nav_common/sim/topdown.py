@@ -152,7 +152,7 @@ def with_legend(img: np.ndarray, px: float = 40.0, items=LEGEND) -> np.ndarray:
     """img with a strip below it: a scale bar (1 m, or 0.5 m on narrow maps) and one swatch per colour."""
     font, fs = cv2.FONT_HERSHEY_SIMPLEX, 0.38
     w = max(img.shape[1], 260)
-    cells, x, y, rows = [], 6, 0, [[]]
+    x, y, rows = 6, 0, [[]]
     for name, colour in items:  # flow the swatches into rows that fit the width
         cw = 16 + cv2.getTextSize(name, font, fs, 1)[0][0] + 10
         if x + cw > w and rows[-1]:

@@ -82,7 +82,7 @@ def verdict_lines(results: dict) -> list[str]:
 def convergence_lines(results: dict) -> list[str]:
     lines = ["| arm | seed | converged | plateau evidence (last k evals) | budget reached / cap | env steps | "
              "gradient steps | wall (min) |", "|---|---|---|---|---|---|---|---|"]
-    for a, r in results["arms"].items():
+    for r in results["arms"].values():
         for seed, ps in r.get("per_seed", {}).items():
             c = ps.get("convergence", {})
             ev = c.get("reason", "?")
@@ -101,7 +101,7 @@ def diagnostic_lines(results: dict) -> list[str]:
     lines = ["SR / SPL per split (seen, unseen pairs, unseen scenes) of each seed's final checkpoint: sampled with "
              "the protocol's seed, sampled with other seeds, greedy; and the final training-policy entropy.", "",
              "| arm | seed | evaluation | seen | unseen pairs | unseen scenes | entropy |", "|---|---|---|---|---|---|---|"]
-    for a, r in results["arms"].items():
+    for r in results["arms"].values():
         for seed, d in r.get("diagnostics", {}).items():
             ent = d.get("entropy")
             for name, by in d.items():
