@@ -87,6 +87,7 @@ def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
                  "## Diagnostics", "## Mechanism", "## Distribution shift", "## Learning curves", "Deviations"):
         assert head in report
     assert "0.968" in report  # the paper's number beside ours
+    assert "shift train -> unseen_scenes:" in report and res["distribution_shift"]["summary"]["shift"]
     for png in ("compr", "aug_bc", "ablate_scenes", "proposals", "curves-ppo", "curves-bc_noisy"):
         assert (out / "figures" / f"{png}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # --report-only with no preset reads the study's own saved config, not the default (small) one

@@ -164,9 +164,9 @@ def write_report(results: dict, out: Path, title: str) -> Path:
     lines += ["", "## Convergence and budgets", "", *convergence_lines(results), "",
               "## Diagnostics", "", *diagnostic_lines(results), "",
               "## Mechanism", "", *mechanism_lines(results), "",
-              "## Distribution shift of the unseen scenes", "",  # filled by results.distribution_shift (HOOK, h20)
+              "## Distribution shift of the unseen scenes", "",  # results.distribution_shift
               *((results.get("distribution_shift") or {}).get("lines")
-                or ["not measured in this run (the procgen families' distribution-shift report)"]), ""]
+                or ["not measured (no view of this study is on disk)"]), ""]
     lines += ["## Learning curves", ""] + [f"![{a}](figures/curves-{a}.png)" for a in results["arms"]]
     lines += ["", "## How the intervals are made", "", results["ci_method"], ""]
     path = out / "report.md"

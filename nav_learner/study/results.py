@@ -89,11 +89,33 @@ def expert_gap(expert: dict[int, dict[str, str]]) -> dict:
     return out
 
 
-def distribution_shift(cfg: StudyConfig, views: dict) -> dict | None:
-    """HOOK (h20, datasets / procgen families): how far the unseen scenes are from the training scenes, from their
-    distribution-shift report function. Return {"summary": {...}, "lines": [markdown lines]}; the report prints
-    `lines` under "Distribution shift of the unseen scenes" and results.json keeps the dict. None until wired in."""
-    return None
+def distribution_shift(cfg: StudyConfig, views: dict, arms: dict | None = None) -> dict | None:
+    """How far the evaluation splits are from the training pairs (nav_common.data.shift: geodesic, tortuosity,
+    expert-path and start-depth distributions, free space; W1 / KS against train), measured on the first seed's
+    view that holds every training scene, cached beside it (shift.json: --report-only reuses it), plus BC's drop
+    from seen pairs to unseen scenes (the paper's premise: BC degrades there). None when no view is on disk."""
+    import json
+
+    from nav_common.data.shift import dataset_shift, shift_lines
+
+    cands = [v for arm in ("bc", "ppo", *sorted(views)) for _, v in sorted(views.get(arm, {}).items())]
+    view = next((v for v in cands if (Path(v) / "unseen_scenes").exists()), None)
+    if view is None:
+        return None
+    cache = Path(view) / "shift.json"
+    if cache.is_file():
+        rep = json.loads(cache.read_text())
+    else:
+        rep = dataset_shift(view, max_episodes=min(200, max(cfg.unseen_scenes, 20)), seed=0)
+        cache.write_text(json.dumps(rep))
+    lines = [f"measured on {Path(view).name} (up to {rep.get('max_episodes')} episodes a split):", "",
+             *[f"- {x}" for x in shift_lines(rep)]]
+    bc = (arms or {}).get("bc", {}).get("pooled", {})
+    if bc.get("seen_pairs") and bc.get("unseen_scenes"):
+        m = lambda s: bc[s]["success"].get("mean", float("nan"))  # noqa: E731
+        lines += ["", f"- BC's SR drop from seen pairs to unseen scenes: {m('seen_pairs') - m('unseen_scenes'):+.3f} "
+                  f"({m('seen_pairs'):.3f} -> {m('unseen_scenes'):.3f}); the paper's premise is a large drop"]
+    return {"summary": rep, "lines": lines}
 
 
 def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: dict | None = None) -> dict:
@@ -132,7 +154,7 @@ def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: di
                                                           "plateau_delta", "cap_factor", "vary_data_seed")},
                "deviations": deviations(cfg), "ci_method": stats.__doc__.strip(),
                "mechanism": mechanism.analyses(rows, views),
-               "distribution_shift": distribution_shift(cfg, views)}
+               "distribution_shift": distribution_shift(cfg, views, arms)}
     results["verdicts"] = all_verdicts(results, cfg.margin, 0.05, cfg.gap_scale, cfg.gap_floor)
     results["rows"] = {arm: {str(s): r for s, r in x.items()} for arm, x in rows.items()}
     return results
