@@ -82,7 +82,7 @@ def verdict_lines(results: dict) -> list[str]:
 def convergence_lines(results: dict) -> list[str]:
     lines = ["| arm | seed | converged | plateau evidence (last k evals) | budget reached / cap | env steps | "
              "gradient steps | wall (min) |", "|---|---|---|---|---|---|---|---|"]
-    for a, r in results["arms"].items():
+    for r in results["arms"].values():
         for seed, ps in r.get("per_seed", {}).items():
             c = ps.get("convergence", {})
             ev = c.get("reason", "?")
@@ -101,7 +101,7 @@ def diagnostic_lines(results: dict) -> list[str]:
     lines = ["SR / SPL per split (seen, unseen pairs, unseen scenes) of each seed's final checkpoint: sampled with "
              "the protocol's seed, sampled with other seeds, greedy; and the final training-policy entropy.", "",
              "| arm | seed | evaluation | seen | unseen pairs | unseen scenes | entropy |", "|---|---|---|---|---|---|---|"]
-    for a, r in results["arms"].items():
+    for r in results["arms"].values():
         for seed, d in r.get("diagnostics", {}).items():
             ent = d.get("entropy")
             for name, by in d.items():
@@ -164,9 +164,9 @@ def write_report(results: dict, out: Path, title: str) -> Path:
     lines += ["", "## Convergence and budgets", "", *convergence_lines(results), "",
               "## Diagnostics", "", *diagnostic_lines(results), "",
               "## Mechanism", "", *mechanism_lines(results), "",
-              "## Distribution shift of the unseen scenes", "",  # filled by results.distribution_shift (HOOK, h20)
+              "## Distribution shift of the unseen scenes", "",  # results.distribution_shift
               *((results.get("distribution_shift") or {}).get("lines")
-                or ["not measured in this run (the procgen families' distribution-shift report)"]), ""]
+                or ["not measured (no view of this study is on disk)"]), ""]
     lines += ["## Learning curves", ""] + [f"![{a}](figures/curves-{a}.png)" for a in results["arms"]]
     lines += ["", "## How the intervals are made", "", results["ci_method"], ""]
     path = out / "report.md"
