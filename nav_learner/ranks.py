@@ -178,6 +178,11 @@ class RankLearner(Learner):
         super().__init__(cfg, svc, episodes)
         if rank == 0:
             dist.barrier()
+        # One run, one incarnation: workers stamp their chunks with the one in rank 0's weights, and every rank's
+        # inbox drops another incarnation's chunks (a rank with its own would drop its whole shard and wait).
+        inc = torch.tensor([int(self.incarnation, 16)], dtype=torch.int64, device=next(self.policy.parameters()).device)
+        dist.broadcast(inc, src=0)
+        self.incarnation = self.inbox.incarnation = f"{int(inc.item()):012x}"
         if rank > 0:
             self.weights_msg = None  # its queryable stays silent: weights come from rank 0 only
             self.serves_spec = False  # and rank 0 alone admits workers (nav_learner.join)
