@@ -73,7 +73,7 @@ def _main(argv: list[str] | None = None) -> int:
             raise ValueError("--workers must be >= 1")
         keys.check_id(args.run, "--run")
         keys.check_id(f"{args.id_prefix}{args.first_index}", "--id-prefix")
-        resolve_device(args.device)  # MERGE(h19): cuda where torch sees none is one line here, not in each worker
+        resolve_device(args.device)  # cuda where torch sees none is one line here, not in each worker
     except ValueError as e:
         raise UsageError(str(e)) from None
     base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,

@@ -54,7 +54,7 @@ class WorkerArgs:
     max_versions: int = 0  # exit after this many rollouts (0 = until told to stop)
     step_delay_s: float = 0.0  # sleep before every env step: makes this worker a straggler (tests, benchmarks)
     lose_chunks: tuple[int, ...] = ()  # fault injection: these rollouts (0-based) are collected but never sent
-    device: str = "cpu"  # MERGE(h19): --device of the actor's policy (cuda for GPU simulator nodes)
+    device: str = "cpu"  # --device of the actor's policy (cuda for GPU simulator nodes)
 
 
 class _Stop(Exception):
@@ -77,7 +77,7 @@ class Worker:
         self.spec, self.episodes = self._fetch_spec()
         torch.manual_seed(self.spec.seed)
         self.policy = Policy(self.spec.policy)  # critic present iff the learner's algo is PPO (spec.policy.critic)
-        self.policy.to(resolve_device(args.device))  # MERGE(h19): weights are imported onto it (import_weights)
+        self.policy.to(resolve_device(args.device))  # weights are imported onto it (import_weights)
         self.expect = actor_expect(args.run, self.policy.state_dict())
         self.version, self.seq, self.preempt_at, self.recollect = -1, 0, None, False
         self.preempts: dict[tuple[int, int], int] = {}  # (version, use) -> min_steps, for rollouts not begun

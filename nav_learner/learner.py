@@ -77,7 +77,7 @@ class Learner:
         self.update = self.env_steps = 0
         self.t_cycle = time.perf_counter()
         cam = cfg.env.camera
-        self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb, cfg.policy.depth_dtype)  # MERGE(h19)
+        self.obs_spec = obs_spec_of((cam.height, cam.width), cam.rgb, cfg.policy.depth_dtype)
         self.spec = RunSpec(svc.run, cfg.algo, cfg.seed, cfg.num_envs, cfg.ppo.rollout_steps, cfg.scene_dir,
                             cfg.env, self.policy.cfg)
         if svc.resume:

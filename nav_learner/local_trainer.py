@@ -60,9 +60,8 @@ def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
     optimizer = make_optimizer(policy, cfg.ppo.lr, cfg.ppo.adam_eps)
     act_gen = torch.Generator().manual_seed(cfg.seed)
     mb_gen = torch.Generator().manual_seed(cfg.seed + 1)
-    store = {} if fields is None else {"fields": fields}  # MERGE: PointNavBatchEnv(..., fields=) comes with "speed"
     env = PointNavBatchEnv(cfg.env, cfg.num_envs, uniform_source(episodes, np.random.default_rng(cfg.seed)), scenes,
-                           **store)
+                           fields=fields)
     state = ActorState.initial(policy, env.reset())
     storage = RolloutStorage.like(cfg.ppo.rollout_steps, state.obs, state.hidden)
 
@@ -77,7 +76,7 @@ def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
             state, bootstrap, ended, returns = collect_rollout(policy, env, storage, state, act_gen)
             t1 = time.perf_counter()
             metrics = ppo_update(policy, optimizer, storage.to_batch(bootstrap), cfg.ppo, mb_gen,
-                                 amp=cfg.amp)  # MERGE(h19): bf16 autocast on CUDA
+                                 amp=cfg.amp)  # bf16 autocast on CUDA
             t2 = time.perf_counter()
             env_steps += storage.step * cfg.num_envs
             row = {"update": update, "env_steps": env_steps, **_episode_stats(ended, returns), **metrics,

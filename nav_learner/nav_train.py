@@ -79,7 +79,7 @@ def split_path(data: Path, split: str) -> Path:
 def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str) -> list[str]:
     budget = ["--total_env_steps", str(a.steps)] if a.steps else ["--num_updates", str(10 ** 9)]
     base = list(bench.learner)
-    if "--policy.preset" in extra:  # MERGE(h19): presets apply before every flag, so the benchmark's
+    if "--policy.preset" in extra:  # presets apply before every flag, so the benchmark's
         i = base.index("--policy.hidden")  # --policy.hidden 128 would shrink the preset's net (paper: 512)
         del base[i:i + 2]
     return [*base, "--scenes", bench.scene, "--episode_file", str(split_path(data, "train")),

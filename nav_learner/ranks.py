@@ -78,7 +78,7 @@ def dp_ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: Ro
     (ranks' columns concatenated in rank order) with the same generator state. Returns the global metrics."""
     params = [p for p in policy.parameters() if p.requires_grad]
     device = params[0].device
-    batch = batch.to(device) if batch is not None else None  # MERGE(h19): a GPU rank trains on its device
+    batch = batch.to(device) if batch is not None else None  # a GPU rank trains on its device
     world, rank = dist.get_world_size(), dist.get_rank()
     counts = torch.zeros(world, dtype=torch.int64, device=device)
     counts[rank] = 0 if batch is None else batch.num_envs
@@ -287,7 +287,7 @@ def _load(argv: list[str]):
 
 def rank_main(rank: int, world: int, argv: list[str], init: str, backend: str | None = None) -> None:
     """One rank: process group (NCCL on GPUs, gloo on CPU), RankLearner, run, leave the group."""
-    from nav_common.agent.device import for_rank  # MERGE(h19): one GPU per rank
+    from nav_common.agent.device import for_rank  # one GPU per rank
     cfg, svc, episodes = _load(argv)
     cfg.device = str(for_rank(cfg.device, rank))
     backend = backend or ("nccl" if cfg.device.startswith("cuda") else "gloo")

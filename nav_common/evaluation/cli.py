@@ -175,7 +175,7 @@ class Evaluator:
             env_cfg = self.env_config(ckpt.env_config)
             policy_from_checkpoint(ckpt, camera=env_cfg.camera, policy=self.policy_flags)  # checks, one line
             spec, name = ActorSpec("checkpoint", str(Path(path).resolve()), a.greedy, a.seed,
-                                   a.device), Path(path).stem  # MERGE(h19): --device
+                                   a.device), Path(path).stem  # --device
             header = {"checkpoint": str(Path(path).resolve()), "step": ckpt.update, "env_steps": ckpt.env_steps, "algo": ckpt.algo}
         header.update(tag=self.tag, settings=self.settings)
         lines = []
@@ -245,7 +245,7 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
         raise EvalError("--connect / --zenoh-config need --run ID (the learner's --service.run)")
     if a.run and not connected:
         raise EvalError("--run needs --connect ENDPOINT or --zenoh-config FILE")
-    try:  # MERGE(h19): a --device torch cannot use is one line, before any worker starts
+    try:  # a --device torch cannot use is one line, before any worker starts
         from nav_common.agent.device import resolve
         resolve(a.device)
     except ValueError as e:

@@ -30,7 +30,7 @@ class ActorSpec:
     checkpoint: str | None = None
     greedy: bool = False
     seed: int = 0
-    device: str = "cpu"  # MERGE(h19): nav-eval --device, where each worker's policy runs
+    device: str = "cpu"  # nav-eval --device, where each worker's policy runs
 
     def to_json(self) -> str:
         return json.dumps(self.__dict__)
@@ -43,7 +43,7 @@ def _make_actor(spec: ActorSpec):
         return ExpertActor()
     from nav_common.agent.checkpoint import load_checkpoint, policy_from_checkpoint
 
-    from nav_common.agent.device import resolve  # MERGE(h19)
+    from nav_common.agent.device import resolve
     policy = policy_from_checkpoint(load_checkpoint(spec.checkpoint)).to(resolve(spec.device))
     return PolicyActor(policy, spec.greedy, spec.seed)
 
