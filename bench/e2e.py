@@ -1,7 +1,7 @@
 """End to end: the single-process trainer against the distributed service, same env, model and env steps.
 
     python bench/e2e.py [--updates 6] [--workers 2] [--envs 8] [--res 32] [--hidden 128] [--learner-threads N]
-                        [--policy-lag 0|1] [--compare-lag 0|1] [--compare-threads N]
+                        [--policy-lag 0|1] [--compare-lag 0|1] [--compare-threads N] [--dataset DIR]
 
 Measured in one run, in this order: component costs on one core each (t_sim: s per env step of the batched
 env; t_infer: s per env step of Policy.act at batch B; t_train: s per sample of ppo_update, epochs included),
@@ -21,6 +21,12 @@ the time a worker waited for weights it may collect with), and sync_bound_sps = 
 workers + t_train_learner): the best a synchronous loop (--policy-lag 0) can do (workers idle during the
 update, the learner idle during collection), t_train_learner being t_train with the learner's threads.
 --policy-lag 1 overlaps the two; --compare-lag L also runs the service with lag L (keys suffixed _lag<L>).
+
+--dataset DIR trains on a `nav-dataset build` folder's train split instead of --scene: the service runs warm (the
+learner serves DIR's goal-field store, as nav-train does; the single trainer opens it too) and, in the same round,
+cold (no store: every new goal fast-marched on a worker's hot path), reported as sps_distributed_cold beside
+sps_distributed, with the workers' fields_computed / fields_fetched summed over the first update's chunks (the
+first rollouts).
 """
 from __future__ import annotations
 
@@ -42,6 +48,8 @@ import torch  # noqa: E402
 
 from nav_common.agent.policy import Policy, PolicyConfig  # noqa: E402
 from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout  # noqa: E402
+from nav_common.data.dataset import read_split  # noqa: E402
+from nav_common.data.fields import open_field_store  # noqa: E402
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv  # noqa: E402
 from nav_common.sim.episode import EpisodeRules  # noqa: E402
 from nav_common.sim.render import CameraSpec  # noqa: E402
@@ -53,7 +61,8 @@ from nav_learner.train_config import TrainConfig  # noqa: E402
 
 
 def make_cfg(a, num_envs: int) -> TrainConfig:
-    return TrainConfig(seed=0, num_envs=num_envs, num_updates=a.updates + a.warmup, scenes=[a.scene], progress=False,
+    source = {"dataset": str(a.dataset), "scenes": []} if a.dataset else {"scenes": [a.scene]}
+    return TrainConfig(seed=0, num_envs=num_envs, num_updates=a.updates + a.warmup, progress=False, **source,
                        log_every=10 ** 6, env=EnvConfig(camera=CameraSpec(a.res, a.res), max_steps=150),
                        policy=PolicyConfig(depth=(a.res, a.res), hidden=a.hidden),
                        ppo=PPOConfig(rollout_steps=a.T, epochs=a.epochs, num_minibatches=2, lr=1e-3))
@@ -84,8 +93,9 @@ def components(a, episodes, scenes) -> dict:
     torch.manual_seed(0)
     policy = Policy(make_cfg(a, a.envs).policy)
     big = make_cfg(a, a.envs * a.workers)
+    fields = open_field_store(a.dataset) if a.dataset else None
     env = TimedEnv(PointNavBatchEnv(big.env, a.envs, lambda b: episodes[int(rng.integers(len(episodes)))],
-                                    scenes))
+                                    scenes, fields=fields))
     state = ActorState.initial(policy, env.env.reset())
     storage = RolloutStorage.like(a.T, state.obs, state.hidden)
     gen = torch.Generator().manual_seed(0)
@@ -96,7 +106,8 @@ def components(a, episodes, scenes) -> dict:
     n = reps * a.T * a.envs
     t_sim, t_infer = env.seconds / n, (time.perf_counter() - t0 - env.seconds) / n
     # A learner batch (workers x B envs, T steps) and the update on it.
-    env = PointNavBatchEnv(big.env, big.num_envs, lambda b: episodes[int(rng.integers(len(episodes)))], scenes)
+    env = PointNavBatchEnv(big.env, big.num_envs, lambda b: episodes[int(rng.integers(len(episodes)))], scenes,
+                           fields=fields)
     state = ActorState.initial(policy, env.reset())
     storage = RolloutStorage.like(a.T, state.obs, state.hidden)
     _, boot, _, _ = collect_rollout(policy, env, storage, state, gen)
@@ -126,12 +137,16 @@ def components(a, episodes, scenes) -> dict:
 
 def single(a, episodes, scenes) -> float:
     torch.set_num_threads(1)
-    _, hist = train_ppo(make_cfg(a, a.envs * a.workers), episodes, scenes)
+    fields = open_field_store(a.dataset) if a.dataset else None
+    _, hist = train_ppo(make_cfg(a, a.envs * a.workers), episodes, scenes, fields=fields)
     timed = hist[a.warmup:]
     return sum(r["num_valid"] for r in timed) / sum(r["collect_s"] + r["update_s"] for r in timed)
 
 
-def distributed(a, episodes) -> tuple[float, dict]:
+def distributed(a, episodes, store: bool = True, fetch: bool = False) -> tuple[float, dict]:
+    """The service (Learner here, `--workers` spawned nav-actor workers); with --dataset, `store` False serves no
+    field store (cold), `fetch` True makes the workers fetch it over zenoh into a fresh cache instead of opening
+    DIR in place. Returns (env steps / cycle wall time over the timed updates, the per-cycle split)."""
     from nav_actors.main import reap, spawn_workers
     from nav_actors.worker import WorkerArgs
     from nav_common.transport.bus import free_port
@@ -139,9 +154,13 @@ def distributed(a, episodes) -> tuple[float, dict]:
 
     cfg = make_cfg(a, a.envs)
     cfg.torch_threads = a.learner_threads
+    if not store:
+        cfg.dataset = None  # the episodes stay the dataset's; their scenes are built from their ids
     lag = a.policy_lag if a.policy_lag is not None else ServiceConfig.policy_lag
-    endpoint, run = f"tcp/127.0.0.1:{free_port()}", f"e2e{os.getpid()}"
+    endpoint, run = f"tcp/127.0.0.1:{free_port()}", f"e2e{os.getpid()}{int(store)}{int(fetch)}"
     with tempfile.TemporaryDirectory() as tmp:
+        os.environ["NAVFLEET_FIELD_CACHE"] = str(Path(tmp) / "cache")  # fresh: cold caches, a fetch really fetches
+        os.environ["NAVFLEET_FIELDS_FETCH"] = "1" if fetch else "0"
         learner = Learner(cfg, ServiceConfig(run=run, endpoint=endpoint, out=tmp, checkpoint_every=0,
                                              min_workers=a.workers, policy_lag=lag), episodes)
         procs = []
@@ -160,6 +179,8 @@ def distributed(a, episodes) -> tuple[float, dict]:
              "other_s": per("cycle_s") - per("gather_s") - per("update_s"), "collect_s": per("collect_s"),
              "actor_wait_s": per("actor_wait_s"), "chunk_path_s": per("chunk_path_s"),
              "policy_lag": per("policy_lag"), "dropped": float(timed[-1]["dropped"])}
+    for k in ("fields_computed", "fields_fetched"):  # the workers' counters over the first update's chunks
+        split[k] = float(learner.history[0].get(k, 0))
     return sum(r["num_valid"] for r in timed) / wall, split
 
 
@@ -182,9 +203,16 @@ def main() -> None:
                     help="also run the service with this policy lag (keys suffixed _lag<L>)")
     ap.add_argument("--compare-threads", type=int, default=0,
                     help="also run the service with this many learner threads (sps_distributed_threads<N>)")
+    ap.add_argument("--dataset", type=Path, default=None,
+                    help="a nav-dataset build folder: train on its train split, warm (field store) and cold")
     a = ap.parse_args()
     scenes = SceneLibrary()
-    episodes = sample_episodes(scenes, [a.scene], 100, 0, EpisodeRules(max_geodesic=5.0))
+    if a.dataset:
+        if not (a.dataset / "dataset.json").is_file():
+            ap.error(f"--dataset {a.dataset}: no dataset.json there; build one with `nav-dataset build --out DIR`")
+        episodes = read_split(a.dataset, "train")
+    else:
+        episodes = sample_episodes(scenes, [a.scene], 100, 0, EpisodeRules(max_geodesic=5.0))
     load0 = os.getloadavg()[0]
     cores = os.cpu_count() or 1
     rounds = []
@@ -192,6 +220,8 @@ def main() -> None:
         comp = components(a, episodes, scenes)
         r = {**comp, "sps_single": single(a, episodes, scenes)}
         r["sps_distributed"], r["split"] = distributed(a, episodes)
+        if a.dataset:
+            r["sps_distributed_cold"], r["split_cold"] = distributed(a, episodes, store=False)
         if a.compare_threads:
             b = argparse.Namespace(**{**vars(a), "learner_threads": a.compare_threads})
             r[f"sps_distributed_threads{a.compare_threads}"], other = distributed(b, episodes)
@@ -213,6 +243,10 @@ def main() -> None:
                                "t_train", "t_train_reference", "update_speedup")}
     row.update({k: med(k) for k in keys_ if k not in row})
     row["speedup_vs_single"] = row["sps_distributed"] / row["sps_single"]
+    if a.dataset:
+        row["sps_warm_over_cold"] = row["sps_distributed"] / row["sps_distributed_cold"]
+        row.update(dataset=str(a.dataset), train_episodes=len(episodes),
+                   goals=len({(e.scene_id, *e.goal_position) for e in episodes}))
     row["ratio_to_sync_bound"] = row["sps_distributed"] / row["sync_bound_sps"]
     for sk in (k for k in rounds[0] if k.startswith("split")):  # split, split_lag<L>
         name = "distributed_update" + sk[5:]

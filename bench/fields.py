@@ -8,7 +8,8 @@ Modes, each a fresh Learner (this process, router) + `--workers` spawned nav-act
   fetched  the same, but workers fetch it over zenoh into a fresh local cache (NAVFLEET_FIELDS_FETCH=1)
   cold     the learner serves no store: every new goal is fast-marched on the worker's hot path
 Last line, JSON: per mode sps (env steps / cycle wall time over the timed updates), the first update's
-fields_computed and fields_fetched (summed over the workers' chunks) and the last's, and sps_warm / sps_cold.
+fields_computed and fields_fetched (summed over the workers' chunks), and sps_warm / sps_cold.
+`bench/e2e.py --dataset DIR` reports the warm and cold service beside the single trainer and the component costs.
 """
 from __future__ import annotations
 
@@ -16,54 +17,21 @@ import argparse
 import json
 import os
 import sys
-import tempfile
-import threading
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
-import numpy as np  # noqa: E402
 
 
 def run_mode(a, mode: str, episodes) -> dict:
-    from nav_actors.main import reap, spawn_workers
-    from nav_actors.worker import WorkerArgs
-    from nav_common.agent.policy import PolicyConfig
-    from nav_common.sim.env import EnvConfig
-    from nav_common.sim.render import CameraSpec
-    from nav_common.transport.bus import free_port
-    from nav_learner.learner import Learner
-    from nav_learner.ppo import PPOConfig
-    from nav_learner.service_config import ServiceConfig
-    from nav_learner.train_config import TrainConfig
+    """One mode through bench/e2e.py's service run (the same Learner + spawned workers; one epoch an update)."""
+    from bench.e2e import distributed
 
-    cfg = TrainConfig(seed=0, num_envs=a.envs, num_updates=a.updates + a.warmup, progress=False, log_every=10 ** 6,
-                      dataset=None if mode == "cold" else str(a.dataset), scenes=[],
-                      env=EnvConfig(camera=CameraSpec(a.res, a.res), max_steps=500),
-                      policy=PolicyConfig(depth=(a.res, a.res), hidden=a.hidden),
-                      ppo=PPOConfig(rollout_steps=a.T, epochs=1, num_minibatches=2, lr=1e-3))
-    endpoint, run = f"tcp/127.0.0.1:{free_port()}", f"fields{os.getpid()}{mode}"
-    with tempfile.TemporaryDirectory() as tmp:
-        os.environ["NAVFLEET_FIELD_CACHE"] = str(Path(tmp) / "cache")  # a fresh cache: fetched really fetches
-        os.environ["NAVFLEET_FIELDS_FETCH"] = "1" if mode == "fetched" else "0"
-        learner = Learner(cfg, ServiceConfig(run=run, endpoint=endpoint, out=tmp, checkpoint_every=0,
-                                             min_workers=a.workers), episodes)
-        procs = []
-        try:
-            procs = spawn_workers(a.workers, WorkerArgs(run, "", 0, endpoint, connect_timeout=120), prefix="f")
-            t = threading.Thread(target=learner.run)
-            t.start()
-            t.join()
-        finally:
-            learner.stopping = True
-            reap(procs)
-    rows = learner.history
-    timed = rows[a.warmup:]
-    pick = lambda r: {k: r.get(k) for k in ("fields_computed", "fields_fetched")}  # noqa: E731
-    return {"sps": sum(r["num_valid"] for r in timed) / sum(r["cycle_s"] for r in timed),
-            "first_update": pick(rows[0]), "last_update": pick(rows[-1]),
-            "collect_s": float(np.mean([r["collect_s"] for r in timed]))}
+    b = argparse.Namespace(**{**vars(a), "epochs": 1, "policy_lag": None, "learner_threads": 1, "scene": None})
+    sps, split = distributed(b, episodes, store=mode != "cold", fetch=mode == "fetched")
+    return {"sps": sps, "first_update": {k: split[k] for k in ("fields_computed", "fields_fetched")},
+            "collect_s": split["collect_s"]}
 
 
 def main() -> None:
@@ -78,6 +46,7 @@ def main() -> None:
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--modes", nargs="+", default=["warm", "fetched", "cold"], choices=["warm", "fetched", "cold"])
     a = ap.parse_args()
+    a.dataset = Path(a.dataset)
     from nav_common.data.dataset import read_split
 
     episodes = read_split(a.dataset, "train")

@@ -35,11 +35,17 @@ def test_expert_bench_prints_json_last_line():
     assert row["episodes"] == 2 and 0.0 <= row["spl"] <= row["success"] <= 1.0
 
 
-def test_e2e_bench_prints_json_last_line():
-    """Tiny sizes: a learner, 2 spawned workers and the single-process trainer, one timed update each."""
+def test_e2e_bench_prints_json_last_line(tmp_path, shared_data):
+    """Tiny sizes on a one-scene dataset: a learner, 2 spawned workers and the single-process trainer, one timed
+    update each; the service warm (the dataset's field store) and cold (none) in the same run."""
+    from nav_common.cli.dataset import main
+
+    ds = tmp_path / "ds"
+    assert main(["build", "--out", str(ds), "--train-scenes", str(shared_data / "van-gogh-room.navmesh"),
+                 "--unseen-scenes", "0", "--train", "6", "--seen", "1", "--unseen", "1", "--aug", "0"]) == 0
     out = subprocess.run([sys.executable, str(ROOT / "bench" / "e2e.py"), "--rounds", "1", "--updates", "1",
-                          "--warmup", "1", "--envs", "2", "--T", "8", "--epochs", "1", "--res", "16", "--hidden", "32"],
-                         capture_output=True, text=True, timeout=300, check=True).stdout
+                          "--warmup", "1", "--envs", "2", "--T", "8", "--epochs", "1", "--res", "16", "--hidden", "32",
+                          "--dataset", str(ds)], capture_output=True, text=True, timeout=300, check=True).stdout
     row = json.loads(out.strip().splitlines()[-1])
     assert {"sps_single", "sps_distributed", "pipeline_bound_sps", "ratio", "chunk_path_share"} <= set(row)
     assert row["sps_single"] > 0 and row["sps_distributed"] > 0 and 0 < row["chunk_path_share"] < 1
@@ -47,6 +53,10 @@ def test_e2e_bench_prints_json_last_line():
     # The update's speed-up is the quotient of the two timings of the same update in the same run.
     assert row["t_train"] > 0 and row["t_train_reference"] > 0
     assert row["update_speedup"] == pytest.approx(row["t_train_reference"] / row["t_train"], rel=1e-3)
+    # Warm: every goal field came from the store; cold: the workers fast-marched them (a counter that can fail).
+    assert row["train_episodes"] == 6 and row["distributed_update"]["fields_computed"] == 0
+    assert row["distributed_update_cold"]["fields_computed"] > 0
+    assert row["sps_warm_over_cold"] == pytest.approx(row["sps_distributed"] / row["sps_distributed_cold"], rel=1e-3)
 
 
 def test_gpu_bench_runs_on_cpu_and_prints_json_last_line():
