@@ -68,15 +68,9 @@ def rss_kb(pid: int) -> int:
 
 
 def rows(path: Path) -> list[dict]:
-    if not path.exists():
-        return []
-    out = []
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except ValueError:  # a line being written right now
-            pass
-    return out
+    from nav_common.files import read_jsonl
+
+    return read_jsonl(path)  # (a line may be being written right now)
 
 
 # ---- rewriting real messages ---------------------------------------------------------------------------------

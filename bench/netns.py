@@ -196,8 +196,9 @@ def actor_argv(run: str, connect: str, prefix: str, workers: int = 1, zcfg: Path
 
 
 def rows(out: Path) -> list[dict]:
-    f = out / "log.jsonl"
-    return [json.loads(line) for line in f.read_text().splitlines() if line.strip()] if f.exists() else []
+    from nav_common.files import read_jsonl
+
+    return read_jsonl(out / "log.jsonl")
 
 
 def wait_rows(out: Path, pred, timeout: float, lab: Lab | None = None, what: str = "rows") -> list[dict]:

@@ -11,6 +11,7 @@ import queue
 import time
 from pathlib import Path
 
+from nav_common.files import read_jsonl
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, BusError, zenoh_config
 from nav_common.transport.wire import Expect, Rejections
@@ -170,7 +171,7 @@ class Dashboard:
     def summary(self) -> None:
         """The learning curve from eval.jsonl, and where things are."""
         path = self.out / "eval.jsonl"
-        rows = [json.loads(x) for x in path.read_text().splitlines()] if path.exists() else []
+        rows = read_jsonl(path)  # (nav-eval may be appending a line right now)
         held = [r for r in rows if r["split"] == "unseen_pairs"]
         # nav-eval's rows: step = update, env_steps = env steps; the learner's own rows: step = env steps
         curve = "  ".join(f"{r.get('env_steps', r['step'])}:{r['success']:.2f}" for r in held)

@@ -29,6 +29,7 @@ from pathlib import Path
 import torch
 
 from nav_common.errors import CheckpointError
+from nav_common.files import atomic_write
 
 FORMAT = "navfleet-checkpoint-v1"
 _NAME = re.compile(r"^ckpt-(\d{6,})\.pt$")
@@ -119,24 +120,11 @@ def save_checkpoint(path: str | Path, *, policy_state: dict, policy_config: dict
     torch.save({"format": FORMAT, "sha256": payload_sha256(payload), "payload": payload}, buf)
     path.parent.mkdir(parents=True, exist_ok=True)
     _remove_orphan_temps(path.parent)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(tmp, "wb") as f:
-            f.write(buf.getbuffer())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        atomic_write(path, buf.getbuffer())
     except OSError as e:  # disk full, quota, read-only: the temp file goes, the previous checkpoint stays whole
         raise CheckpointError(f"checkpoint {path}: cannot write ({e.strerror or type(e).__name__}); the previous "
                               f"checkpoint is intact: free space in {path.parent} and resume") from None
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    dfd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dfd)  # the rename itself survives a crash
-    finally:
-        os.close(dfd)
     return path
 
 

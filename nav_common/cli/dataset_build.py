@@ -205,7 +205,8 @@ def cmd_build(a) -> int:
 def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
     from nav_common.cli.dataset import _console, _progress, _size, _table, _version
     from nav_common.cli.scene_args import scene_library
-    from nav_common.data.dataset import _atomic_write, attach_shortest_paths, write_split
+    from nav_common.data.dataset import attach_shortest_paths, write_split
+    from nav_common.files import atomic_write
     from nav_common.data.fields import FIELDS_DIR
     from nav_common.data.official import summary_line, take_split
     from nav_common.data.scene_files import scene_records
@@ -287,7 +288,7 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
             if sid.startswith("proc://"):
                 export_glb(generate_scene(sid), out / "scenes" / f"{scene_name(sid)}.glb")
     # No timestamps: the same arguments must give the same bytes.
-    _atomic_write(out / MANIFEST, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
+    atomic_write(out / MANIFEST, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
     _table("dataset " + a.out, splits, {}, extra_col=("bytes", lambda s: _size(out / s)))
     for s, rep in reports.items():
         _console().print(summary_line(s, rep))

@@ -25,6 +25,7 @@ from typing import Iterable
 
 from nav_common.sim.episode import Episode
 from nav_common.errors import DatasetError
+from nav_common.files import atomic_write
 
 DECIMALS = 6
 EPISODE_KEYS = ("episode_id", "scene_id", "start_position", "start_rotation", "info", "goals", "shortest_paths",
@@ -157,14 +158,6 @@ def dumps(episodes: Iterable[Episode]) -> bytes:
     return buf.getvalue()
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Readers (the trainer, a concurrent check) never see a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def write_split(root: str | Path, split: str, episodes: list[Episode], per_scene: bool = False) -> Path:
     """Write `{root}/{split}/{split}.json.gz` (and `content/{scene}.json.gz` with per_scene); returns the top file."""
     top = split_path(root, split)
@@ -173,7 +166,7 @@ def write_split(root: str | Path, split: str, episodes: list[Episode], per_scene
         for old in content.glob("*.json.gz"):
             old.unlink()
     if not per_scene:
-        _atomic_write(top, dumps(episodes))
+        atomic_write(top, dumps(episodes))
         return top
     by_scene: dict[str, list[Episode]] = {}
     for ep in episodes:
@@ -184,8 +177,8 @@ def write_split(root: str | Path, split: str, episodes: list[Episode], per_scene
         if n in names:
             raise DatasetError(f"{top}: scenes {names[n]!r} and {sid!r} would share content file {n}.json.gz")
         names[n] = sid
-        _atomic_write(content / f"{n}.json.gz", dumps(by_scene[sid]))
-    _atomic_write(top, dumps([]))
+        atomic_write(content / f"{n}.json.gz", dumps(by_scene[sid]))
+    atomic_write(top, dumps([]))
     return top
 
 

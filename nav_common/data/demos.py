@@ -23,7 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-from nav_common.data.dataset import _atomic_write, _rvec, dumps, scene_name
+from nav_common.data.dataset import _rvec, dumps, scene_name
+from nav_common.files import atomic_write
 from nav_common.errors import DatasetError
 from nav_common.sim.episode import Episode, yaw_to_quat
 from nav_common.sim.env import pointgoal
@@ -168,7 +169,7 @@ def _save(path: Path, key: str, tr: Trajectories) -> None:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     try:
-        _atomic_write(path, buf.getvalue())
+        atomic_write(path, buf.getvalue())
     except OSError as e:
         raise DatasetError(f"{path}: cannot write the demonstration cache ({e.strerror or e}); "
                            "point the cache at a writable folder") from None

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from nav_common.data.fields import FIELDS_DIR, FieldStore, open_field_store
+from nav_common.files import sha256_file
 from nav_common.errors import DatasetError
 
 FORMAT = "navfleet-field-service/1"
@@ -49,14 +50,6 @@ def data_key(run: str, file_no: int, chunk_no: int) -> str:
     return f"{_prefix(run)}/data/{int(file_no)}/{int(chunk_no)}"
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def build_index(dataset_dir: str | Path, chunk: int = CHUNK) -> dict | None:
     """The service's index of DIR/fields, or None when the dataset has no field store."""
     root = Path(dataset_dir).resolve()
@@ -70,7 +63,7 @@ def build_index(dataset_dir: str | Path, chunk: int = CHUNK) -> dict | None:
             with open(p, "rb") as f:
                 for block in iter(lambda: f.read(chunk), b""):
                     crcs.append(zlib.crc32(block))
-            files.append({"name": p.name, "scene_id": sid, "size": p.stat().st_size, "sha256": _sha256(p),
+            files.append({"name": p.name, "scene_id": sid, "size": p.stat().st_size, "sha256": sha256_file(p),
                           "crc32": crcs, "fields": len(sf.index)})
     return {"format": FORMAT, "dataset": str(root), "chunk": chunk, "files": files}
 
@@ -136,7 +129,7 @@ def _visible(index: dict) -> bool:
         p = root / f["name"]
         if not p.is_file() or p.stat().st_size != f["size"]:
             return False
-        if p.suffix == ".npz" and _sha256(p) != f["sha256"]:  # small: the index decides which goals are where
+        if p.suffix == ".npz" and sha256_file(p) != f["sha256"]:  # small: the index decides which goals are where
             return False
     return True
 

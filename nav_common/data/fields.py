@@ -30,7 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nav_common.data.dataset import _atomic_write, scene_name
+from nav_common.data.dataset import scene_name
+from nav_common.files import atomic_write
 from nav_common.errors import DatasetError
 from nav_common.sim.geodesic import _SEED_RADIUS_CELLS, GoalField, goal_key
 from nav_common.sim.navgrid import NavGrid
@@ -87,7 +88,7 @@ class SceneFieldWriter:
         os.replace(self._tmp, self.dir / f"{self.name}.u16")
         buf = io.BytesIO()
         np.savez(buf, **arrays)  # deterministic bytes: the same episodes give the same store
-        _atomic_write(self.dir / f"{self.name}.npz", buf.getvalue())
+        atomic_write(self.dir / f"{self.name}.npz", buf.getvalue())
         return self.dir / f"{self.name}.u16"
 
     def abort(self) -> None:

@@ -19,6 +19,7 @@ import hashlib
 import json
 from pathlib import Path
 
+from nav_common.files import sha256_file
 from nav_common.errors import DatasetError, SceneError
 from nav_common.sim.scenes import MESH_SUFFIXES, resolve_scene_file
 
@@ -127,14 +128,6 @@ def resolve_scene_args(items: list[str], scene_dir=None, config=None, what: str 
 
 
 # -- recorded scene files ---------------------------------------------------------------------------------
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _files_of(scene_id: str, scene_dir) -> list[Path]:
     """The files a scene's geometry comes from: the mesh and, when there is one, its sibling navmesh."""
     path = resolve_scene_file(scene_id, scene_dir)
@@ -148,7 +141,7 @@ def scene_records(scene_ids, scene_dir=None) -> dict[str, dict]:
     for sid in scene_ids:
         if sid.startswith("proc://"):
             continue
-        out[sid] = {f.name: _sha256(f) for f in _files_of(sid, scene_dir)}
+        out[sid] = {f.name: sha256_file(f) for f in _files_of(sid, scene_dir)}
     return out
 
 
@@ -156,7 +149,7 @@ def verify_scenes(records: dict, scene_dir=None, where: str = "dataset") -> None
     """DatasetError (one line) for a recorded scene whose files are missing or changed."""
     for sid, files in records.items():
         try:
-            now = {f.name: _sha256(f) for f in _files_of(sid, scene_dir)}
+            now = {f.name: sha256_file(f) for f in _files_of(sid, scene_dir)}
         except SceneError as e:
             raise DatasetError(f"{where}: {e} (the dataset was built on it)") from None
         for name, digest in files.items():

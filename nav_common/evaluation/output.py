@@ -11,7 +11,7 @@ import json
 import os
 from pathlib import Path
 
-from nav_common.evaluation.watch import atomic_write
+from nav_common.files import atomic_write, read_jsonl
 
 SUMMARY_METRICS = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions", "steps")
 
@@ -37,18 +37,6 @@ def jsonl_line(header: dict, split: str, agg: dict, result_file: Path) -> dict:
     line.update(tag=header["tag"], greedy=header["settings"]["greedy"], seed=header["settings"]["seed"],
                 result=str(result_file))
     return line
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    if not Path(path).is_file():
-        return []
-    out = []
-    for text in Path(path).read_text().splitlines():
-        try:
-            out.append(json.loads(text))
-        except json.JSONDecodeError:
-            pass  # a torn line from a crash mid-append
-    return out
 
 
 def append_jsonl(path: Path, line: dict) -> bool:

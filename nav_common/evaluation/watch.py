@@ -18,7 +18,6 @@ the results writer makes that redo idempotent (see output.py). A checkpoint that
 from __future__ import annotations
 
 import json
-import os
 import queue
 import threading
 import time
@@ -27,22 +26,7 @@ from typing import Callable
 
 from nav_common.agent.checkpoint import list_checkpoints
 from nav_common.errors import CheckpointError
-
-
-def atomic_write(path: Path, data: bytes) -> None:
-    """temp file in the same folder -> fsync -> os.replace -> fsync of the folder."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
+from nav_common.files import atomic_write
 
 
 class WatchState:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from nav_common.evaluation.output import read_jsonl
+from nav_common.files import read_jsonl
 from nav_learner.study import inference
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nav_common.evaluation.output import read_jsonl
+from nav_common.files import read_jsonl
 from nav_learner.study import convergence, mechanism, stats
 from nav_learner.study.arms import ARMS
 from nav_learner.study.config import StudyConfig

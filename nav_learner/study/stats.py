@@ -19,30 +19,14 @@ import math
 
 import numpy as np
 
-Z95 = 1.959963984540054
+from nav_common.evaluation.stats import Z95, bootstrap_ci, wilson  # noqa: F401 (wilson: re-exported)
+
 QUANTILES = np.linspace(0.0, 1.0, 1001)
 
 
-def wilson(k: float, n: int, z: float = Z95) -> tuple[float, float]:
-    if n <= 0:
-        return float("nan"), float("nan")
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, min(p, mid - half)), min(1.0, max(p, mid + half))  # float: keep p inside at k = 0 or n
-
-
 def bootstrap(x, seed: int = 0, resamples: int = 2000) -> tuple[float, float]:
-    """Percentile bootstrap CI of the mean (seeded: the same values give the same interval)."""
-    x = np.asarray(x, np.float64)
-    if x.size == 0:
-        return float("nan"), float("nan")
-    rng = np.random.default_rng(seed)
-    means = x[rng.integers(0, x.size, size=(resamples, x.size))].mean(axis=1)
-    lo, hi = np.quantile(means, [0.025, 0.975])
-    m = float(x.mean())
-    return min(float(lo), m), max(float(hi), m)
+    """Percentile bootstrap 95 % CI of the mean (seeded: the same values give the same interval)."""
+    return bootstrap_ci(x, seed, resamples)
 
 
 def t_interval(x) -> tuple[float, float] | None:
