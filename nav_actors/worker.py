@@ -279,11 +279,14 @@ class Worker:
 
     # ---- BC ----------------------------------------------------------------------------------------------
     def run_bc(self) -> None:
+        from nav_common.data.field_service import worker_fields
         from nav_common.sim.expert import demonstrate
 
         spec, a = self.spec, self.args
         by_id = {e.episode_id: e for e in self.episodes}
         scenes = SceneLibrary(spec.scene_dir)
+        self.fields = worker_fields(self.bus, a.run, {e.scene_id for e in self.episodes})  # as the PPO workers
+        computed = 0
         while not self.stop:
             self.poll_control()
             if not self.assigned:
@@ -293,11 +296,14 @@ class Worker:
             # noisy demos: seeded by (run seed, episode id), so a demo does not depend on which worker made it
             rng = np.random.default_rng([spec.seed, zlib.crc32(ep.episode_id.encode())])
             # dynamics only, as build_trajectories: the learner renders observations on demand
-            demo = demonstrate(ep, scenes, spec.env, render=False, noise=self.demo_noise, rng=rng)
+            demo = demonstrate(ep, scenes, spec.env, render=False, noise=self.demo_noise, rng=rng,
+                               fields=self.fields.store)
+            computed += demo.fields_computed
             arrays = {"actions": np.asarray(demo.actions, np.int64),
                       "positions": np.asarray(demo.positions, np.float64), "yaws": np.asarray(demo.yaws, np.float64)}
             self.pub.put(encode("trajectory", a.run, a.worker_id, 0, self.seq, arrays,
-                                {"episode_id": ep.episode_id, "metrics": plain_metrics(demo.metrics)}))
+                                {"episode_id": ep.episode_id, "metrics": plain_metrics(demo.metrics),
+                                 "fields_computed": computed, "fields_fetched": int(self.fields.fetched)}))
             self.seq += 1
         raise _Stop
 

@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from nav_common.data.dataset import episode_from_json, episode_to_json
+from nav_common.data.field_service import chunk_field_counts
 from nav_common.data.demos import DemoObservations, Trajectories
 from nav_common.sim.scenes import SceneLibrary
 from nav_learner.assignments import Assignments
@@ -42,6 +43,7 @@ def collect_bc(learner, t_start: float | None = None) -> Trajectories:
     t = learner.svc.barrier_timeout_s
     plan = Assignments(list(todo), timeout_s=None if t == 0 else (t if t > 0 else float("inf")))
     got: dict[str, tuple] = {}
+    latest: dict[str, object] = {}  # each worker's last trajectory: its fields counters are running totals
     next_check = 0.0
     while not plan.complete() and not learner.out_of_budget(t_start):
         now = time.monotonic()
@@ -63,6 +65,7 @@ def collect_bc(learner, t_start: float | None = None) -> Trajectories:
             if part is None:
                 learner.rejected["shape"] += 1  # its episode stays owed: the deadline gives it to someone else
                 continue
+            latest[w] = msg
             if plan.deliver(w, eid, now):
                 got[eid] = part
             else:
@@ -72,6 +75,7 @@ def collect_bc(learner, t_start: float | None = None) -> Trajectories:
         elif r is None:
             time.sleep(0.001)
     learner.bc_reassigned = plan.reassigned
+    learner.bc_field_counts = chunk_field_counts(list(latest.values()))
     done = [e for e in todo if e in got]
     return Trajectories.from_parts([todo[e] for e in done], [got[e] for e in done])
 
@@ -97,7 +101,7 @@ def train_bc(learner, log, t_start: float) -> list[dict]:
     demos = bc_source(learner, tr)
     history, rng = [], np.random.default_rng(learner.cfg.seed)
     log.log(0, {"demos": len(tr), "collect_s": time.perf_counter() - t0, "demo_steps": int(tr.lengths().sum()),
-                "reassigned": learner.bc_reassigned,
+                "reassigned": learner.bc_reassigned, **learner.bc_field_counts,
                 "demo_bytes": tr.nbytes()}, prefix="bc_data")
     while not learner.out_of_budget(t_start) and len(tr):
         t1, sums, n = time.perf_counter(), {}, 0

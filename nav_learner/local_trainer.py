@@ -240,8 +240,9 @@ def bc_trajectories(cfg: TrainConfig, train: dict[str, list[Episode]], scenes: S
     """Expert trajectories of every training split, each split cached in its own folder (train and train_aug
     caches stay valid whichever combination a run asks for)."""
     cache = cfg.demo_cache or (str(Path(cfg.dataset) / "demos") if cfg.dataset else None)
-    return Trajectories.concat([build_trajectories(eps, scenes, cfg.env, None if cache is None else Path(cache) / split)
-                                for split, eps in train.items()])
+    store = _field_store(cfg.dataset)  # the experts read their goals' fields (no fast marching per demo)
+    return Trajectories.concat([build_trajectories(eps, scenes, cfg.env, None if cache is None else Path(cache) / split,
+                                                   fields=store) for split, eps in train.items()])
 
 
 def _run(cfg: TrainConfig) -> dict:

@@ -97,3 +97,23 @@ def test_learner_log_counts_are_ints_only():
             ({"fields_computed": 3, "fields_fetched": 10}, {"fields_computed": "9", "fields_fetched": True}, {})]
     assert chunk_field_counts(msgs) == {"fields_computed": 3, "fields_fetched": 10}
     assert np.isscalar(chunk_field_counts([])["fields_computed"])
+
+
+def test_expert_demos_read_goal_fields_from_the_store(dataset):
+    """BC's expert (local trainer and service workers alike) reads its goals' fields from the dataset's store:
+    nothing is fast-marched per demonstration; without the store every demo computes its goal's field."""
+    from nav_common.data.dataset import read_split
+    from nav_common.data.demos import build_trajectories
+    from nav_common.data.fields import open_field_store
+    from nav_common.sim.env import EnvConfig
+    from nav_common.sim.expert import demonstrate
+    from nav_common.sim.scenes import SceneLibrary
+
+    eps, scenes, env = read_split(dataset, "train"), SceneLibrary(), EnvConfig()
+    store = open_field_store(dataset)
+    warm = [demonstrate(e, scenes, env, render=False, fields=store) for e in eps]
+    cold = [demonstrate(e, scenes, env, render=False) for e in eps]
+    assert [d.fields_computed for d in warm] == [0] * len(eps) and [d.fields_computed for d in cold] == [1] * len(eps)
+    for w, c in zip(warm, cold):  # the stored fields are the computed ones (to their uint16 rounding): same path
+        assert w.metrics["success"] == c.metrics["success"] and abs(len(w.actions) - len(c.actions)) <= 2
+    assert len(build_trajectories(eps, scenes, env, fields=store)) == len(eps)

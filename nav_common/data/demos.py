@@ -187,9 +187,10 @@ def _load(path: Path, key: str, episodes: list[Episode]) -> Trajectories | None:
 
 
 def build_trajectories(episodes: list[Episode], scenes, env_cfg, out_dir: str | Path | None = None,
-                       progress: Callable[[int, int], None] | None = None) -> Trajectories:
+                       progress: Callable[[int, int], None] | None = None, fields=None) -> Trajectories:
     """The shortest-path expert on each episode (dynamics only: a 1-pixel camera), in input order. With
-    out_dir, each scene's trajectories are cached in `{out_dir}/{scene}.npz` and reused when they match."""
+    out_dir, each scene's trajectories are cached in `{out_dir}/{scene}.npz` and reused when they match.
+    `fields`: the dataset's goal-field store (no fast marching for the goals it holds)."""
     from nav_common.sim.expert import demonstrate  # imported late: the expert needs the env, the I/O does not
 
     by_scene: dict[str, list[int]] = {}
@@ -205,7 +206,7 @@ def build_trajectories(episodes: list[Episode], scenes, env_cfg, out_dir: str | 
         if tr is None:
             scene_parts = []
             for ep in eps:
-                d = demonstrate(ep, scenes, env_cfg, render=False)
+                d = demonstrate(ep, scenes, env_cfg, render=False, fields=fields)
                 scene_parts.append((d.actions, d.positions, d.yaws, d.metrics))
                 done += 1
                 if progress:

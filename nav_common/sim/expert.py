@@ -86,21 +86,23 @@ class Demo:
     positions: np.ndarray | None = None  # [L + 1, 3]
     metrics: dict = field(default_factory=dict)
     yaws: np.ndarray | None = None  # [L + 1]: the env's own yaw values, so observations re-render bit for bit
+    fields_computed: int = 0  # goal fields fast-marched for it (0 when a field store held the goal)
 
 
 def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, render: bool = True,
-                noise: float = 0.0, rng: np.random.Generator | None = None) -> Demo:
+                noise: float = 0.0, rng: np.random.Generator | None = None, fields=None) -> Demo:
     """Roll the expert through `episode` in the real env (same dynamics and metrics as training).
 
     noise > 0: at each step, with that probability (drawn from `rng`), a uniformly random move (MOVE_FORWARD,
     TURN_LEFT or TURN_RIGHT; never STOP, which would end the episode as a failure) replaces the expert's action
-    and is what the demo records - a sub-optimal demonstration; the expert recovers from wherever it lands."""
+    and is what the demo records - a sub-optimal demonstration; the expert recovers from wherever it lands.
+    `fields`: a dataset's goal-field store (the env's `fields=`), so the goal's field is read, not fast-marched."""
     if noise > 0.0 and rng is None:
         raise ValueError("demonstrate: noise > 0 needs a seeded rng")
     cfg = env_cfg
     if not render:  # dynamics only: a 1-pixel camera makes the per-step ray cast negligible
         cfg = EnvConfig(**{**env_cfg.__dict__, "camera": CameraSpec(1, 1)})
-    env = PointNavBatchEnv(cfg, 1, lambda b: episode, scenes, auto_reset=False)
+    env = PointNavBatchEnv(cfg, 1, lambda b: episode, scenes, auto_reset=False, fields=fields)
     obs = env.reset()
     grid, fld = env.navgrid(0), env.goal_field(0)
     frames: list[dict] = []
@@ -120,4 +122,5 @@ def demonstrate(episode: Episode, scenes: SceneLibrary, env_cfg: EnvConfig, rend
             metrics = infos[0]["metrics"]
             break
     stacked = {k: np.stack([f[k] for f in frames]) for k in frames[0]} if frames else {}
-    return Demo(episode, np.asarray(actions, np.int64), stacked, np.asarray(positions), metrics, np.asarray(yaws))
+    return Demo(episode, np.asarray(actions, np.int64), stacked, np.asarray(positions), metrics, np.asarray(yaws),
+                int(env.fields.computed))
