@@ -64,6 +64,8 @@ HISTORY_ROWS = 1000  # rows kept in memory (history, eval_history): log.jsonl / 
 
 
 class Learner:
+    rank, world = 0, 1  # one learner; a RankLearner (--ranks) sets its own before this __init__ runs
+
     def __init__(self, cfg: TrainConfig, svc: ServiceConfig, episodes: list[Episode]):
         self.cfg, self.svc, self.episodes = cfg, svc, episodes
         self.out = Path(svc.out)
@@ -90,7 +92,9 @@ class Learner:
         self.serves_spec = True  # False on ranks > 0: rank 0 alone admits workers
         self._spec_meta = spec_meta(self.spec, episodes, self.incarnation)
         b.serve_latest(keys.weights(r), lambda: self.weights_msg)
-        self.field_server = FieldServer(b, r, dataset_of(cfg.dataset, cfg.episode_file))  # workers' goal fields
+        # workers' goal fields; one server per run (with --ranks, rank 0's: rank > 0 are clients of its router)
+        served = dataset_of(cfg.dataset, cfg.episode_file) if self.rank == 0 else None
+        self.field_server = FieldServer(b, r, served)
         self.weights_pub, self.control_pub = b.publisher(keys.weights(r)), b.publisher(keys.control(r))
         self.ckpt_pub = b.publisher(keys.checkpoint(r))
         self.metrics_pub = b.publisher(keys.metrics(r, "learner"), drop=True)  # a slow dashboard never stalls us
