@@ -93,11 +93,21 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
             *extra]
 
 
-def eval_argv(a, data: Path, run: str, endpoint: str) -> list[str]:
+def wandb_flags(extra: list[str]) -> list[str]:
+    """The learner's --wandb PROJECT / --wandb_mode M among `extra`: nav-eval logs its curves to the same project."""
+    out = []
+    for i, f in enumerate(extra):
+        name, eq, value = f.partition("=")
+        if name in ("--wandb", "--wandb_mode") and (eq or i + 1 < len(extra)):
+            out += [name, value if eq else extra[i + 1]]
+    return out
+
+
+def eval_argv(a, data: Path, run: str, endpoint: str, extra: list[str] = ()) -> list[str]:
     splits = [x for v in (a.eval_split or ["unseen_pairs"]) for x in v.split(",") if x]
     return ["-m", "nav_common.evaluation.cli", "--dataset", str(data), *(f for x in splits for f in ("--split", x)),
             "--watch", str(a.out), "--connect", endpoint, "--run", run, "--workers", str(a.eval_workers),
-            "--no-progress", "--seed", str(a.seed)]
+            "--no-progress", "--seed", str(a.seed), *wandb_flags(list(extra))]
 
 
 def final_evaluated(out: Path) -> bool:
@@ -303,7 +313,7 @@ def _main(argv: list[str]) -> int:
         learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
                                        "--connect", endpoint, "--connect-timeout", "120"])
-        evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint))
+        evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint, extra))
         up = wait_for_router(learner, endpoint)
         dash = Dashboard(run, endpoint if up else None, out, a, live=not a.no_dashboard, connect_s=10)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None

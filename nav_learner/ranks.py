@@ -173,6 +173,7 @@ class RankLearner(Learner):
             resume, run_out = svc.resume, svc.out
             svc = replace(svc, connect=svc.connect or rank0_endpoint(svc), zenoh_config=None, eval_every=0,
                           out=os.path.join(svc.out, f"rank{rank}"), resume=False, checkpoint_every=0)
+            cfg = replace(cfg, wandb=None)  # one W&B run per training run: rank 0's (its rows are the run's)
         if rank > 0:
             dist.barrier()  # rank 0's router is up (it opened its session first)
         super().__init__(cfg, svc, episodes)

@@ -9,6 +9,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from nav_common import wandb_log
 from nav_common.sim.env import EnvConfig
 from nav_common.sim.episode import EpisodeRules
 from nav_common.agent.device import resolve as resolve_device
@@ -51,6 +52,8 @@ class TrainConfig:
     compile: bool = False  # torch.compile the policy's visual encoder (the update's largest cost)
     log_dir: str | None = None  # tensorboard events + config.json here when set
     log_every: int = 10  # console line every k updates (PPO) or epochs (BC)
+    wandb: str | None = None  # a Weights & Biases project: the same rows there too (opt-in; pip install wandb)
+    wandb_mode: Literal["auto", "online", "offline", "disabled"] = "auto"  # auto: $WANDB_MODE, else online
     progress: bool = True  # rich progress bar on the console
     env: EnvConfig = field(default_factory=EnvConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
@@ -72,6 +75,7 @@ class TrainConfig:
         if pol.rgb != cam.rgb:
             raise ValueError(f"--policy.rgb is {pol.rgb} but --env.camera.rgb is {cam.rgb}: set both or neither")
         pol.check(where="--policy.")
+        wandb_log.check(self.wandb, self.wandb_mode)
         resolve_device(self.device)  # the spelling, and cuda where torch sees none: one line
         if self.amp and resolve_device(self.device).type != "cuda":
             raise ValueError("--amp is bfloat16 autocast for a CUDA learner (on this CPU it measured slower, "

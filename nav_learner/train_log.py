@@ -1,4 +1,4 @@
-"""Training logs: the console / TensorBoard logger and the episode statistics of a rollout's ended episodes."""
+"""Training logs: the console / TensorBoard / W&B logger and the episode statistics of a rollout's ended episodes."""
 from __future__ import annotations
 
 import json
@@ -12,7 +12,8 @@ from nav_learner.train_config import TrainConfig
 
 
 class Logger:
-    """A console line every `log_every` calls (rich), every scalar to tensorboard when cfg.log_dir is set."""
+    """A console line every `log_every` calls (rich), every scalar to tensorboard when cfg.log_dir is set and to
+    Weights & Biases when cfg.wandb is (nav_common.wandb_log)."""
 
     # The console gets a readable subset; tensorboard gets everything.
     SHOWN = ("update", "epoch", "env_steps", "success", "spl", "episode_return", "loss", "accuracy", "entropy",
@@ -22,7 +23,11 @@ class Logger:
         from rich.console import Console
 
         self.cfg, self.console, self.writer, self.calls = cfg, Console(), None, 0
-        self.progress = None
+        self.progress, self.wandb = None, None
+        if cfg.wandb:
+            from nav_common.wandb_log import WandbRun
+
+            self.wandb = WandbRun(cfg.wandb, cfg.wandb_mode, to_dict(cfg), cfg.log_dir, job_type=what)
         if cfg.log_dir:
             from torch.utils.tensorboard import SummaryWriter
 
@@ -44,6 +49,8 @@ class Logger:
             for k, v in metrics.items():
                 if isinstance(v, (int, float)) and np.isfinite(v):
                     self.writer.add_scalar(f"{prefix}/{k}", v, step)
+        if self.wandb is not None:
+            self.wandb.log(step, metrics, prefix)
         if self.progress is not None and prefix == "train":
             self.progress.advance(self.task)
         if prefix != "train" or self.calls % max(self.cfg.log_every, 1) == 0:
@@ -56,6 +63,8 @@ class Logger:
             self.progress.stop()
         if self.writer is not None:
             self.writer.close()
+        if self.wandb is not None:
+            self.wandb.close()
 
 
 def episode_stats(ended: list[dict], returns: list[float]) -> dict:

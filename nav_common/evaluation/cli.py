@@ -66,6 +66,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
                     help="--watch: stop after S seconds without a new checkpoint (default: watch forever)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ap.add_argument("--wandb", metavar="PROJECT",
+                    help="also log the curves (per checkpoint and split) to this Weights & Biases project")
+    ap.add_argument("--wandb-mode", "--wandb_mode", default="auto", choices=("auto", "online", "offline", "disabled"),
+                    help="auto (default): $WANDB_MODE, else online; offline writes files only")
     ap.add_argument("--connect", metavar="ENDPOINT", help="--watch: the learner's zenoh router (tcp/HOST:PORT; default $NAVFLEET_CONNECT)")
     ap.add_argument("--zenoh-config", metavar="FILE", help="--watch: a zenoh json5 client config (its settings win; default $NAVFLEET_ZENOH_CONFIG)")
     ap.add_argument("--run", help="the run id of the learner's keys nav/<run>/... (with --connect / --zenoh-config; default $NAVFLEET_RUN)")
@@ -138,7 +142,7 @@ class Evaluator:
         self.a, self.splits, self.on_line = args, splits, on_line
         from nav_common.evaluation.output import TensorBoardCurves
 
-        self.curves = TensorBoardCurves()
+        self.curves, self.wandb = TensorBoardCurves(), None
         self.env_flags, self.policy_flags = _flags(args, "env."), _flags(args, "policy.")
         width = max(130, int(os.environ.get("COLUMNS", "0") or 0))
         self.console = Console(stderr=True, width=width)  # progress and notes; the table goes to stdout
@@ -149,6 +153,16 @@ class Evaluator:
                          "num_envs": args.num_envs, "chunk": args.chunk, "bootstrap": args.bootstrap,
                          "env": self.env_flags, "policy": self.policy_flags}
         self.tag = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode()).hexdigest()[:8]
+        if args.wandb:  # files under $WANDB_DIR, else the output folder
+            from nav_common.wandb_log import WandbRun
+
+            self.wandb = WandbRun(args.wandb, args.wandb_mode, {"nav_eval": self.settings},
+                                  args.out or args.watch or None, job_type="eval")
+
+    def close(self) -> None:
+        self.curves.close()
+        if self.wandb is not None:
+            self.wandb.close()
 
     def env_config(self, base: dict):
         from nav_common.config import from_dict
@@ -188,6 +202,9 @@ class Evaluator:
             line = output.jsonl_line(header, split, agg, res)
             if output.append_jsonl(out_dir / "eval.jsonl", line):
                 self.curves.add(out_dir, line)
+                if self.wandb is not None:
+                    self.wandb.log(line.get("env_steps") or line["step"],
+                                   {m: line[m] for m in output.SUMMARY_METRICS}, f"eval/{split}")
             if a.viz:
                 output.draw_rows(rows, eps, SceneLibrary(a.scene_dir), out_dir / "eval" / "viz" / name, split)
             if a.video:
@@ -246,8 +263,10 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
     if a.run and not connected:
         raise EvalError("--run needs --connect ENDPOINT or --zenoh-config FILE")
     try:  # a --device torch cannot use is one line, before any worker starts
+        from nav_common import wandb_log
         from nav_common.agent.device import resolve
         resolve(a.device)
+        wandb_log.check(a.wandb, a.wandb_mode, "--wandb")
     except ValueError as e:
         raise EvalError(str(e)) from None
     splits = load_splits(a.dataset, parse_splits(a.split), a.episodes)
@@ -309,7 +328,7 @@ def _run(a, splits, announcements, on_line, stop) -> int:
         finally:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
-    ev.curves.close()
+    ev.close()
     if ev.lines:
         output.table(ev.lines, ev.out_console)
     return 0
