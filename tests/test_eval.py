@@ -171,15 +171,62 @@ def test_success_rate_interval_is_wilson_and_never_collapses():
     assert lo == pytest.approx(0.7112, abs=1e-4) and hi == pytest.approx(0.8666, abs=1e-4)  # textbook values
 
 
-def test_video_is_an_animated_gif_of_the_evaluated_episode(dataset, tmp_path):
-    """--video 1: one GIF per split whose frames are the episode's steps (+ an outcome frame), for a checkpoint's
-    sampled policy; the re-run in the video is the evaluated episode (same per-episode seed: same steps)."""
+def test_video_is_an_mp4_of_the_evaluated_episode(dataset, tmp_path):
+    """--video 1 (default format mp4): an MP4 per split that OpenCV reads back frame by frame: one frame per step
+    of the evaluated episode plus the outcome frame, at the frames' size rounded up to even (MPEG-4 needs it)."""
+    import cv2
+
+    ckpt = make_checkpoint(tmp_path / "run")
+    lines = []
+    assert run(["--dataset", str(dataset), "--split", "unseen_pairs", "--checkpoint", str(ckpt), "--video", "1",
+                "--no-progress", "--episodes", "2"], on_line=lines.append) == 0
+    mp4 = tmp_path / "run" / "eval" / "video" / ckpt.stem / "unseen_pairs-0000.mp4"
+    steps = json.loads(Path(lines[0]["result"]).read_text())["episodes"][0]["steps"]
+    cap = cv2.VideoCapture(str(mp4))
+    try:
+        assert cap.isOpened() and cap.get(cv2.CAP_PROP_FPS) == pytest.approx(6.0)
+        frames = []
+        while True:
+            ok, f = cap.read()
+            if not ok:
+                break
+            frames.append(f)
+    finally:
+        cap.release()
+    assert len(frames) == steps + 1  # every frame written comes back: one per action taken, then the outcome
+    h, w = frames[0].shape[:2]
+    assert w > 300 and h > 150 and w % 2 == 0 and h % 2 == 0 and {f.shape for f in frames} == {(h, w, 3)}
+    assert not (mp4.parent / "unseen_pairs-0001.mp4").exists() and not list(mp4.parent.glob("*.gif"))
+
+
+def test_write_mp4_pads_odd_frames_and_keeps_every_one(tmp_path):
+    """Frames of mixed, odd sizes: all of them come back, padded to the largest size rounded up to even, pixels
+    (a flat grey, 10 levels brighter each frame) within the codec's loss and in order."""
+    import cv2
+
+    from nav_common.evaluation.video import write_mp4
+
+    frames = [np.full((151 + i % 2, 201, 3), 40 + 10 * i, np.uint8) for i in range(9)]
+    cap = cv2.VideoCapture(str(write_mp4(frames, tmp_path / "v.mp4")))
+    back = []
+    while (got := cap.read())[0]:
+        back.append(got[1])
+    cap.release()
+    assert len(back) == 9 and {f.shape for f in back} == {(152, 202, 3)}
+    grey = [float(np.median(f[:150, :200])) for f in back]
+    assert all(abs(g - (40 + 10 * i)) <= 8 for i, g in enumerate(grey)) and grey == sorted(grey), grey
+
+
+def test_video_format_gif_is_an_animated_gif_of_the_evaluated_episode(dataset, tmp_path):
+    """--video 1 --video-format gif: one GIF per split whose frames are the episode's steps (+ an outcome frame),
+    for a checkpoint's sampled policy; the re-run in the video is the evaluated episode (same per-episode seed:
+    same steps)."""
     from PIL import Image
 
     ckpt = make_checkpoint(tmp_path / "run")
     lines = []
     assert run(["--dataset", str(dataset), "--split", "unseen_pairs", "--checkpoint", str(ckpt), "--video", "1",
-                "--viz", "1", "--no-progress", "--episodes", "2"], on_line=lines.append) == 0
+                "--video-format", "gif", "--viz", "1", "--no-progress", "--episodes", "2"], on_line=lines.append) == 0
     gif = tmp_path / "run" / "eval" / "video" / ckpt.stem / "unseen_pairs-0000.gif"
     body = json.loads(Path(lines[0]["result"]).read_text())
     steps = body["episodes"][0]["steps"]

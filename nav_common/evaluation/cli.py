@@ -12,7 +12,7 @@ flags override it, and a camera that differs from the one the checkpoint was tra
 any --policy.* setting the checkpoint's architecture does not have. Outputs go to the run folder (or --out):
 eval/{ckpt}-{split}.json (per-episode rows + aggregate), a line per (checkpoint, split) in eval.jsonl, and
 with --viz K, eval/viz/{ckpt}/{split}-NNNN.png (map, paths, legend, scale bar); with --video K,
-eval/video/{ckpt}/{split}-NNNN.gif (nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
+eval/video/{ckpt}/{split}-NNNN.mp4 (or .gif: --video-format gif; nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
 """
 from __future__ import annotations
 
@@ -59,8 +59,10 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs of SPL and the other means (SR: Wilson score interval)")
     ap.add_argument("--viz", type=int, default=0, metavar="K", help="top-down PNGs of the first K episodes per split")
     ap.add_argument("--video", type=int, default=0, metavar="K",
-                    help="an animated GIF of each of the first K episodes per split: depth, map with the path so far, "
+                    help="a video of each of the first K episodes per split: depth, map with the path so far, "
                          "goal vector, action (eval/video/)")
+    ap.add_argument("--video-format", default="mp4", choices=("mp4", "gif"),
+                    help="mp4 (default; codec mp4v: VLC, mpv, QuickTime) or gif (plays anywhere, larger)")
     ap.add_argument("--scene-dir", help="folder that relative scene paths resolve against")
     ap.add_argument("--poll", type=float, default=2.0, help="--watch: seconds between folder scans")
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
@@ -224,7 +226,7 @@ class Evaluator:
 
         actor, scenes = _make_actor(spec), SceneLibrary(self.a.scene_dir)
         for i in range(min(self.a.video, len(eps))):
-            path, _ = episode_video(actor, eps[i], i, scenes, env_cfg, folder / f"{split}-{i:04d}.gif")
+            path, _ = episode_video(actor, eps[i], i, scenes, env_cfg, folder / f"{split}-{i:04d}.{self.a.video_format}")
             self.console.print(f"video {path}")
 
     def _run(self, spec, eps, env_cfg, label: str) -> list[dict]:

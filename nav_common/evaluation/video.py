@@ -1,12 +1,13 @@
-"""nav-eval --video K: an animated GIF per episode for the first K episodes of each split: the depth frame the
+"""nav-eval --video K: a video (MP4, or GIF) per episode for the first K episodes of each split: the depth frame the
 agent saw (with a colour bar), the top-down map with its path so far, the goal vector (pointgoal: distance and
 bearing, egocentric) and the action it took.
 
 The episode is run again in this process, alone (one env row), with the same per-episode sampling seed as in
 the evaluation (nav_common.agent.evaluate.episode_seed), so it is the evaluated episode; batched inference can
 differ from single-row inference by float rounding, which on rare steps can change a sampled action: the
-video's own outcome is in its title. GIF via Pillow (already installed with matplotlib; declared in
-pyproject.toml): no ffmpeg binary needed. MP4 is not written (it would need imageio-ffmpeg or PyAV).
+video's own outcome is in its title. MP4 (the default) through OpenCV's bundled FFmpeg with the 'mp4v'
+codec (MPEG-4 Part 2: VLC, mpv, QuickTime, ffmpeg play it; browsers may not, and opencv-python-headless has
+no H.264 encoder); GIF (`--video-format gif`) via Pillow. Neither needs an ffmpeg binary.
 """
 from __future__ import annotations
 
@@ -83,24 +84,57 @@ def compose(step: dict, k: int, grid, ep, base_map: np.ndarray, crop_pts, px: fl
     return td.titled(panel, f"step {k:3d}  action {ACTION_NAMES[step['action']]:<7}")
 
 
-def write_gif(frames: list[np.ndarray], path: Path, fps: float = 6.0) -> Path:
-    """Frames (BGR, possibly of different sizes: padded to the largest) as a looping GIF."""
-    from PIL import Image
+FPS = 6.0
 
+
+def padded(frames: list[np.ndarray], even: bool = False) -> list[np.ndarray]:
+    """Frames (BGR, possibly of different sizes) on white canvases of the largest size; `even` rounds it up to
+    even numbers (MPEG-4 works on 2x2-subsampled chroma: an odd row or column would be cut off)."""
     h = max(f.shape[0] for f in frames)
     w = max(f.shape[1] for f in frames)
-    imgs = []
+    if even:
+        h, w = h + h % 2, w + w % 2
+    out = []
     for f in frames:
         canvas = np.full((h, w, 3), 255, np.uint8)
         canvas[: f.shape[0], : f.shape[1]] = f
-        imgs.append(Image.fromarray(canvas[..., ::-1]))
+        out.append(canvas)
+    return out
+
+
+def write_mp4(frames: list[np.ndarray], path: Path, fps: float = FPS) -> Path:
+    """Frames (BGR) as an MP4 ('mp4v'); one line (EvalError) where this OpenCV build cannot encode it."""
+    import cv2
+
+    from nav_common.errors import EvalError
+
+    frames = padded(frames, even=True)
+    h, w = frames[0].shape[:2]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    if not out.isOpened():
+        raise EvalError(f"{path}: this OpenCV build cannot write MP4 (mp4v); use --video-format gif")
+    try:
+        for f in frames:
+            out.write(f)
+    finally:
+        out.release()
+    return path
+
+
+def write_gif(frames: list[np.ndarray], path: Path, fps: float = FPS) -> Path:
+    """Frames (BGR, possibly of different sizes: padded to the largest) as a looping GIF."""
+    from PIL import Image
+
+    imgs = [Image.fromarray(f[..., ::-1]) for f in padded(frames)]
     path.parent.mkdir(parents=True, exist_ok=True)
     imgs[0].save(path, save_all=True, append_images=imgs[1:], duration=int(1000 / fps), loop=0, optimize=False)
     return path
 
 
 def episode_video(actor, ep, index: int, scenes, env_cfg, path: Path, px: float = 40.0, fields=None) -> tuple[Path, dict]:
-    """Run episode `index` again with `actor` and write its GIF; returns (path, the re-run's metrics row)."""
+    """Run episode `index` again with `actor` and write its video (the format is `path`'s suffix: .mp4 or .gif);
+    returns (path, the re-run's metrics row)."""
     from nav_common.sim import topdown as td
 
     row, steps = record_episode(actor, ep, index, scenes, env_cfg, fields)
@@ -113,4 +147,4 @@ def episode_video(actor, ep, index: int, scenes, env_cfg, path: Path, px: float 
         frames.append(compose(s, k, grid, ep, base, pts, px, env_cfg.camera.max_depth))
     outcome = f"#{index} {'success' if row['success'] else 'fail'} SPL {row['spl']:.2f} {row['steps']} steps"
     frames.append(td.titled(frames[-1][22:], outcome))  # a last frame with the outcome (titles are 1 line here)
-    return write_gif(frames, path), row
+    return (write_gif if path.suffix == ".gif" else write_mp4)(frames, path), row
