@@ -248,7 +248,9 @@ def load_file(path: str | Path) -> dict:
 
 # ---- argparse -----------------------------------------------------------------------------------------------------
 def _field_docs(cls) -> dict[str, str]:
-    """{field: text} from attribute docstrings or trailing comments in the class source ({} if unavailable)."""
+    """{field: text} from the class source ({} if unavailable): the field's attribute docstring, else its trailing
+    comment with the comment-only lines indented under it (`#   more`), else the comment block right above it.
+    Whole sentences: a help line cut at the end of the first source line read as a sentence stopped midway."""
     try:
         src = inspect.getsource(cls)
     except (OSError, TypeError):
@@ -256,20 +258,42 @@ def _field_docs(cls) -> dict[str, str]:
     lines = src.splitlines()
     indent = len(lines[0]) - len(lines[0].lstrip())
     src = "\n".join(line[indent:] for line in lines)
-    comments = {}
+    comments, alone = {}, set()  # line -> text; the lines that hold nothing but a comment
     for tok in tokenize.generate_tokens(io.StringIO(src).readline):
         if tok.type == tokenize.COMMENT:
-            comments[tok.start[0]] = tok.string.lstrip("#").strip()
+            comments[tok.start[0]] = tok.string[1:]
+            if not tok.line[:tok.start[1]].strip():
+                alone.add(tok.start[0])
+    claimed: set[int] = set()  # continuation lines, taken by the field above them
+
+    def trailing(end: int) -> str | None:
+        if end not in comments or end in alone:
+            return None
+        parts, k = [comments[end].strip()], end + 1
+        while k in alone and comments[k].startswith("  "):  # "#   more": indented under the text above
+            parts.append(comments[k].strip())
+            claimed.add(k)
+            k += 1
+        return " ".join(parts)
+
+    def leading(start: int) -> str | None:
+        k, parts = start - 1, []
+        while k in alone and k not in claimed and not comments[k].strip().startswith("--"):  # "# -- section --"
+            parts.insert(0, comments[k].strip())
+            k -= 1
+        return " ".join(parts) or None
+
     docs = {}
     body = ast.parse(src).body[0].body
     for i, node in enumerate(body):
         if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
             nxt = body[i + 1] if i + 1 < len(body) else None
+            after = trailing(node.end_lineno)  # first: it claims the continuation lines before the next field
             if (isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)
                     and isinstance(nxt.value.value, str)):
-                docs[node.target.id] = inspect.cleandoc(nxt.value.value).split("\n")[0]
-            elif node.end_lineno in comments:
-                docs[node.target.id] = comments[node.end_lineno]
+                docs[node.target.id] = " ".join(inspect.cleandoc(nxt.value.value).split("\n\n")[0].split())
+            elif after or leading(node.lineno):
+                docs[node.target.id] = after or leading(node.lineno)
     return docs
 
 

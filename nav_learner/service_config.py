@@ -43,7 +43,7 @@ class ServiceConfig:
     eval_episodes: int = 0  # the first n episodes of each split (0 = all)
     nan_limit: int = 3  # an update with a non-finite loss or weights is undone and counted; this many in a row
     #   stop the run (one line, exit 1); 0 = never stop
-    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); --ranks
+    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); or --ranks R
 
 
 def parser():

@@ -121,6 +121,33 @@ def test_help_text_from_comments_docstrings_and_metadata():
     assert "--inner.rgb, --no-inner.rgb" in text
 
 
+@dataclass
+class Wrapped:
+    resume: bool = False  # continue from the latest checkpoint ("auto": only if there is one;
+    #   a fresh start needs --no-resume)
+    # -- a section ---------------------------------------------------------------------------------------------
+    # SPL's l: the simulator's distance at reset;
+    # "episode": the episode's recorded one.
+    spl: str = "sim"
+    plain: int = 1
+
+
+def test_help_keeps_whole_sentences_of_wrapped_and_leading_comments():
+    """A trailing comment continues on the `#   ...` lines under it, a field without one takes the comment block
+    right above it (not the section rule): neither help stops where the source line wrapped."""
+    from nav_common.config import _field_docs
+
+    docs = _field_docs(Wrapped)
+    assert docs["resume"] == 'continue from the latest checkpoint ("auto": only if there is one; a fresh start needs --no-resume)'
+    assert docs["spl"] == "SPL's l: the simulator's distance at reset; \"episode\": the episode's recorded one."
+    assert "plain" not in docs
+    from nav_learner.service_config import ServiceConfig
+
+    svc = _field_docs(ServiceConfig)  # the real configs: every paragraph of a wrapped comment reaches --help
+    assert svc["resume"].endswith("nav_learner/resume.py)") and svc["eval_every"].endswith("--eval.num_envs envs")
+    assert _field_docs(EnvConfig)["goal_frame"].startswith('"agent": habitat')
+
+
 def test_coerce_numbers_from_files():
     assert coerce(int, 1e6) == 1000000 and coerce(float, 3) == 3.0
     with pytest.raises(ValueError):
