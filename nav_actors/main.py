@@ -15,11 +15,15 @@ import time
 from nav_common.cli import env as envvars
 from nav_common.agent.device import resolve as resolve_device
 from nav_common.cli.errors import UsageError, run_cli
-from nav_actors.worker import WorkerArgs, worker_main
 from nav_common.transport import keys
 
+# nav_actors.worker (torch, zenoh, the simulator) is imported once the flags are read: --help stays instant.
 
-def spawn_workers(n: int, base: WorkerArgs, prefix: str = "w", first_index: int = 0) -> list:
+
+def spawn_workers(n: int, base, prefix: str = "w", first_index: int = 0) -> list:
+    """`n` spawned workers, each with `base` (a WorkerArgs) under its own id."""
+    from nav_actors.worker import WorkerArgs, worker_main
+
     ctx = mp.get_context("spawn")
     procs = []
     for i in range(first_index, first_index + n):
@@ -76,6 +80,8 @@ def _main(argv: list[str] | None = None) -> int:
         resolve_device(args.device)  # cuda where torch sees none is one line here, not in each worker
     except ValueError as e:
         raise UsageError(str(e)) from None
+    from nav_actors.worker import WorkerArgs
+
     base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,
                       args.connect_timeout, device=args.device)
     stop = {"flag": False}

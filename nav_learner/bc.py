@@ -17,15 +17,7 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-
-@dataclass
-class BCConfig:
-    lr: float = 2.5e-4
-    adam_eps: float = 1e-5
-    epochs: int = 10  # passes over the fixed set of expert trajectories
-    batch_size: int = 16  # trajectories per gradient step
-    max_grad_norm: float = 0.2
-    demo_noise: float = 0.0  # service BC: share of demo steps replaced by a random move (sub-optimal demos)
+from nav_learner.algo_config import BCConfig  # its home before; importers still find it here
 
 
 @dataclass

@@ -4,10 +4,13 @@ Here rather than in nav_learner.learner so that learner <- ranks <- this has no 
 """
 from __future__ import annotations
 
+import os
 import signal
 
-from nav_learner.learner import Learner
-from nav_learner.service_config import parse_args
+# As nav_learner.learner does, before anything loads torch (its OpenMP): parse_args' device check does now.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from nav_learner.service_config import parse_args  # noqa: E402  (the flags' dataclasses: --help loads no torch)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -18,11 +21,12 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(argv: list[str] | None = None) -> int:
     """nav-learner --algo ppo|bc [--run ID] [--endpoint tcp/127.0.0.1:7447 | --connect ...] [--out DIR] ..."""
-    from nav_learner.episodes import sample_episodes
-    from nav_common.sim.scenes import SceneLibrary
-
     try:
-        cfg, svc = parse_args(argv)
+        cfg, svc = parse_args(argv)  # --help ends here, before the imports below load torch, zenoh and trimesh
+        from nav_common.sim.scenes import SceneLibrary
+        from nav_learner.episodes import sample_episodes
+        from nav_learner.learner import Learner
+
         if svc.ranks != 1:  # data-parallel learners (DD-PPO): nav_learner.ranks spawns and runs them
             from nav_learner.ranks import check, run_ranks
             check(cfg, svc)

@@ -16,7 +16,6 @@ runs on them.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
@@ -24,28 +23,7 @@ import torch.nn as nn
 from nav_common.agent.device import of as device_of
 from nav_common.agent.rollout import RolloutBatch
 from nav_learner.returns import gae
-
-
-@dataclass
-class PPOConfig:
-    rollout_steps: int = 128  # T, steps per env per update (used by the actors)
-    epochs: int = 2
-    num_minibatches: int = 2  # split over envs; clamped to the number of envs present
-    clip: float = 0.2  # policy ratio clip and value clip
-    lr: float = 2.5e-4
-    adam_eps: float = 1e-5
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.2
-    gamma: float = 0.99
-    gae_lambda: float = 0.95  # the paper writes Monte-Carlo returns: set 1.0 for that
-    clipped_value_loss: bool = True
-    # DD-PPO's value (habitat-lab ddppo_pointnav.yaml use_normalized_advantage: False). When on, the mean/std
-    # are taken over all valid steps of the batch, once per update, as habitat's PPO.get_advantages does.
-    normalize_advantages: bool = False
-    # True: a time-limit cut bootstraps with V(final obs) (the sound target). False: the cut is a terminal,
-    # habitat-lab's behaviour (its env sets episode_over at max_episode_steps and the mask zeroes V(next)).
-    bootstrap_truncation: bool = True
+from nav_learner.algo_config import PPOConfig  # its home before; importers still find it here
 
 
 def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5,

@@ -9,14 +9,13 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+# Settings modules only (no torch, trimesh, Embree): every command builds its --help from this config.
 from nav_common import wandb_log
-from nav_common.sim.env import EnvConfig
-from nav_common.sim.episode import EpisodeRules
 from nav_common.agent.device import resolve as resolve_device
-from nav_common.agent.policy import PolicyConfig
-from nav_common.data.splits import SPLITS
-from nav_learner.bc import BCConfig
-from nav_learner.ppo import PPOConfig
+from nav_common.agent.policy_config import PolicyConfig
+from nav_common.data.split_sizes import SPLITS
+from nav_common.sim.settings import EnvConfig, EpisodeRules
+from nav_learner.algo_config import BCConfig, PPOConfig
 
 
 @dataclass

@@ -143,17 +143,23 @@ def test_version_on_every_console_script(capsys):
         assert out.startswith(f"{name} (navfleet) {version}"), (name, out)
 
 
-HEAVY = ("torch", "zenoh", "numpy", "scipy", "trimesh", "numba", "rich")
+HEAVY = ("torch", "zenoh", "numpy", "scipy", "trimesh", "embreex", "numba", "skfmm", "cv2", "matplotlib", "rich",
+         "tensorboard", "wandb")
+SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+HELPS = [(name, []) for name in SCRIPTS] + [("nav-dataset", [sub]) for sub in ("build", "show", "check")]
 
 
-@pytest.mark.parametrize("module", ["nav_learner.nav_train", "nav_common.cli.router"])
-def test_help_imports_nothing_heavy(module):
-    """`--help` answers from the parser alone: the modules it imports are counted (not timed), and none of the
-    heavy libraries (torch, zenoh, numpy/scipy/trimesh, numba: seconds each on a loaded box) is among them."""
-    code = ("import contextlib, io, sys, json; from " + module + " import main\n"
-            "with contextlib.redirect_stdout(io.StringIO()) as f: rc = main(['--help'])\n"
+@pytest.mark.parametrize("name,sub", HELPS, ids=[" ".join([n, *s]) for n, s in HELPS])
+def test_help_imports_nothing_heavy(name, sub):
+    """`--help` of every console script (and subcommand) answers from the parser alone, in a fresh interpreter:
+    the modules it imports are counted (not timed), and none of the heavy libraries (torch, zenoh, trimesh,
+    Embree, numba, matplotlib...: seconds each on a loaded box) is among them. (Whole help sentences from the
+    config comments: tests/test_config.py.)"""
+    module, attr = SCRIPTS[name].split(":")
+    code = (f"import contextlib, io, sys, json; from {module} import {attr} as main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()) as f: rc = main({[*sub, '--help']!r})\n"
             f"print(json.dumps([rc, len(sys.modules), [m for m in {HEAVY!r} if m in sys.modules], f.getvalue()]))")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "COLUMNS": "100"}
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
     import json
 

@@ -13,14 +13,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-DEPTH_DTYPES = ("float32", "float16", "uint8")
+from nav_common.agent.policy_config import DEPTH_DTYPES, check_depth_dtype as check  # noqa: F401  (torch-free)
+
 WIRE_DTYPE = {"float32": "<f4", "float16": "<f2", "uint8": "|u1"}  # wire.py's dtype strings
 _TORCH = {"float32": torch.float32, "float16": torch.float16, "uint8": torch.uint8}
-
-
-def check(name: str, where: str = "policy.") -> None:
-    if name not in DEPTH_DTYPES:
-        raise ValueError(f"{where}depth_dtype {name!r}: expected one of {', '.join(DEPTH_DTYPES)}")
 
 
 def quantize(depth: torch.Tensor, name: str) -> torch.Tensor:

@@ -1,11 +1,14 @@
 """`--device auto|cpu|cuda|cuda:N`: where a process keeps its policy and tensors. Every tensor path takes the
 device from the policy's parameters (no hidden .cuda()); this only turns the flag into a torch.device, with a
-one-line error for what cannot work here."""
+one-line error for what cannot work here. torch is imported where a device is made, not here: TrainConfig.check
+and the command lines import this module, and their --help must not load torch."""
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
-import torch
+if TYPE_CHECKING:
+    import torch
 
 CHOICES = "auto, cpu, cuda or cuda:N"
 
@@ -18,6 +21,8 @@ def check_spelling(name: str, flag: str = "--device") -> None:
 def resolve(name: str = "auto", flag: str = "--device") -> torch.device:
     """auto -> cuda (device 0) when torch sees a GPU, else cpu. cuda / cuda:N where none is visible, or N out of
     range, is a ValueError naming the flag and the way out."""
+    import torch
+
     check_spelling(name, flag)
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -35,6 +40,8 @@ def resolve(name: str = "auto", flag: str = "--device") -> torch.device:
 
 def of(module: torch.nn.Module) -> torch.device:
     """The device a module's parameters live on (cpu for a module without any)."""
+    import torch
+
     p = next(module.parameters(), None)
     return p.device if p is not None else torch.device("cpu")
 
@@ -43,6 +50,8 @@ def for_rank(name: str, rank: int) -> torch.device:
     """A learner rank's device: `cuda` means one GPU per rank (LOCAL_RANK under torchrun, else the rank, modulo
     the GPUs of this host); cuda:N and cpu are taken as given."""
     import os
+
+    import torch
 
     dev = resolve(name)
     if dev.type == "cuda" and (name in ("auto", "cuda")):

@@ -18,15 +18,13 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from nav_common.data.dataset import (read_split, scene_name, split_path)
+# Light modules only at the top (--help answers at once); numpy, the simulator and the dataset code are imported
+# by the subcommand that uses them.
 from nav_common.cli.errors import run_cli
-from nav_common.sim.episode import EpisodeRules, sample_episode
 from nav_common.errors import DatasetError, EpisodeError
-from nav_common.data.splits import SPLITS, check_episodes, check_splits
-from nav_common.cli.scene_args import add_scene_args, scene_library
-from nav_common.sim.navgrid import SNAP_TOLERANCE
+from nav_common.data.split_sizes import SPLITS
+from nav_common.cli.scene_args import add_scene_args
+from nav_common.sim.settings import SNAP_TOLERANCE
 
 
 
@@ -64,6 +62,8 @@ def _size(split_dir: Path) -> str:
 
 
 def _table(title, splits, problems, extra_col=None) -> None:
+    import numpy as np
+
     from rich.table import Table
     t = Table(title=title)
     for c in ("split", "episodes", "scenes", "mean geodesic (m)", *(extra_col[:1] if extra_col else ()), "problems"):
@@ -82,6 +82,8 @@ def _table(title, splits, problems, extra_col=None) -> None:
 # -- check ----------------------------------------------------------------------------------------------
 def _find_splits(path: Path) -> tuple[dict[str, Path], dict | None]:
     """split name -> top file, and the manifest when there is one."""
+    from nav_common.data.dataset import split_path
+
     if path.is_file():
         name = path.name.removesuffix(".gz").removesuffix(".json")
         return {name: path}, None
@@ -106,7 +108,13 @@ def _find_splits(path: Path) -> tuple[dict[str, Path], dict | None]:
 
 
 def cmd_check(a) -> int:
+    import numpy as np
+
+    from nav_common.cli.scene_args import scene_library
+    from nav_common.data.dataset import read_split
+    from nav_common.data.splits import check_episodes, check_splits
     from nav_common.sim.geodesic import FieldCache
+    from nav_common.sim.settings import EpisodeRules
 
     files, manifest = _find_splits(Path(a.path))
     splits = {s: read_split(p) for s, p in files.items()}  # DatasetError on any corrupt file
@@ -154,8 +162,12 @@ def _problem(*args):
 # -- show -----------------------------------------------------------------------------------------------
 def cmd_show(a) -> int:
     import cv2
+    import numpy as np
 
+    from nav_common.cli.scene_args import scene_library
+    from nav_common.data.dataset import read_split, scene_name
     from nav_common.sim import topdown as td
+    from nav_common.sim.episode import sample_episode
     from nav_common.sim.env import EnvConfig
     from nav_common.sim.expert import demonstrate
     from nav_common.sim.geodesic import DistanceField

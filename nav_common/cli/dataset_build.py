@@ -25,9 +25,8 @@ MANIFEST, FORMAT = "dataset.json", "navfleet-pointnav-v1"
 
 
 def add_build_args(b) -> None:
-    from nav_common.data.splits import PRESETS, SPLITS
-    from nav_common.sim.mesh_io import UP_AXES
-    from nav_common.sim.navgrid import MAX_GRID_CELLS
+    from nav_common.data.split_sizes import PRESETS, SPLITS  # settings modules: --help loads no simulator
+    from nav_common.sim.settings import MAX_GRID_CELLS, UP_AXES
 
     b.add_argument("--out", required=True, help="output folder")
     b.add_argument("--preset", choices=sorted(PRESETS), default="paper")
@@ -35,9 +34,9 @@ def add_build_args(b) -> None:
     b.add_argument("--scene-set-seed", type=int, default=0, help="seed of the procedural scene set")
     b.add_argument("--scene-size", type=float, default=1.0,
                    help="size factor of the procedural scenes (1: Gibson-sized apartments; the study's small: 0.6)")
-    from nav_common.sim.procgen_layout import STYLES
+    from nav_common.sim.settings import STYLE_CODES  # procgen_layout.STYLES' names, without numpy
     for role in ("train", "val"):
-        b.add_argument(f"--{role}-family", choices=sorted(STYLES), default="apartment",
+        b.add_argument(f"--{role}-family", choices=sorted(STYLE_CODES), default="apartment",
                        help=f"procedural generator family of the {role} scenes (nav_common.sim.procgen_layout)")
     b.add_argument("--train-scenes", nargs="+", metavar="SCENE",
                    help="training scene files, folders, globs, a *.scene_dataset_config.json or its scene ids "

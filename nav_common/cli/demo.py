@@ -11,28 +11,21 @@ import json
 import sys
 from pathlib import Path
 
-import cv2
-import numpy as np
-from rich.console import Console
-from rich.progress import Progress
-from rich.table import Table
-
-from nav_common.sim import topdown
-from nav_common.sim.env import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
-from nav_common.sim.episode import sample_episode
 from nav_common.cli.errors import UsageError, run_cli
-from nav_common.sim.expert import demonstrate
-from nav_common.sim.geodesic import DistanceField
-from nav_common.sim.render import CameraSpec
-from nav_common.sim.mesh_io import export_glb
-from nav_common.sim.scenes import SceneLibrary
 from nav_common.cli.scene_args import add_scene_args, scene_library
+
+# numpy, OpenCV, rich and the simulator load in the functions that use them: --help answers at once.
 
 RANDOM_PATH = (40, 40, 200)
 
 
-def random_walk(ep, scenes: SceneLibrary, cfg: EnvConfig, rng: np.random.Generator):
-    """A forward-biased random agent that never calls STOP: the baseline every learner must beat."""
+def random_walk(ep, scenes, cfg, rng):
+    """A forward-biased random agent that never calls STOP: the baseline every learner must beat (`scenes` a
+    SceneLibrary, `cfg` an EnvConfig, `rng` a numpy Generator)."""
+    import numpy as np
+
+    from nav_common.sim.env import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT, PointNavBatchEnv
+
     env = PointNavBatchEnv(cfg, 1, lambda b: ep, scenes, auto_reset=False)
     env.reset()
     positions = [env.pos[0].copy()]
@@ -45,6 +38,19 @@ def random_walk(ep, scenes: SceneLibrary, cfg: EnvConfig, rng: np.random.Generat
 
 
 def run(args) -> dict:
+    import cv2
+    import numpy as np
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from nav_common.sim import topdown
+    from nav_common.sim.episode import sample_episode
+    from nav_common.sim.expert import demonstrate
+    from nav_common.sim.geodesic import DistanceField
+    from nav_common.sim.mesh_io import export_glb
+    from nav_common.sim.settings import CameraSpec, EnvConfig
+
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     console = Console()

@@ -9,10 +9,13 @@ from __future__ import annotations
 import argparse
 import warnings
 
+from typing import TYPE_CHECKING
+
 from nav_common.errors import SceneError, SceneWarning
-from nav_common.sim.mesh_io import UP_AXES
-from nav_common.sim.navgrid import MAX_GRID_CELLS
-from nav_common.sim.scenes import SceneLibrary
+from nav_common.sim.settings import MAX_GRID_CELLS, UP_AXES  # not the simulator: --help loads no trimesh
+
+if TYPE_CHECKING:
+    from nav_common.sim.scenes import SceneLibrary
 
 
 def add_scene_args(p: argparse.ArgumentParser) -> None:
@@ -27,6 +30,8 @@ def add_scene_args(p: argparse.ArgumentParser) -> None:
 def scene_library(a: argparse.Namespace, prog: str) -> SceneLibrary:
     """A SceneLibrary with the flags of `add_scene_args` (and --scene-dir when the command has it).
     Scene warnings print as one line each ("PROG: warning: ..."), the CLI's promise for every message."""
+    from nav_common.sim.scenes import SceneLibrary
+
     if a.max_grid_cells < 1:
         raise SceneError(f"--max-grid-cells must be positive, got {a.max_grid_cells}")
     _one_line_scene_warnings(prog)

@@ -36,9 +36,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parser() -> argparse.ArgumentParser:
-    from nav_common.agent.policy import PolicyConfig
+    from nav_common.agent.policy_config import PolicyConfig  # settings modules: --help loads no torch or trimesh
     from nav_common.config import add_dataclass_args
-    from nav_common.sim.env import EnvConfig
+    from nav_common.sim.settings import EnvConfig
 
     ap = _Parser(prog="nav-eval", description="Evaluate PointNav checkpoints on the paper's splits.")
     ap.add_argument("--dataset", required=True, help="a `nav-dataset build` folder")

@@ -18,8 +18,7 @@ numpy calls: per-env caches (forward displacement per yaw), no fancy-index copie
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Callable, Literal
+from typing import Callable
 
 import numpy as np
 
@@ -28,37 +27,13 @@ from nav_common.errors import EpisodeError
 from nav_common.sim import motion
 from nav_common.sim.geodesic import GoalFieldCache
 from nav_common.sim.metrics import soft_spl, spl
-from nav_common.sim.navgrid import SNAP_TOLERANCE
-from nav_common.sim.render import CameraSpec, Renderer
+from nav_common.sim.render import CameraSpec, Renderer  # noqa: F401
 from nav_common.sim.scenes import SceneLibrary
+from nav_common.sim.settings import EnvConfig  # noqa: F401  (re-exported: its home before)
 
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 ACTION_NAMES = ("STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT")
 _EPS = 1e-5  # habitat's tolerance for "moved less than intended"
-
-
-@dataclass
-class EnvConfig:
-    camera: CameraSpec = field(default_factory=CameraSpec)
-    forward_step: float = 0.25
-    turn_angle: float = 10.0  # degrees
-    sliding: bool = True
-    success_distance: float = 0.2
-    max_steps: int = 500
-    max_collisions: int = 200
-    success_reward: float = 2.5
-    slack_reward: float = -1e-4
-    start_snap: float = SNAP_TOLERANCE  # a start this close to the navigable area is snapped onto it
-    field_cache_mb: int = 256  # LRU of computed fields, for goals the field store does not hold
-    # SPL's l. "sim" (default, habitat-lab's SPL): the simulator's geodesic start-goal distance at reset;
-    # "episode": the episode's recorded info.geodesic_distance (older habitat-lab), "sim" when it has none.
-    spl_distance: Literal["sim", "episode"] = "sim"
-    # The study's ablations (the paper's section 2.2 and 3.2); the defaults are habitat's PointNav task.
-    distance_reward: float = 1.0  # x (d_prev - d) in the reward; 0: no distance-change reward
-    # "agent": habitat's pointgoal_with_gps_compass (goal relative to the agent's current pose, every step);
-    # "start": habitat-lab's PointGoalSensor (goal relative to the episode's start pose, fixed for the episode:
-    # the paper's "absolute goal", no GPS+compass update)
-    goal_frame: Literal["agent", "start"] = "agent"
 
 
 EpisodeSource = Callable[[int], "Episode | None"]  # env index -> next episode (None: this env is finished)

@@ -14,6 +14,7 @@ import numpy as np
 from nav_common.errors import EpisodeError
 from nav_common.sim.geodesic import DistanceField, FieldCache
 from nav_common.sim.navgrid import NavGrid
+from nav_common.sim.settings import EpisodeRules  # its home before; importers still find it here
 
 
 def yaw_to_quat(yaw: float) -> list[float]:
@@ -71,17 +72,6 @@ def check_episode_numbers(ep: "Episode") -> None:
     r = ep.goal_radius
     if r is not None and not (isinstance(r, (int, float)) and math.isfinite(r) and r > 0):
         raise EpisodeError(f"episode {ep.episode_id}: goal_radius {r!r} must be a finite number > 0 (or null)")
-
-
-@dataclass(frozen=True)
-class EpisodeRules:
-    min_geodesic: float = 1.0
-    max_geodesic: float = 30.0
-    max_dy: float = 0.5
-    min_island_radius: float = 1.5
-    easy_ratio: float = 1.1
-    goal_radius: float = 0.2
-    max_tries: int = 1000
 
 
 def keep_probability(ratio: float, rules: EpisodeRules = EpisodeRules()) -> float:

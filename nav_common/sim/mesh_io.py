@@ -17,9 +17,9 @@ import trimesh
 from trimesh.visual.color import ColorVisuals
 
 from nav_common.errors import SceneError, SceneWarning
+from nav_common.sim.settings import UP_AXES  # noqa: F401  (re-exported)
 
 SUPPORTED_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply")
-UP_AXES = ("y", "z", "auto")
 # A face is horizontal for the up-axis vote when its normal is within ~26 degrees of the axis.
 _HORIZONTAL_COS = 0.9
 # The given axis "looks wrong" when the other one holds this many times more horizontal area.

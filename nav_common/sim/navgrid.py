@@ -26,13 +26,10 @@ from scipy.spatial import cKDTree
 
 from nav_common.errors import EpisodeError, SceneError, SceneWarning
 from nav_common.sim.grid import GridSpec
+from nav_common.sim.settings import MAX_GRID_CELLS, SNAP_TOLERANCE  # noqa: F401  (re-exported)
 
 # One tolerance for "this point is on the navigable area": the env's start snap, the goal snap of the
 # distance fields and `nav-dataset check` all use it; farther points are errors, never silent moves.
-SNAP_TOLERANCE = 0.15  # m
-# Grids above this many cells are refused (20 M cells at 5 cm is 224 m x 224 m; building one takes
-# several GB): a bigger extent is almost always a stray triangle far from the scene.
-MAX_GRID_CELLS = 20_000_000
 _COORD_DECIMALS = 5  # vertices snapped to 10 µm: float32 and decimal copies of a mesh become equal
 _DIST_EPS = 1e-6  # m: a cell must clear the radius (and a step the climb) by more than rounding noise
 _CHUNK_CELLS = 1 << 20  # vertical rays per Embree batch: bounds the hit buffers to ~130 MB

@@ -56,7 +56,9 @@ STYLES = {"apartment": Style(),
                         extra=(("column", 0.5), ("round_table", 0.5), ("plant", 0.6))),
           "warren": Style(m2_per_room=8.0, max_rooms=12, corridor_p=0.9, lshape_p=0.5, ceiling=(2.2, 2.5), loop_p=0.6,
                           door=(0.75, 0.9), clutter=1.6, min_side=1.5, extra=(("shelf", 0.6), ("wardrobe", 0.4)))}
-STYLE_CODES = {"apartment": 0, "loft": 1, "warren": 2}
+from nav_common.sim.settings import STYLE_CODES  # noqa: E402  (the family names, for --help without numpy)
+
+assert set(STYLE_CODES) == set(STYLES), "a new family needs a code in nav_common.sim.settings.STYLE_CODES"
 
 _KIND_CYCLE = ["bedroom", "kitchen", "bedroom", "office", "dining", "bathroom", "bedroom", "office"]
 

@@ -10,8 +10,6 @@ only distances are asked of Embree (its DISTANCE query), which skips the hit rec
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 import trimesh
@@ -19,27 +17,7 @@ from embreex import rtcore_scene as rtcs
 from embreex.mesh_construction import TriangleMesh
 
 from nav_common.sim.kernels import depth_postprocess, fill_rays
-
-
-@dataclass(frozen=True)
-class CameraSpec:
-    width: int = 64
-    height: int = 64
-    hfov: float = 90.0  # degrees
-    sensor_height: float = 1.25
-    min_depth: float = 0.0
-    max_depth: float = 10.0
-    rgb: bool = False
-    depth_miss: Literal["zero", "max"] = "zero"  # depth of rays that hit nothing: habitat-sim's 0, or max_depth
-
-    def ray_directions(self) -> np.ndarray:
-        """(H*W, 3) camera-frame directions (right, up, forward=1): tfar along them is planar depth."""
-        tx = np.tan(np.radians(self.hfov) / 2)
-        ty = tx * self.height / self.width  # square pixels
-        u = ((np.arange(self.width) + 0.5) / self.width * 2 - 1) * tx
-        v = -((np.arange(self.height) + 0.5) / self.height * 2 - 1) * ty  # row 0 looks up
-        U, V = np.meshgrid(u, v)
-        return np.stack([U.ravel(), V.ravel(), np.ones(U.size)], 1)
+from nav_common.sim.settings import CameraSpec  # noqa: F401  (its home before; the env and tests import it here)
 
 
 def heading_vectors(yaw: np.ndarray):

@@ -21,8 +21,7 @@ import time
 from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
-from nav_learner.study.config import StudyConfig
-from nav_learner.study.data import EVAL_SPLITS
+from nav_learner.study.config import StudyConfig  # a dataclass: --help loads no torch or simulator
 
 CONFIG_FILE = "study.json"
 
@@ -77,10 +76,10 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(argv: list[str]) -> int:
+    cfg, a = parse(argv)
     from nav_learner.study.report import write_figures, write_report
     from nav_learner.study.results import build_results, write_results
 
-    cfg, a = parse(argv)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     con = _console()
@@ -111,6 +110,7 @@ def _main(argv: list[str]) -> int:
 
 
 def _finished(cfg: StudyConfig) -> tuple[dict, dict]:
+    from nav_learner.study.data import EVAL_SPLITS
     from nav_learner.study.plan import seed_config
     from nav_learner.study.runner import read_done, run_dir
 
