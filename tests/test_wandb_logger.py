@@ -135,3 +135,21 @@ def test_bad_wandb_flags_are_one_line_exit_2(entry, argv, words, monkeypatch, ca
     err = capsys.readouterr().err
     assert words in err and "Traceback" not in err, err
     assert len(err.strip().splitlines()) <= 2  # at most argparse's usage line, then the one message
+
+
+def test_nav_train_passes_the_project_to_nav_eval_in_flags_it_parses():
+    """nav-train hands --wandb / --wandb_mode (learner flags, either spelling) to nav-eval too, and nav-eval's
+    parser reads them: its curves land in the learner's project, in the same mode."""
+    import argparse
+
+    from nav_common.evaluation.cli import parser
+    from nav_learner.nav_train import eval_argv
+
+    a = argparse.Namespace(eval_split=None, out="runs/x", eval_workers=1, seed=0)
+    for extra in (["--ppo.lr", "1e-3", "--wandb", "proj", "--wandb_mode", "offline"],
+                  ["--wandb=proj", "--wandb_mode=offline", "--seed", "1"]):
+        argv = eval_argv(a, Path("data"), "run1", "tcp/127.0.0.1:1", extra)
+        ns = parser().parse_args(argv[2:])  # after "-m nav_common.evaluation.cli"
+        assert (ns.wandb, ns.wandb_mode) == ("proj", "offline")
+    ns = parser().parse_args(eval_argv(a, Path("data"), "run1", "tcp/127.0.0.1:1", ["--ppo.lr", "1"])[2:])
+    assert ns.wandb is None and ns.wandb_mode == "auto"
