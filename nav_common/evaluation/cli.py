@@ -12,7 +12,7 @@ flags override it, and a camera that differs from the one the checkpoint was tra
 any --policy.* setting the checkpoint's architecture does not have. Outputs go to the run folder (or --out):
 eval/{ckpt}-{split}.json (per-episode rows + aggregate), a line per (checkpoint, split) in eval.jsonl, and
 with --viz K, eval/viz/{ckpt}/{split}-NNNN.png (map, paths, legend, scale bar); with --video K,
-eval/video/{ckpt}/{split}-NNNN.gif (nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
+eval/video/{ckpt}/{split}-NNNN.mp4 (or .gif: --video-format gif; nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
 """
 from __future__ import annotations
 
@@ -36,9 +36,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def parser() -> argparse.ArgumentParser:
-    from nav_common.agent.policy import PolicyConfig
+    from nav_common.agent.policy_config import PolicyConfig  # settings modules: --help loads no torch or trimesh
     from nav_common.config import add_dataclass_args
-    from nav_common.sim.env import EnvConfig
+    from nav_common.sim.settings import EnvConfig
 
     ap = _Parser(prog="nav-eval", description="Evaluate PointNav checkpoints on the paper's splits.")
     ap.add_argument("--dataset", required=True, help="a `nav-dataset build` folder")
@@ -59,13 +59,19 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples for the 95%% CIs of SPL and the other means (SR: Wilson score interval)")
     ap.add_argument("--viz", type=int, default=0, metavar="K", help="top-down PNGs of the first K episodes per split")
     ap.add_argument("--video", type=int, default=0, metavar="K",
-                    help="an animated GIF of each of the first K episodes per split: depth, map with the path so far, "
+                    help="a video of each of the first K episodes per split: depth, map with the path so far, "
                          "goal vector, action (eval/video/)")
+    ap.add_argument("--video-format", default="mp4", choices=("mp4", "gif"),
+                    help="mp4 (default; codec mp4v: VLC, mpv, QuickTime) or gif (plays anywhere, larger)")
     ap.add_argument("--scene-dir", help="folder that relative scene paths resolve against")
     ap.add_argument("--poll", type=float, default=2.0, help="--watch: seconds between folder scans")
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
                     help="--watch: stop after S seconds without a new checkpoint (default: watch forever)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    ap.add_argument("--wandb", metavar="PROJECT",
+                    help="also log the curves (per checkpoint and split) to this Weights & Biases project")
+    ap.add_argument("--wandb-mode", "--wandb_mode", default="auto", choices=("auto", "online", "offline", "disabled"),
+                    help="auto (default): $WANDB_MODE, else online; offline writes files only")
     ap.add_argument("--connect", metavar="ENDPOINT", help="--watch: the learner's zenoh router (tcp/HOST:PORT; default $NAVFLEET_CONNECT)")
     ap.add_argument("--zenoh-config", metavar="FILE", help="--watch: a zenoh json5 client config (its settings win; default $NAVFLEET_ZENOH_CONFIG)")
     ap.add_argument("--run", help="the run id of the learner's keys nav/<run>/... (with --connect / --zenoh-config; default $NAVFLEET_RUN)")
@@ -138,7 +144,7 @@ class Evaluator:
         self.a, self.splits, self.on_line = args, splits, on_line
         from nav_common.evaluation.output import TensorBoardCurves
 
-        self.curves = TensorBoardCurves()
+        self.curves, self.wandb = TensorBoardCurves(), None
         self.env_flags, self.policy_flags = _flags(args, "env."), _flags(args, "policy.")
         width = max(130, int(os.environ.get("COLUMNS", "0") or 0))
         self.console = Console(stderr=True, width=width)  # progress and notes; the table goes to stdout
@@ -149,6 +155,16 @@ class Evaluator:
                          "num_envs": args.num_envs, "chunk": args.chunk, "bootstrap": args.bootstrap,
                          "env": self.env_flags, "policy": self.policy_flags}
         self.tag = hashlib.sha256(json.dumps(self.settings, sort_keys=True).encode()).hexdigest()[:8]
+        if args.wandb:  # files under $WANDB_DIR, else the output folder
+            from nav_common.wandb_log import WandbRun
+
+            self.wandb = WandbRun(args.wandb, args.wandb_mode, {"nav_eval": self.settings},
+                                  args.out or args.watch or None, job_type="eval")
+
+    def close(self) -> None:
+        self.curves.close()
+        if self.wandb is not None:
+            self.wandb.close()
 
     def env_config(self, base: dict):
         from nav_common.config import from_dict
@@ -188,6 +204,9 @@ class Evaluator:
             line = output.jsonl_line(header, split, agg, res)
             if output.append_jsonl(out_dir / "eval.jsonl", line):
                 self.curves.add(out_dir, line)
+                if self.wandb is not None:
+                    self.wandb.log(line.get("env_steps") or line["step"],
+                                   {m: line[m] for m in output.SUMMARY_METRICS}, f"eval/{split}")
             if a.viz:
                 output.draw_rows(rows, eps, SceneLibrary(a.scene_dir), out_dir / "eval" / "viz" / name, split)
             if a.video:
@@ -207,7 +226,7 @@ class Evaluator:
 
         actor, scenes = _make_actor(spec), SceneLibrary(self.a.scene_dir)
         for i in range(min(self.a.video, len(eps))):
-            path, _ = episode_video(actor, eps[i], i, scenes, env_cfg, folder / f"{split}-{i:04d}.gif")
+            path, _ = episode_video(actor, eps[i], i, scenes, env_cfg, folder / f"{split}-{i:04d}.{self.a.video_format}")
             self.console.print(f"video {path}")
 
     def _run(self, spec, eps, env_cfg, label: str) -> list[dict]:
@@ -246,8 +265,10 @@ def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=No
     if a.run and not connected:
         raise EvalError("--run needs --connect ENDPOINT or --zenoh-config FILE")
     try:  # a --device torch cannot use is one line, before any worker starts
+        from nav_common import wandb_log
         from nav_common.agent.device import resolve
         resolve(a.device)
+        wandb_log.check(a.wandb, a.wandb_mode, "--wandb")
     except ValueError as e:
         raise EvalError(str(e)) from None
     splits = load_splits(a.dataset, parse_splits(a.split), a.episodes)
@@ -309,7 +330,7 @@ def _run(a, splits, announcements, on_line, stop) -> int:
         finally:
             if old is not None:
                 signal.signal(signal.SIGTERM, old)
-    ev.curves.close()
+    ev.close()
     if ev.lines:
         output.table(ev.lines, ev.out_console)
     return 0
