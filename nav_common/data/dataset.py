@@ -16,7 +16,6 @@ import dataclasses
 import gzip
 import io
 import json
-import os
 import re
 import zlib
 from pathlib import Path

@@ -139,7 +139,7 @@ def _fetch_file(bus, run: str, no: int, f: dict, chunk: int, dest: Path, timeout
     h = hashlib.sha256()
     with open(tmp, "wb") as out:
         for k, crc in enumerate(f["crc32"]):
-            for attempt in range(RETRIES):
+            for _attempt in range(RETRIES):
                 data = bus.query(data_key(run, no, k), timeout=timeout)
                 if data is not None and zlib.crc32(data) == crc:
                     break

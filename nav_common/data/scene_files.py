@@ -15,7 +15,6 @@ mesh or navmesh changed since: its episodes and stored fields were measured on t
 from __future__ import annotations
 
 import glob
-import hashlib
 import json
 from pathlib import Path
 

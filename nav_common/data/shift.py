@@ -157,7 +157,7 @@ def shift_lines(rep: dict) -> list[str]:
     lines = []
     for name, s in rep["splits"].items():
         f = s["free_space"]
-        m = lambda q: s[q].get("mean", float("nan"))  # noqa: E731
+        m = lambda q, s=s: s[q].get("mean", float("nan"))  # noqa: E731
         lines.append(f"{name}: {s['episodes']} episodes over {s['scenes']} scenes; geodesic {m('geodesic'):.2f} m, "
                      f"tortuosity {m('tortuosity'):.2f}, expert path {m('expert_path'):.2f} m, start depth "
                      f"{m('start_depth'):.2f} m; per scene {f['area_m2'].get('mean', 0):.0f} m² navigable, clearance "

@@ -181,7 +181,7 @@ def build_splits(scene_set, sizes: SplitSizes = SplitSizes(), seed: int = 0, rul
         with ProcessPoolExecutor(min(workers, len(jobs)), mp_context=get_context("spawn")) as pool:
             futures = [pool.submit(_job, j) for j in jobs]
             results = []
-            for j, f in zip(jobs, futures):
+            for f in futures:
                 results.append(f.result())
                 tick(sum(len(v) for k, v in results[-1].items() if k != "seen_pairs"))
     else:
@@ -216,7 +216,7 @@ def check_episodes(split: str, episodes: list[Episode], scenes, rules: EpisodeRu
     probs: list[Problem] = []
     bad_scene: dict[str, str] = {}
     for ep in episodes:
-        P = lambda kind, detail: probs.append(Problem(kind, split, ep.episode_id, detail))  # noqa: E731
+        P = lambda kind, detail, ep=ep: probs.append(Problem(kind, split, ep.episode_id, detail))  # noqa: E731
         if ep.scene_id in bad_scene:
             P("scene not available", bad_scene[ep.scene_id])
             continue
