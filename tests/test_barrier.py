@@ -99,8 +99,8 @@ def test_lag1_pipeline_restart_among_silent_and_live_workers(rig):
     stays silent; w4 joins as the version starts (newest weights: 3). The barrier restarts the pipeline: trains
     on 3, asks exactly w0, w1, w2 (who sent 3 before the restart) to collect it again, waits for nobody silent.
     Update 4 trains on 3 again (the restart version, as at a start) with w2 back among the expected. Failure
-    modes: a silent worker in `expected` wedges the gather (no deadline from update 3 on); a recollect to a
-    worker that did not send 3 twice (w4, w3) costs it a rollout."""
+    modes: a silent worker in `expected` wedges the gather (no deadline from update 3 on); a recollect to w3
+    (silent) or w4 (its 3 came after the restart; it goes on to 4) costs that worker a rollout."""
     r = rig(barrier_timeout_s=0.3)
     r.alive(*WORKERS)
     for w in ("w0", "w1"):
