@@ -11,11 +11,11 @@ pairs start and end on opposite sides, the straight line blocked (geodesic / Euc
 did about as well with depth zeroed (0.40 vs 0.42 at 50K, in-process trainer), so that bar would not show sight.
 
 Measured (nav-eval's held-out success, actions sampled; this 2-core box at load 4-7, the suite running beside):
-  100K env steps (98 updates): seed 0 0.30 and 0.25 (two runs: the service is not bit-reproducible), seed 1 0.38,
+  100K env steps (98 updates): seed 0 0.30, 0.25, 0.30 (three runs: the service is not bit-reproducible), seed 1 0.38,
   seed 2 0.45; at 60K 0.30 / 0.33 / 0.20 (too close to a bar; the single-process walled-room bar needs 300K steps
-  for 0.8). Depth zeroed (in-process, same pairs, the 100K policies): 0.05, 0.05 (seed 0), 0.03 (seed 2). The blind
+  for 0.8). Depth zeroed (in-process, same pairs, the 100K policies): 0.05, 0.05, 0.05 (seed 0), 0.03 (seed 2). The blind
   controller: 0.03. A 100-step cap or pairs up to 2.5 m learned no faster (seed 0: 0.28 / 0.35 at 80K). So the bar
-  is 0.15: 5x the blind controller, 0.6x the lowest run. Wall time: 160-272 s at load 6-7 (~225 CPU-s).
+  is 0.15: 5x the blind controller, 0.6x the lowest run. Wall time: 160-272 s at load 5-7 (~225 CPU-s).
 """
 import os
 import subprocess
