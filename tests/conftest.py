@@ -45,3 +45,23 @@ def shared_data() -> Path:
     if not HABITAT_DATA.is_dir():
         pytest.skip(f"shared habitat data not found at {HABITAT_DATA}")
     return HABITAT_DATA
+
+
+# The fast tier (`pytest -m "not slow"`) leaves out what starts the whole service, trains to a bar or waits out
+# real deadlines: these files as a whole (each test starts routers, learners and workers), tests marked
+# `learning` or `soak`, and the single tests named here (each > ~15 s on 2 cores, measured from the suite's
+# timeline). The full suite (CI) runs everything.
+SLOW_FILES = {"test_netns.py", "test_fuzz.py", "test_faults.py", "test_study_e2e.py", "test_study_datasets.py",
+              "test_ranks.py", "test_service.py", "test_bench.py", "test_eval_connect.py", "test_nav_train.py",
+              "test_paper_preset.py", "test_identity.py", "test_acl.py", "test_service_learning.py"}
+SLOW_TESTS = {"test_same_rows_whatever_the_worker_count", "test_policy_preset_flag_then_overrides",
+              "test_real_processes_one_line_and_exit_code", "test_augmented_bc_caches_each_split",
+              "test_learner_path_with_device_cpu", "test_k8s_secret_files_are_zenoh_configs_with_the_acl"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        name = item.name.split("[")[0]
+        if (item.path.name in SLOW_FILES or item.get_closest_marker("learning") or item.get_closest_marker("soak")
+                or any(name.startswith(t) for t in SLOW_TESTS)):
+            item.add_marker(pytest.mark.slow)
