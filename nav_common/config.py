@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import copy
 import dataclasses
 import enum
 import inspect
@@ -248,9 +249,18 @@ def load_file(path: str | Path) -> dict:
 
 # ---- argparse -----------------------------------------------------------------------------------------------------
 def _field_docs(cls) -> dict[str, str]:
-    """{field: text} from the class source ({} if unavailable): the field's attribute docstring, else its trailing
-    comment with the comment-only lines indented under it (`#   more`), else the comment block right above it.
-    Whole sentences: a help line cut at the end of the first source line read as a sentence stopped midway."""
+    """{field: text} from the class source and its dataclass bases' ({} if unavailable): a subclass that adds a
+    section keeps the base's help. Per field: its attribute docstring, else its trailing comment with the
+    comment-only lines indented under it (`#   more`), else the comment block right above it. Whole sentences:
+    a help line cut at the end of the first source line read as a sentence stopped midway."""
+    docs: dict[str, str] = {}
+    for c in reversed(cls.__mro__):
+        if dataclasses.is_dataclass(c):
+            docs.update(_own_field_docs(c))
+    return docs
+
+
+def _own_field_docs(cls) -> dict[str, str]:
     try:
         src = inspect.getsource(cls)
     except (OSError, TypeError):
@@ -360,14 +370,18 @@ def _leaf_dests(cls, prefix: str) -> set[str]:
     return out
 
 
-def config_from_args(cls, args: argparse.Namespace | dict | None = None, file: str | Path | None = None,
+def config_from_args(cls, args: argparse.Namespace | dict | None = None, file: str | Path | dict | None = None,
                      prefix: str = ""):
-    """defaults < file (JSON or TOML; `args.config` when `file` is None) < flags actually given.
-    Only the flags add_dataclass_args(parser, cls, prefix) made are read; other parser options are left alone."""
+    """defaults < file (JSON or TOML; `args.config` when `file` is None; or the file's dict, already read)
+    < flags actually given. Only the flags add_dataclass_args(parser, cls, prefix) made are read; other parser
+    options are left alone."""
     given = dict(vars(args) if isinstance(args, argparse.Namespace) else (args or {}))
     if file is None:
         file = given.get("config")
-    merged = load_file(file) if file else {}
+    if isinstance(file, dict):
+        merged = copy.deepcopy(file)  # a copy: the flags below must not write into the caller's dict
+    else:
+        merged = load_file(file) if file else {}
     if not isinstance(merged, dict):
         raise ValueError(f"config file {file}: the top level must be a table/object")
     for dest in sorted(_leaf_dests(cls, prefix) & set(given)):

@@ -1,6 +1,13 @@
-"""nav-learner's service settings (the --service.* flags) and its command line, beside the TrainConfig flags."""
+"""nav-learner's one config (LearnerConfig: the TrainConfig fields plus a `service` section, the --service.*
+flags) and its command line.
+
+One file holds a whole run: `nav-learner --config run.toml` reads the TrainConfig keys at the top level and the
+service keys under `[service]`; the run folder's saved config.json ({"train": ..., "service": ...}) is read too,
+so a run's config can be handed on as it was saved. Flags override the file.
+"""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from nav_common.transport import keys
@@ -46,15 +53,39 @@ class ServiceConfig:
     ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); or --ranks R
 
 
+@dataclass
+class LearnerConfig(TrainConfig):
+    """The learner process's whole config: parsed and checked as one, then split (`split()`) into the
+    TrainConfig that checkpoints record and the ServiceConfig of this process."""
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+
+    def split(self) -> tuple[TrainConfig, ServiceConfig]:
+        train = {f.name: getattr(self, f.name) for f in dataclasses.fields(TrainConfig)}
+        return TrainConfig(**train), self.service
+
+
+def file_dict(path) -> dict:
+    """A learner config file as LearnerConfig's dict: the saved {"train": ..., "service": ...} shape is
+    flattened; anything else is read as is (TrainConfig keys plus a `service` table)."""
+    from nav_common.config import load_file
+
+    d = load_file(path)
+    if not isinstance(d, dict):
+        raise ValueError(f"config file {path}: the top level must be a table/object")
+    if "train" in d and isinstance(d["train"], dict) and set(d) <= {"train", "service"}:
+        return {**d["train"], "service": d.get("service", {})}
+    return d
+
+
 def parser():
     import argparse
 
     from nav_common.config import add_dataclass_args
 
     p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
-    p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
-    add_dataclass_args(p, TrainConfig)
-    add_dataclass_args(p, ServiceConfig, prefix="service.")
+    p.add_argument("--config", help="JSON or TOML file of the whole run: TrainConfig keys, a `service` table (or a "
+                                    "run's saved config.json); flags override it")
+    add_dataclass_args(p, LearnerConfig)
     p.add_argument("--ranks", type=int, default=None, help="the same as --service.ranks")
     return p
 
@@ -67,13 +98,16 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
 
     argv, resume_auto = split_resume_auto(list(argv or []))
     args = parser().parse_args(argv)
-    cfg = config_from_args(TrainConfig, args).check()
-    svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
-    # Launch files pass these by environment; a flag wins. NAVFLEET_CONNECT is not read here: a job that exports
+    file = file_dict(args.config) if args.config else {}
+    cfg, svc = config_from_args(LearnerConfig, args, file=file).split()
+    cfg.check()
+    # Launch files pass these by environment; a flag or the config file wins (nav-train's children inherit
+    # its environment, and their run id is in the file). NAVFLEET_CONNECT is not read here: a job that exports
     # it to every step must not turn the learner into a client of its own actors' router address.
     from nav_common.cli import env as envvars
+    in_file = file.get("service", {}) if isinstance(file.get("service"), dict) else {}
     for flag, var in (("zenoh_config", envvars.ZENOH_CONFIG), ("run", envvars.RUN)):
-        if envvars.env(var) and not envvars.flag_given(argv, f"--service.{flag}"):
+        if envvars.env(var) and f"service.{flag}" not in vars(args) and flag not in in_file:
             setattr(svc, flag, envvars.env(var))
     if args.ranks is not None:
         svc.ranks = args.ranks

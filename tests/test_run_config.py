@@ -1,0 +1,56 @@
+"""One config per run (issue 22): nav-learner --config FILE holds the whole run (TrainConfig keys and a
+`service` table, or a run's saved config.json), flags override it."""
+import json
+
+import pytest
+
+from nav_common.config import to_dict
+from nav_learner.service_config import parse_args
+
+
+def test_learner_reads_a_non_empty_config_file_and_flags_override_it(tmp_path):
+    f = tmp_path / "run.json"
+    f.write_text(json.dumps({"seed": 3, "num_envs": 4, "ppo": {"lr": 1e-3},
+                             "service": {"policy_lag": 0, "checkpoint_every": 7}}))
+    cfg, svc = parse_args(["--config", str(f), "--seed", "5", "--service.out", str(tmp_path / "run")])
+    assert (cfg.seed, cfg.num_envs, cfg.ppo.lr) == (5, 4, 1e-3)  # the flag wins; the file's other keys hold
+    assert (svc.policy_lag, svc.checkpoint_every, svc.out) == (0, 7, str(tmp_path / "run"))
+
+
+def test_learner_reads_a_toml_file_with_a_service_table(tmp_path):
+    f = tmp_path / "run.toml"
+    f.write_text('seed = 2\n[ppo]\nlr = 5e-4\n[service]\npolicy_lag = 0\nrun = "from-file"\n')
+    cfg, svc = parse_args(["--config", str(f), "--service.out", str(tmp_path / "run")])
+    assert (cfg.seed, cfg.ppo.lr, svc.policy_lag, svc.run) == (2, 5e-4, 0, "from-file")
+
+
+def test_a_saved_config_json_reads_back_to_the_same_configs(tmp_path):
+    cfg, svc = parse_args(["--seed", "9", "--ppo.lr", "2e-4", "--service.policy_lag", "0",
+                           "--service.out", str(tmp_path / "run")])
+    saved = tmp_path / "config.json"  # the learner's run-folder shape
+    saved.write_text(json.dumps({"train": to_dict(cfg), "service": to_dict(svc)}))
+    cfg2, svc2 = parse_args(["--config", str(saved)])
+    assert (to_dict(cfg2), to_dict(svc2)) == (to_dict(cfg), to_dict(svc))
+
+
+def test_file_beats_the_environment_and_a_flag_beats_both(tmp_path, monkeypatch):
+    monkeypatch.setenv("NAVFLEET_RUN", "from-env")
+    out = ["--service.out", str(tmp_path / "run")]
+    assert parse_args(out)[1].run == "from-env"
+    f = tmp_path / "run.json"
+    f.write_text(json.dumps({"service": {"run": "from-file"}}))
+    assert parse_args(["--config", str(f), *out])[1].run == "from-file"
+    assert parse_args(["--config", str(f), "--service.run", "flag", *out])[1].run == "flag"
+
+
+@pytest.mark.parametrize("body, words", [
+    ({"service": {"no_such": 1}}, "service.'no_such'"),
+    ({"ppo": {"lr": "fast"}}, "ppo.lr"),
+    ({"service": {"policy_lag": 3}}, "policy_lag"),
+])
+def test_bad_file_values_are_one_line_errors_naming_the_key(tmp_path, body, words):
+    f = tmp_path / "run.json"
+    f.write_text(json.dumps(body))
+    with pytest.raises(ValueError) as e:
+        parse_args(["--config", str(f), "--service.out", str(tmp_path / "run")])
+    assert words in str(e.value) and "\n" not in str(e.value)
