@@ -183,7 +183,7 @@ def learner_argv(run: str, out: Path, zcfg: Path, updates: int, min_workers: int
     """A small PPO nav-learner (CPU-sized so a test stays short)."""
     return [sys.executable, "-m", "nav_learner.learner", "--num_envs", str(envs), "--num_updates", str(updates),
             "--ppo.rollout_steps", str(T), "--ppo.epochs", "1", "--policy.hidden", str(hidden),
-            "--env.camera.width", str(res), "--env.camera.height", str(res), "--policy.depth", str(res), str(res),
+            "--env.camera.width", str(res), "--env.camera.height", str(res),
             "--env.max_steps", "60", "--episodes_per_scene", "8", "--no-progress", "--log_every", "1000",
             "--service.run", run, "--service.out", str(out), "--service.zenoh_config", str(zcfg),
             "--service.min_workers", str(min_workers), "--service.start_workers", str(min_workers),

@@ -202,10 +202,13 @@ def _presets(cls) -> dict[str, dict]:
 
 
 def from_dict(cls, d: dict):
-    """The dataclass `cls` from a (nested) dict; unknown keys and bad values raise ValueError naming them."""
+    """The dataclass `cls` from a (nested) dict; unknown keys and bad values raise ValueError naming them.
+    A config whose settings follow others unless given (TrainConfig: policy.depth from env.camera) fills
+    them in its classmethod `fill_derived(d) -> d`, which sees only what the file and flags gave."""
     if not isinstance(d, dict):
         raise ValueError(f"expected a table/object for {cls.__name__}, got {type(d).__name__}")
-    return _build(cls, d, None, "")
+    fill = getattr(cls, "fill_derived", None)
+    return _build(cls, fill(d) if fill else d, None, "")
 
 
 def to_dict(cfg) -> dict:

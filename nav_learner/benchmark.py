@@ -27,8 +27,8 @@ class Benchmark:
     seed: int = 0  # the dataset's seed (the training seed is nav-train --seed)
     # The learner's settings for it (nav-learner flags; nav-train's own flags and the user's win).
     learner: tuple[str, ...] = field(default=(
-        "--env.camera.width", "32", "--env.camera.height", "32", "--policy.depth", "32", "32",
-        "--policy.hidden", "128", "--env.max_steps", "150", "--ppo.rollout_steps", "64", "--ppo.epochs", "4",
+        "--env.camera.width", "32", "--env.camera.height", "32", "--policy.hidden", "128",
+        "--env.max_steps", "150", "--ppo.rollout_steps", "64", "--ppo.epochs", "4",
         "--ppo.num_minibatches", "2", "--ppo.lr", "1e-3", "--ppo.max_grad_norm", "0.5"))
     envs: int = 8  # per worker
 

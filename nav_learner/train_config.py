@@ -14,7 +14,7 @@ from nav_common import wandb_log
 from nav_common.agent.device import resolve as resolve_device
 from nav_common.agent.policy_config import PolicyConfig
 from nav_common.data.split_sizes import SPLITS
-from nav_common.sim.settings import EnvConfig, EpisodeRules
+from nav_common.sim.settings import CameraSpec, EnvConfig, EpisodeRules
 from nav_learner.algo_config import BCConfig, PPOConfig
 
 
@@ -60,6 +60,23 @@ class TrainConfig:
     bc: BCConfig = field(default_factory=BCConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
+    @classmethod
+    def fill_derived(cls, d: dict) -> dict:
+        """The policy's input follows the camera: policy.depth = (env.camera.height, env.camera.width) and
+        policy.rgb = env.camera.rgb unless the file or a flag gives them (then check() holds them to it)."""
+        env, policy = d.get("env", {}), d.get("policy", {})
+        cam = env.get("camera", {}) if isinstance(env, dict) else None
+        if not isinstance(cam, dict) or not isinstance(policy, dict) or ("depth" in policy and "rgb" in policy):
+            return d  # a bad section is reported by the build that follows, under its own name
+        from nav_common.config import from_dict
+
+        try:
+            spec = from_dict(CameraSpec, {k: v for k, v in cam.items() if k in ("width", "height", "rgb")})
+        except ValueError:
+            return d
+        policy = {"depth": [spec.height, spec.width], "rgb": spec.rgb, **policy}
+        return {**d, "policy": policy}
+
     def updates(self) -> int:
         if self.total_env_steps > 0:
             return math.ceil(self.total_env_steps / (self.num_envs * self.ppo.rollout_steps))
@@ -70,7 +87,8 @@ class TrainConfig:
         cam, pol, ppo = self.env.camera, self.policy, self.ppo
         if tuple(pol.depth) != (cam.height, cam.width):
             raise ValueError(f"--policy.depth {' '.join(map(str, pol.depth))} must equal the camera's "
-                             f"--env.camera.height {cam.height} --env.camera.width {cam.width}")
+                             f"--env.camera.height {cam.height} --env.camera.width {cam.width} "
+                             "(leave --policy.depth out: it follows the camera)")
         if pol.rgb != cam.rgb:
             raise ValueError(f"--policy.rgb is {pol.rgb} but --env.camera.rgb is {cam.rgb}: set both or neither")
         pol.check(where="--policy.")

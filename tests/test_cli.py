@@ -77,7 +77,7 @@ CASES = [  # (main, argv, prog, text the one line must hold)
      "cannot read config file"),
     (local_trainer.cli, ["--episode_file", "{tmp}/corrupt.json"], "python -m nav_learner.local_trainer",
      "not valid JSON"),
-    (local_trainer.cli, ["--env.camera.width", "32", "--env.camera.height", "32"],
+    (local_trainer.cli, ["--env.camera.width", "32", "--env.camera.height", "32", "--policy.depth", "64", "64"],
      "python -m nav_learner.local_trainer", "--policy.depth 64 64 must equal the camera's"),
     (local_trainer.cli, ["--scenes", "proc://kitchen/0"], "python -m nav_learner.local_trainer", "unknown family"),
 ]

@@ -16,8 +16,7 @@ from nav_learner.nav_train import RUN_ENV
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--workers", "2", "--envs", "2", "--pairs", "10", "--eval-pairs", "4", "--eval-every", "1",
-        "--env.camera.width", "16", "--env.camera.height", "16", "--policy.depth", "16", "16",
-        "--policy.hidden", "32", "--env.max_steps", "20", "--ppo.rollout_steps", "8", "--ppo.epochs", "1",
+        "--env.camera.width", "16", "--env.camera.height", "16", "--policy.hidden", "32", "--env.max_steps", "20", "--ppo.rollout_steps", "8", "--ppo.epochs", "1",
         "--no-dashboard"]
 
 

@@ -54,3 +54,32 @@ def test_bad_file_values_are_one_line_errors_naming_the_key(tmp_path, body, word
     with pytest.raises(ValueError) as e:
         parse_args(["--config", str(f), "--service.out", str(tmp_path / "run")])
     assert words in str(e.value) and "\n" not in str(e.value)
+
+
+# ---- policy.depth follows the camera ------------------------------------------------------------------------------
+def test_policy_input_follows_the_camera_from_flags_and_from_the_file(tmp_path):
+    out = ["--service.out", str(tmp_path / "run")]
+    cfg, _ = parse_args(["--env.camera.width", "48", "--env.camera.height", "32", "--env.camera.rgb", *out])
+    assert (cfg.policy.depth, cfg.policy.rgb) == ((32, 48), True)
+    f = tmp_path / "run.json"
+    f.write_text(json.dumps({"env": {"camera": {"width": 40, "height": 40}}}))
+    assert parse_args(["--config", str(f), *out])[0].policy.depth == (40, 40)
+    assert parse_args(["--config", str(f), "--env.camera.width", "24", *out])[0].policy.depth == (40, 24)
+    # an explicit value that agrees is still accepted (old launch lines keep working)
+    assert parse_args(["--config", str(f), "--policy.depth", "40", "40", *out])[0].policy.depth == (40, 40)
+
+
+def test_local_trainer_config_follows_the_camera_too():
+    from nav_common.config import config_from_args
+    from nav_learner.train_config import TrainConfig
+
+    cfg = config_from_args(TrainConfig, {"env.camera.width": "36", "env.camera.height": "36"}).check()
+    assert cfg.policy.depth == (36, 36)
+
+
+def test_an_explicit_mismatch_is_one_line_naming_both_settings(tmp_path):
+    with pytest.raises(ValueError) as e:
+        parse_args(["--env.camera.width", "32", "--env.camera.height", "32", "--policy.depth", "64", "64",
+                    "--service.out", str(tmp_path / "run")])
+    msg = str(e.value)
+    assert "--policy.depth 64 64" in msg and "--env.camera.width 32" in msg and "\n" not in msg

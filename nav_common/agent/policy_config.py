@@ -20,7 +20,7 @@ RESNET50_MIN_HW = 64  # resnet50 downsamples by 64: below this its last stages o
 
 @dataclass
 class PolicyConfig:
-    depth: tuple[int, int] = (64, 64)  # (H, W) of the depth image, each in [16, 256]
+    depth: tuple[int, int] = (64, 64)  # (H, W) of the depth image, each in [16, 256]; follows the camera if not given
     rgb: bool = False  # also feed an RGB image of the same size
     encoder: Literal["cnn", "resnet", "resnet50"] = "cnn"  # cnn: 3-conv CPU default | resnet: small ResNet | resnet50: DD-PPO's
     hidden: int = 256  # RNN width; DD-PPO uses 512

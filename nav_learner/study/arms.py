@@ -74,7 +74,7 @@ def learner_flags(arm: Arm, cfg: StudyConfig) -> list[str]:
     (--bc.epochs, --steps) is budget_flags'."""
     c = cfg.camera
     flags = ["--algo", arm.algo, "--env.camera.width", str(c), "--env.camera.height", str(c),
-             "--policy.depth", str(c), str(c), "--policy.hidden", str(cfg.hidden), "--env.max_steps", str(cfg.max_steps),
+             "--policy.hidden", str(cfg.hidden), "--env.max_steps", str(cfg.max_steps),
              "--ppo.rollout_steps", str(cfg.rollout_steps), "--ppo.epochs", str(cfg.ppo_epochs),
              "--ppo.num_minibatches", str(min(2, cfg.envs)), "--ppo.lr", str(cfg.ppo_lr),
              "--ppo.entropy_coef", str(cfg.maxent_entropy_coef if arm.name == "ppo_maxent" else cfg.entropy_coef),

@@ -43,7 +43,7 @@ class StudyConfig:
     unseen_scenes: int = 150  # episodes over all validation scenes (the paper: 994)
     max_geodesic: float = 5.0  # m (habitat's generator: 30; short pairs make a CPU-sized task)
     # -- training (through nav-train: learner + actor workers + nav-eval) ----------------------------------------
-    camera: int = 32  # square depth camera (and --policy.depth)
+    camera: int = 32  # square depth camera (the policy's input follows it)
     hidden: int = 128  # recurrent core width
     max_steps: int = 150  # episode step cap (the paper: 500)
     workers: int = 2  # actor worker processes
