@@ -15,6 +15,7 @@ import time
 from nav_common.cli import env as envvars
 from nav_common.agent.device import resolve as resolve_device
 from nav_common.cli.errors import UsageError, run_cli
+from nav_common.cli.flags import Parser
 from nav_common.transport import keys
 
 # nav_actors.worker (torch, zenoh, the simulator) is imported once the flags are read: --help stays instant.
@@ -52,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="nav-actor", description=__doc__.splitlines()[0])
+    ap = Parser(prog="nav-actor", description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="worker processes (each B envs, torch threads 1)")
     # Launch files pass the router by environment (nav_common.cli.env); a flag wins over its variable.
     ap.add_argument("--run", default=envvars.env(envvars.RUN, "navfleet"),

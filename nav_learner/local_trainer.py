@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from nav_common.cli.errors import run_cli
+from nav_common.cli.flags import Parser
 from nav_common.config import to_dict
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode
@@ -161,12 +162,11 @@ def main(argv: list[str] | None = None) -> dict:
     Trains on the dataset's train splits (or, without one, cfg.scenes' own pairs), evaluates each eval split,
     prints one line per split and writes config.json, checkpoints/ckpt-<update>.pt and eval.json
     to cfg.log_dir."""
-    import argparse
 
     from nav_common.config import add_dataclass_args, config_from_args
 
-    parser = argparse.ArgumentParser(prog="python -m nav_learner.local_trainer",
-                                     description="Train PPO or BC in one process (no transport).")
+    parser = Parser(prog="python -m nav_learner.local_trainer",
+                    description="Train PPO or BC in one process (no transport).")
     parser.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
     add_dataclass_args(parser, TrainConfig)
     try:

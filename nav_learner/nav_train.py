@@ -4,7 +4,7 @@
 
 Builds the default benchmark's dataset when absent (nav_learner.benchmark), then starts as child processes,
 each in its own process group, on a free loopback port:
-    nav-learner  (the zenoh router; PPO; a checkpoint every --eval-every updates, announced on the bus)
+    nav-learner  (the zenoh router; PPO; a checkpoint every --checkpoint-every updates, announced on the bus)
     nav-actor --workers N  (N spawned simulator workers)
     nav-eval --watch <out> --connect ... --split unseen_pairs  (the evaluator: every checkpoint once, in order,
                  on held-out pairs; eval.jsonl, eval/, its lines on nav/<run>/metrics/eval)
@@ -32,18 +32,20 @@ import uuid
 from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
+from nav_common.cli.flags import Parser, add_alias
 from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (test_cli.py)
 
 RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nav-train", description=__doc__.splitlines()[0])
+    p = Parser(prog="nav-train", description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/demo", help="the run folder (default runs/demo)")
     p.add_argument("--minutes", type=float, default=10.0, help="wall-time budget of training (0 = none)")
     p.add_argument("--steps", type=int, default=0, help="env-step budget (0 = none; the first budget spent wins)")
     p.add_argument("--workers", type=int, default=2, help="actor worker processes (torch threads 1 each)")
-    p.add_argument("--envs", type=int, default=DEFAULT.envs, help="envs per worker")
+    p.add_argument("--num-envs", dest="envs", type=int, default=DEFAULT.envs, metavar="N",
+                   help="envs per worker (the learner's --num_envs)")
     p.add_argument("--seed", type=int, default=0, help="training seed (the benchmark's episodes are fixed)")
     p.add_argument("--data", default=None, help="benchmark dataset folder (default <out>/data; built if absent)")
     p.add_argument("--dataset", default=None,
@@ -51,8 +53,9 @@ def parser() -> argparse.ArgumentParser:
                         "training on its train split, nav-eval on its splits")
     p.add_argument("--pairs", type=int, default=DEFAULT.train, help="training pairs of the benchmark")
     p.add_argument("--eval-pairs", type=int, default=DEFAULT.unseen_pairs, help="held-out eval pairs")
-    p.add_argument("--eval-every", type=int, default=20,
-                   help="checkpoint every k updates (and at start and end); nav-eval evaluates each (0 = end only)")
+    p.add_argument("--checkpoint-every", dest="eval_every", type=int, default=20, metavar="K",
+                   help="checkpoint every k updates (and at start and end); nav-eval evaluates each (0 = end only; "
+                        "the learner's --service.checkpoint_every)")
     p.add_argument("--eval-split", action="append", default=None,
                    help="nav-eval's split(s) (default unseen_pairs: held-out pairs; repeat for more)")
     p.add_argument("--eval-workers", type=int, default=1, help="nav-eval's worker processes")
@@ -67,6 +70,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--learner-threads", type=int, default=1,
                    help="torch threads of the learner's update (default 1)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
+    add_alias(p, "--envs", "--num-envs")  # the old spellings (scripts, the study's runs)
+    add_alias(p, "--eval-every", "--checkpoint-every")
     return p
 
 
@@ -131,9 +136,10 @@ def _check(a) -> None:
         raise UsageError(f"--keep-checkpoints must be >= 0, got {a.keep_checkpoints}")
     for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads", "eval_workers"):
         if getattr(a, name) < 1:
-            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+            flag = {"envs": "num-envs"}.get(name, name.replace("_", "-"))
+            raise UsageError(f"--{flag} must be >= 1, got {getattr(a, name)}")
     if a.minutes < 0 or a.steps < 0 or a.eval_every < 0 or a.learner_eval_every < 0:
-        raise UsageError("--minutes, --steps, --eval-every and --learner-eval-every must be >= 0")
+        raise UsageError("--minutes, --steps, --checkpoint-every and --learner-eval-every must be >= 0")
     from nav_common.errors import EvalError
     from nav_common.evaluation.cli import parse_splits
 

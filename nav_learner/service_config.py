@@ -50,7 +50,7 @@ class ServiceConfig:
     eval_episodes: int = 0  # the first n episodes of each split (0 = all)
     nan_limit: int = 3  # an update with a non-finite loss or weights is undone and counted; this many in a row
     #   stop the run (one line, exit 1); 0 = never stop
-    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); or --ranks R
+    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks)
 
 
 @dataclass
@@ -78,15 +78,19 @@ def file_dict(path) -> dict:
 
 
 def parser():
-    import argparse
 
+    from nav_common.cli.flags import Parser, add_alias
     from nav_common.config import add_dataclass_args
 
-    p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
+    p = Parser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
     p.add_argument("--config", help="JSON or TOML file of the whole run: TrainConfig keys, a `service` table (or a "
                                     "run's saved config.json); flags override it")
     add_dataclass_args(p, LearnerConfig)
-    p.add_argument("--ranks", type=int, default=None, help="the same as --service.ranks")
+    # The names the other commands use for the same settings (nav-train, nav-actor, nav-eval), not in --help.
+    for alias, flag in (("--ranks", "--service.ranks"), ("--run", "--service.run"),
+                        ("--zenoh-config", "--service.zenoh_config"), ("--checkpoint-every", "--service.checkpoint_every"),
+                        ("--keep-checkpoints", "--service.keep_checkpoints")):
+        add_alias(p, alias, flag)
     return p
 
 
@@ -96,8 +100,11 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
 
     from nav_learner.resume import resolve_resume, split_resume_auto
 
-    argv, resume_auto = split_resume_auto(list(argv or []))
-    args = parser().parse_args(argv)
+    from nav_common.cli.flags import canonical_argv
+
+    p = parser()
+    argv, resume_auto = split_resume_auto(canonical_argv(p, list(argv or [])))  # one spelling for resume's look
+    args = p.parse_args(argv)
     file = file_dict(args.config) if args.config else {}
     cfg, svc = config_from_args(LearnerConfig, args, file=file).split()
     cfg.check()
@@ -109,8 +116,6 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     for flag, var in (("zenoh_config", envvars.ZENOH_CONFIG), ("run", envvars.RUN)):
         if envvars.env(var) and f"service.{flag}" not in vars(args) and flag not in in_file:
             setattr(svc, flag, envvars.env(var))
-    if args.ranks is not None:
-        svc.ranks = args.ranks
     keys.check_id(svc.run, "--service.run")
     if svc.eval_every < 0 or svc.eval_episodes < 0:
         raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")

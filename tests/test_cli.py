@@ -68,7 +68,7 @@ CASES = [  # (main, argv, prog, text the one line must hold)
     (dataset.main, ["check", "{tmp}/missing"], "nav-dataset", "no such file"),
     (dataset.main, ["check", "{tmp}/corrupt.json.gz"], "nav-dataset", "corrupt gzip"),
     (demo.main, ["--bogus"], "nav-demo", "unrecognized arguments: --bogus"),
-    (demo.main, ["--episodes", "0"], "nav-demo", "--episodes and --res must be positive"),
+    (demo.main, ["--episodes", "0"], "nav-demo", "--episodes and --camera must be positive"),
     (demo.main, ["--scene", "missing.glb", "--scene-dir", "{tmp}", "--out", "{tmp}/o"], "nav-demo", "not found"),
     (demo.main, ["--scene", "corrupt.glb", "--scene-dir", "{tmp}", "--out", "{tmp}/o"], "nav-demo", "corrupt.glb"),
     (local_trainer.cli, ["--no-such-flag", "1"], "python -m nav_learner.local_trainer", "unrecognized arguments"),

@@ -21,6 +21,7 @@ from pathlib import Path
 # Light modules only at the top (--help answers at once); numpy, the simulator and the dataset code are imported
 # by the subcommand that uses them.
 from nav_common.cli.errors import run_cli
+from nav_common.cli.flags import Parser, add_alias
 from nav_common.errors import DatasetError, EpisodeError
 from nav_common.data.split_sizes import SPLITS
 from nav_common.cli.scene_args import add_scene_args
@@ -28,7 +29,7 @@ from nav_common.sim.settings import SNAP_TOLERANCE
 
 
 
-class _Parser(argparse.ArgumentParser):
+class _Parser(Parser):
     def error(self, message):  # argparse prints usage + message; the CLI promises one line
         raise DatasetError(f"{message} (see {self.prog} --help)")
 
@@ -239,10 +240,12 @@ def parser() -> argparse.ArgumentParser:
     s.add_argument("--episodes", type=int, default=4)
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--px", type=float, default=40.0, help="pixels per metre")
-    s.add_argument("--resolution", type=int, default=128, help="camera resolution of the start frames")
+    s.add_argument("--camera", dest="resolution", type=int, default=128, metavar="N",
+                   help="square camera of the start frames, N x N pixels")
     s.add_argument("--rgb", action="store_true")
     s.add_argument("--scene-dir", help="folder holding scene files named by relative scene ids")
     add_scene_args(s)
+    add_alias(s, "--resolution", "--camera")  # the old spelling
     c = sub.add_parser("check", help="validate schema, splits and geometry; exit 1 on problems")
     c.add_argument("path", help="dataset folder or one episode file")
     c.add_argument("--scene-dir", help="folder holding scene files named by relative scene ids")

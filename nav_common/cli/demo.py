@@ -6,12 +6,12 @@ a random agent drive the same episodes, and writes what they saw plus top-down m
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
+from nav_common.cli.flags import Parser, add_alias
 from nav_common.cli.scene_args import add_scene_args, scene_library
 
 # numpy, OpenCV, rich and the simulator load in the functions that use them: --help answers at once.
@@ -96,19 +96,25 @@ def run(args) -> dict:
     return summary
 
 
-def _main(argv) -> int:
-    ap = argparse.ArgumentParser(prog="nav-demo", description=__doc__.splitlines()[0])
+def parser() -> Parser:
+    ap = Parser(prog="nav-demo", description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="out/demo", help="folder for the PNGs and summary.json")
     ap.add_argument("--scene", default="proc://train/0?seed=0", help="a scene id (procedural or a mesh file)")
     ap.add_argument("--scene-dir", default=None, help="folder that mesh-file scene ids are relative to")
     add_scene_args(ap)
     ap.add_argument("--export-glb", metavar="FILE.glb", help="also write the scene mesh (Y-up, coloured) as binary glTF")
     ap.add_argument("--episodes", type=int, default=3)
-    ap.add_argument("--res", type=int, default=128, help="camera resolution (square)")
+    ap.add_argument("--camera", dest="res", type=int, default=128, metavar="N",
+                    help="square camera of N x N pixels (nav-study's --camera)")
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
+    add_alias(ap, "--res", "--camera")  # the old spelling
+    return ap
+
+
+def _main(argv) -> int:
+    args = parser().parse_args(argv)
     if args.episodes < 1 or args.res < 1:
-        raise UsageError("--episodes and --res must be positive integers")
+        raise UsageError("--episodes and --camera must be positive integers")
     run(args)
     return 0
 

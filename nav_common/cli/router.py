@@ -21,6 +21,7 @@ import threading
 
 from nav_common.cli import env as envvars
 from nav_common.cli.errors import UsageError, run_cli
+from nav_common.cli.flags import Parser
 
 
 ENDPOINT_FORM = "<protocol>/<host>:<port>, e.g. tcp/0.0.0.0:7447"
@@ -79,7 +80,7 @@ def router_config(listen: list[str], connect: list[str], path: str | None, resol
 
 
 def parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="nav-router", description=__doc__.splitlines()[0])
+    ap = Parser(prog="nav-router", description=__doc__.splitlines()[0])
     ap.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
                     help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable; default tcp/127.0.0.1:7447)")
     ap.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",

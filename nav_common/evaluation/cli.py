@@ -25,12 +25,13 @@ import time
 from pathlib import Path
 
 from nav_common.cli.errors import run_cli
+from nav_common.cli.flags import Parser
 from nav_common.errors import EvalError
 
 EVAL_SPLITS = ("seen_pairs", "unseen_pairs", "unseen_scenes")
 
 
-class _Parser(argparse.ArgumentParser):
+class _Parser(Parser):
     def error(self, message):  # argparse prints usage + message; the CLI promises one line
         raise EvalError(f"{message} (see {self.prog} --help)")
 

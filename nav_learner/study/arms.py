@@ -89,4 +89,4 @@ def budget_flags(arm: Arm, cfg: StudyConfig, budget: int) -> list[str]:
     epochs (cumulative too; after learner_flags' --bc.epochs, so it wins), under the wall-time cap."""
     steps = ["--steps", str(budget)] if arm.algo == "ppo" else ["--bc.epochs", str(budget)]
     every = cfg.ppo_checkpoint_every if arm.algo == "ppo" else cfg.bc_checkpoint_every
-    return [*steps, "--minutes", str(cfg.minutes), "--eval-every", str(every)]
+    return [*steps, "--minutes", str(cfg.minutes), "--checkpoint-every", str(every)]

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
+from nav_common.cli.flags import Parser, add_alias
 from nav_learner.study.config import StudyConfig  # a dataclass: --help loads no torch or simulator
 
 CONFIG_FILE = "study.json"
@@ -29,11 +30,12 @@ CONFIG_FILE = "study.json"
 def parser() -> argparse.ArgumentParser:
     from nav_common.config import add_dataclass_args
 
-    p = argparse.ArgumentParser(prog="nav-study", description=__doc__.splitlines()[0])
+    p = Parser(prog="nav-study", description=__doc__.splitlines()[0])
     p.add_argument("--config", help="JSON or TOML file of StudyConfig fields (flags override it)")
     p.add_argument("--report-only", action="store_true", help="no training: report the finished runs in --out")
     p.add_argument("--tune", action="store_true", help="the lr x epochs sweep on the dev split (DIR/tune.json)")
     add_dataclass_args(p, StudyConfig)
+    add_alias(p, "--num-envs", "--envs")  # nav-train's, nav-eval's and the learner's name for it
     return p
 
 

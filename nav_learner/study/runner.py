@@ -89,7 +89,7 @@ def train_argv(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, res
                splits=EVAL_SPLITS) -> list[str]:
     sp = [f for s in splits for f in ("--eval-split", s)]
     return [sys.executable, "-m", "nav_learner.nav_train", "--out", str(run), "--dataset", str(view),
-            "--workers", str(cfg.workers), "--envs", str(cfg.envs), "--seed", str(seed), *sp,
+            "--workers", str(cfg.workers), "--num-envs", str(cfg.envs), "--seed", str(seed), *sp,
             "--eval-workers", str(cfg.eval_workers), "--eval-wait", "3600", "--learner-threads",
             str(cfg.learner_threads), "--no-dashboard", *learner_flags(arm, cfg), *budget_flags(arm, cfg, budget),
             *(["--service.resume"] if resume else [])]
