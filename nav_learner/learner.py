@@ -55,7 +55,7 @@ from nav_learner.join import JoinDesk
 from nav_learner.policy_init import make_policy
 from nav_learner.train_log import Logger, episode_stats
 from nav_learner.ppo import make_optimizer, ppo_update
-from nav_learner.service_config import ServiceConfig, parse_args, parser  # noqa: F401 (re-exported)
+from nav_learner.service_config import ServiceConfig, parse_args, parser, save_config  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
 from nav_common.data.field_service import FieldServer, chunk_field_counts, dataset_of
 from nav_learner.update_rules import NanGuard, annealed_lr
@@ -348,8 +348,7 @@ class Learner:
 
     def run(self) -> list[dict]:
         self.out.mkdir(parents=True, exist_ok=True)
-        (self.out / "config.json").write_text(json.dumps({"train": to_dict(self.cfg), "service": to_dict(self.svc)},
-                                                         indent=2))
+        save_config(self.out / "config.json", self.cfg, self.svc)
         total = self.cfg.updates() if self.cfg.algo == "ppo" else self.cfg.bc.epochs
         log = Logger(TrainConfig(**{**self.cfg.__dict__, "log_dir": str(self.out / "tb")}), total, self.cfg.algo)
         t_start, history, self.last_eval = time.monotonic(), [], -1

@@ -13,7 +13,10 @@ It stops at the end of the budget (the learner's own --service.minutes / --total
 checkpoint; nav-train then waits for nav-eval to evaluate it), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
 case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process group).
 
-The run folder (--out): config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
+The learner's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
+flags below, and handed over as one file: <out>/run_config.json, read by `nav-learner --config` (the shape of
+the config.json the learner saves; only the resume decision travels as a flag).
+The run folder (--out): run_config.json, config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
 checkpoints/, eval/ (nav-eval's per-episode results), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
 Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
 anything starts.
@@ -273,7 +276,7 @@ def _main(argv: list[str]) -> int:
     from nav_common.transport.bus import free_port
     from nav_learner.benchmark import ensure_dataset
     from nav_learner.dashboard import Dashboard
-    from nav_learner.service_config import parse_args
+    from nav_learner.service_config import RUN_CONFIG, child_argv, parse_args, save_config
 
     _check(a)
     out = Path(a.out)
@@ -286,9 +289,13 @@ def _main(argv: list[str]) -> int:
                                 seen_pairs=min(DEFAULT.seen_pairs, a.pairs))
     run = f"train-{uuid.uuid4().hex[:8]}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    from nav_common.cli.flags import canonical_argv
+    from nav_learner.service_config import parser as learner_parser
+
+    extra = canonical_argv(learner_parser(), extra)  # one spelling: wandb_flags and the preset look read them
     largv = learner_argv(a, extra, bench, data, run, endpoint)
     try:
-        _, svc = parse_args(largv)  # every learner flag checked before anything starts
+        cfg, svc = parse_args(largv)  # every learner flag checked before anything starts
     except ValueError as e:
         raise UsageError(str(e)) from None
     if svc.min_workers > a.workers:
@@ -316,7 +323,8 @@ def _main(argv: list[str]) -> int:
     kids = Children(out, f"{out.resolve()}:{os.getpid()}")
     dash = None
     try:
-        learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
+        run_config = save_config(out / RUN_CONFIG, cfg, svc)
+        learner = kids.start("learner", ["-m", "nav_learner.learner", *child_argv(run_config, svc)])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
                                        "--connect", endpoint, "--connect-timeout", "120"])
         evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint, extra))

@@ -77,6 +77,27 @@ def file_dict(path) -> dict:
     return d
 
 
+RUN_CONFIG = "run_config.json"  # nav-train's hand-over to its learner child
+
+
+def save_config(path, cfg: TrainConfig, svc: ServiceConfig):
+    """The configs as one file in the shape --config reads back exactly ({"train": ..., "service": ...}: the
+    run folder's config.json, nav-train's run_config.json); returns `path`."""
+    import json
+    from pathlib import Path
+
+    from nav_common.config import to_dict
+
+    Path(path).write_text(json.dumps({"train": to_dict(cfg), "service": to_dict(svc)}, indent=2) + "\n")
+    return path
+
+
+def child_argv(config, svc: ServiceConfig) -> list[str]:
+    """A learner child's command line: the resolved config file, plus the resume decision already made on the
+    same folder (the file's `resume: false` cannot say that starting fresh over checkpoints was meant)."""
+    return ["--config", str(config), "--service.resume" if svc.resume else "--no-service.resume"]
+
+
 def parser():
 
     from nav_common.cli.flags import Parser, add_alias

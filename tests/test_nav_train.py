@@ -79,8 +79,11 @@ def test_nav_train_budget_run_folder_and_no_child_left(tmp_path):
                    for r in evals)
         assert (out / "evaluator.log").exists() and list((out / "eval").glob("ckpt-000002-unseen_pairs.json"))
         assert checkpoint_path(out, 2).exists() and list((out / "tb").glob("events.*"))
-        assert json.loads((out / "config.json").read_text())["service"]["eval_splits"] == ["seen_pairs",
-                                                                                          "unseen_pairs"]
+        saved = json.loads((out / "config.json").read_text())
+        assert saved["service"]["eval_splits"] == ["seen_pairs", "unseen_pairs"]
+        # one config for the run: the learner child ran on exactly what nav-train resolved and handed it
+        assert saved == json.loads((out / "run_config.json").read_text())
+        assert saved["train"]["policy"]["depth"] == [16, 16] and saved["train"]["num_envs"] == 2
         for s in ("train", "seen_pairs", "unseen_pairs"):
             assert (out / "data" / s / f"{s}.json.gz").exists()
         assert "held-out success by env step: 0:" in stdout and " 64:" in stdout

@@ -83,3 +83,28 @@ def test_an_explicit_mismatch_is_one_line_naming_both_settings(tmp_path):
                     "--service.out", str(tmp_path / "run")])
     msg = str(e.value)
     assert "--policy.depth 64 64" in msg and "--env.camera.width 32" in msg and "\n" not in msg
+
+
+# ---- nav-train hands its learner child one file -----------------------------------------------------------------
+def test_the_learner_child_resolves_exactly_what_nav_train_resolved(tmp_path, monkeypatch):
+    import dataclasses
+
+    from nav_learner.benchmark import DEFAULT
+    from nav_learner.nav_train import learner_argv, parser as train_parser
+    from nav_learner.service_config import child_argv, save_config
+
+    monkeypatch.setenv("NAVFLEET_RUN", "not-this-one")  # the children inherit nav-train's environment
+    out = tmp_path / "run"
+    a, extra = train_parser().parse_known_args(["--out", str(out), "--num-envs", "3", "--seed", "4",
+                                                "--checkpoint-every", "6", "--ppo.lr", "5e-4",
+                                                "--service.policy-lag", "0", "--env.camera.width", "48"])
+    bench = dataclasses.replace(DEFAULT, train=a.pairs)
+    cfg, svc = parse_args(learner_argv(a, extra, bench, tmp_path / "data", "train-x", "tcp/127.0.0.1:1"))
+    out.mkdir()
+    path = save_config(out / "run_config.json", cfg, svc)
+    argv = child_argv(path, svc)
+    assert argv[:2] == ["--config", str(path)] and len(argv) == 3  # nothing re-stated as flags
+    cfg2, svc2 = parse_args(argv)
+    assert (to_dict(cfg2), to_dict(svc2)) == (to_dict(cfg), to_dict(svc))
+    assert (cfg2.num_envs, cfg2.seed, cfg2.ppo.lr, cfg2.policy.depth) == (3, 4, 5e-4, (32, 48))
+    assert (svc2.run, svc2.checkpoint_every, svc2.policy_lag) == ("train-x", 6, 0)
