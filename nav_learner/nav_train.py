@@ -4,7 +4,7 @@
 
 Builds the default benchmark's dataset when absent (nav_learner.benchmark), then starts as child processes,
 each in its own process group, on a free loopback port:
-    nav-learner  (the zenoh router; PPO; a checkpoint every --eval-every updates, announced on the bus)
+    nav-learner  (the zenoh router; PPO; a checkpoint every --checkpoint-every updates, announced on the bus)
     nav-actor --workers N  (N spawned simulator workers)
     nav-eval --watch <out> --connect ... --split unseen_pairs  (the evaluator: every checkpoint once, in order,
                  on held-out pairs; eval.jsonl, eval/, its lines on nav/<run>/metrics/eval)
@@ -13,7 +13,10 @@ It stops at the end of the budget (the learner's own --service.minutes / --total
 checkpoint; nav-train then waits for nav-eval to evaluate it), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
 case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process group).
 
-The run folder (--out): config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
+The learner's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
+flags below, and handed over as one file: <out>/run_config.json, read by `nav-learner --config` (the shape of
+the config.json the learner saves; only the resume decision travels as a flag).
+The run folder (--out): run_config.json, config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
 checkpoints/, eval/ (nav-eval's per-episode results), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
 Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
 anything starts.
@@ -32,18 +35,20 @@ import uuid
 from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
+from nav_common.cli.flags import Parser, add_alias
 from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (test_cli.py)
 
 RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nav-train", description=__doc__.splitlines()[0])
+    p = Parser(prog="nav-train", description=__doc__.splitlines()[0])
     p.add_argument("--out", default="runs/demo", help="the run folder (default runs/demo)")
     p.add_argument("--minutes", type=float, default=10.0, help="wall-time budget of training (0 = none)")
     p.add_argument("--steps", type=int, default=0, help="env-step budget (0 = none; the first budget spent wins)")
     p.add_argument("--workers", type=int, default=2, help="actor worker processes (torch threads 1 each)")
-    p.add_argument("--envs", type=int, default=DEFAULT.envs, help="envs per worker")
+    p.add_argument("--num-envs", dest="envs", type=int, default=DEFAULT.envs, metavar="N",
+                   help="envs per worker (the learner's --num_envs)")
     p.add_argument("--seed", type=int, default=0, help="training seed (the benchmark's episodes are fixed)")
     p.add_argument("--data", default=None, help="benchmark dataset folder (default <out>/data; built if absent)")
     p.add_argument("--dataset", default=None,
@@ -51,8 +56,9 @@ def parser() -> argparse.ArgumentParser:
                         "training on its train split, nav-eval on its splits")
     p.add_argument("--pairs", type=int, default=DEFAULT.train, help="training pairs of the benchmark")
     p.add_argument("--eval-pairs", type=int, default=DEFAULT.unseen_pairs, help="held-out eval pairs")
-    p.add_argument("--eval-every", type=int, default=20,
-                   help="checkpoint every k updates (and at start and end); nav-eval evaluates each (0 = end only)")
+    p.add_argument("--checkpoint-every", dest="eval_every", type=int, default=20, metavar="K",
+                   help="checkpoint every k updates (and at start and end); nav-eval evaluates each (0 = end only; "
+                        "the learner's --service.checkpoint_every)")
     p.add_argument("--eval-split", action="append", default=None,
                    help="nav-eval's split(s) (default unseen_pairs: held-out pairs; repeat for more)")
     p.add_argument("--eval-workers", type=int, default=1, help="nav-eval's worker processes")
@@ -67,6 +73,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--learner-threads", type=int, default=1,
                    help="torch threads of the learner's update (default 1)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
+    add_alias(p, "--envs", "--num-envs")  # the old spellings (scripts, the study's runs)
+    add_alias(p, "--eval-every", "--checkpoint-every")
     return p
 
 
@@ -131,9 +139,10 @@ def _check(a) -> None:
         raise UsageError(f"--keep-checkpoints must be >= 0, got {a.keep_checkpoints}")
     for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads", "eval_workers"):
         if getattr(a, name) < 1:
-            raise UsageError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(a, name)}")
+            flag = {"envs": "num-envs"}.get(name, name.replace("_", "-"))
+            raise UsageError(f"--{flag} must be >= 1, got {getattr(a, name)}")
     if a.minutes < 0 or a.steps < 0 or a.eval_every < 0 or a.learner_eval_every < 0:
-        raise UsageError("--minutes, --steps, --eval-every and --learner-eval-every must be >= 0")
+        raise UsageError("--minutes, --steps, --checkpoint-every and --learner-eval-every must be >= 0")
     from nav_common.errors import EvalError
     from nav_common.evaluation.cli import parse_splits
 
@@ -267,7 +276,7 @@ def _main(argv: list[str]) -> int:
     from nav_common.transport.bus import free_port
     from nav_learner.benchmark import ensure_dataset
     from nav_learner.dashboard import Dashboard
-    from nav_learner.service_config import parse_args
+    from nav_learner.service_config import RUN_CONFIG, child_argv, parse_args, save_config
 
     _check(a)
     out = Path(a.out)
@@ -280,9 +289,13 @@ def _main(argv: list[str]) -> int:
                                 seen_pairs=min(DEFAULT.seen_pairs, a.pairs))
     run = f"train-{uuid.uuid4().hex[:8]}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    from nav_common.cli.flags import canonical_argv
+    from nav_learner.service_config import parser as learner_parser
+
+    extra = canonical_argv(learner_parser(), extra)  # one spelling: wandb_flags and the preset look read them
     largv = learner_argv(a, extra, bench, data, run, endpoint)
     try:
-        _, svc = parse_args(largv)  # every learner flag checked before anything starts
+        cfg, svc = parse_args(largv)  # every learner flag checked before anything starts
     except ValueError as e:
         raise UsageError(str(e)) from None
     if svc.min_workers > a.workers:
@@ -310,7 +323,8 @@ def _main(argv: list[str]) -> int:
     kids = Children(out, f"{out.resolve()}:{os.getpid()}")
     dash = None
     try:
-        learner = kids.start("learner", ["-m", "nav_learner.learner", *largv])
+        run_config = save_config(out / RUN_CONFIG, cfg, svc)
+        learner = kids.start("learner", ["-m", "nav_learner.learner", *child_argv(run_config, svc)])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
                                        "--connect", endpoint, "--connect-timeout", "120"])
         evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint, extra))

@@ -1,6 +1,13 @@
-"""nav-learner's service settings (the --service.* flags) and its command line, beside the TrainConfig flags."""
+"""nav-learner's one config (LearnerConfig: the TrainConfig fields plus a `service` section, the --service.*
+flags) and its command line.
+
+One file holds a whole run: `nav-learner --config run.toml` reads the TrainConfig keys at the top level and the
+service keys under `[service]`; the run folder's saved config.json ({"train": ..., "service": ...}) is read too,
+so a run's config can be handed on as it was saved. Flags override the file.
+"""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from nav_common.transport import keys
@@ -43,19 +50,68 @@ class ServiceConfig:
     eval_episodes: int = 0  # the first n episodes of each split (0 = all)
     nan_limit: int = 3  # an update with a non-finite loss or weights is undone and counted; this many in a row
     #   stop the run (one line, exit 1); 0 = never stop
-    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks); or --ranks R
+    ranks: int = 1  # data-parallel learner processes, each a shard of the actors (nav_learner.ranks)
+
+
+@dataclass
+class LearnerConfig(TrainConfig):
+    """The learner process's whole config: parsed and checked as one, then split (`split()`) into the
+    TrainConfig that checkpoints record and the ServiceConfig of this process."""
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+
+    def split(self) -> tuple[TrainConfig, ServiceConfig]:
+        train = {f.name: getattr(self, f.name) for f in dataclasses.fields(TrainConfig)}
+        return TrainConfig(**train), self.service
+
+
+def file_dict(path) -> dict:
+    """A learner config file as LearnerConfig's dict: the saved {"train": ..., "service": ...} shape is
+    flattened; anything else is read as is (TrainConfig keys plus a `service` table)."""
+    from nav_common.config import load_file
+
+    d = load_file(path)
+    if not isinstance(d, dict):
+        raise ValueError(f"config file {path}: the top level must be a table/object")
+    if "train" in d and isinstance(d["train"], dict) and set(d) <= {"train", "service"}:
+        return {**d["train"], "service": d.get("service", {})}
+    return d
+
+
+RUN_CONFIG = "run_config.json"  # nav-train's hand-over to its learner child
+
+
+def save_config(path, cfg: TrainConfig, svc: ServiceConfig):
+    """The configs as one file in the shape --config reads back exactly ({"train": ..., "service": ...}: the
+    run folder's config.json, nav-train's run_config.json); returns `path`."""
+    import json
+    from pathlib import Path
+
+    from nav_common.config import to_dict
+
+    Path(path).write_text(json.dumps({"train": to_dict(cfg), "service": to_dict(svc)}, indent=2) + "\n")
+    return path
+
+
+def child_argv(config, svc: ServiceConfig) -> list[str]:
+    """A learner child's command line: the resolved config file, plus the resume decision already made on the
+    same folder (the file's `resume: false` cannot say that starting fresh over checkpoints was meant)."""
+    return ["--config", str(config), "--service.resume" if svc.resume else "--no-service.resume"]
 
 
 def parser():
-    import argparse
 
+    from nav_common.cli.flags import Parser, add_alias
     from nav_common.config import add_dataclass_args
 
-    p = argparse.ArgumentParser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
-    p.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
-    add_dataclass_args(p, TrainConfig)
-    add_dataclass_args(p, ServiceConfig, prefix="service.")
-    p.add_argument("--ranks", type=int, default=None, help="the same as --service.ranks")
+    p = Parser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
+    p.add_argument("--config", help="JSON or TOML file of the whole run: TrainConfig keys, a `service` table (or a "
+                                    "run's saved config.json); flags override it")
+    add_dataclass_args(p, LearnerConfig)
+    # The names the other commands use for the same settings (nav-train, nav-actor, nav-eval), not in --help.
+    for alias, flag in (("--ranks", "--service.ranks"), ("--run", "--service.run"),
+                        ("--zenoh-config", "--service.zenoh_config"), ("--checkpoint-every", "--service.checkpoint_every"),
+                        ("--keep-checkpoints", "--service.keep_checkpoints")):
+        add_alias(p, alias, flag)
     return p
 
 
@@ -65,18 +121,22 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
 
     from nav_learner.resume import resolve_resume, split_resume_auto
 
-    argv, resume_auto = split_resume_auto(list(argv or []))
-    args = parser().parse_args(argv)
-    cfg = config_from_args(TrainConfig, args).check()
-    svc = config_from_args(ServiceConfig, args, file=None, prefix="service.")
-    # Launch files pass these by environment; a flag wins. NAVFLEET_CONNECT is not read here: a job that exports
+    from nav_common.cli.flags import canonical_argv
+
+    p = parser()
+    argv, resume_auto = split_resume_auto(canonical_argv(p, list(argv or [])))  # one spelling for resume's look
+    args = p.parse_args(argv)
+    file = file_dict(args.config) if args.config else {}
+    cfg, svc = config_from_args(LearnerConfig, args, file=file).split()
+    cfg.check()
+    # Launch files pass these by environment; a flag or the config file wins (nav-train's children inherit
+    # its environment, and their run id is in the file). NAVFLEET_CONNECT is not read here: a job that exports
     # it to every step must not turn the learner into a client of its own actors' router address.
     from nav_common.cli import env as envvars
+    in_file = file.get("service", {}) if isinstance(file.get("service"), dict) else {}
     for flag, var in (("zenoh_config", envvars.ZENOH_CONFIG), ("run", envvars.RUN)):
-        if envvars.env(var) and not envvars.flag_given(argv, f"--service.{flag}"):
+        if envvars.env(var) and f"service.{flag}" not in vars(args) and flag not in in_file:
             setattr(svc, flag, envvars.env(var))
-    if args.ranks is not None:
-        svc.ranks = args.ranks
     keys.check_id(svc.run, "--service.run")
     if svc.eval_every < 0 or svc.eval_episodes < 0:
         raise ValueError("--service.eval_every and --service.eval_episodes must be >= 0")

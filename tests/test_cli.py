@@ -68,7 +68,7 @@ CASES = [  # (main, argv, prog, text the one line must hold)
     (dataset.main, ["check", "{tmp}/missing"], "nav-dataset", "no such file"),
     (dataset.main, ["check", "{tmp}/corrupt.json.gz"], "nav-dataset", "corrupt gzip"),
     (demo.main, ["--bogus"], "nav-demo", "unrecognized arguments: --bogus"),
-    (demo.main, ["--episodes", "0"], "nav-demo", "--episodes and --res must be positive"),
+    (demo.main, ["--episodes", "0"], "nav-demo", "--episodes and --camera must be positive"),
     (demo.main, ["--scene", "missing.glb", "--scene-dir", "{tmp}", "--out", "{tmp}/o"], "nav-demo", "not found"),
     (demo.main, ["--scene", "corrupt.glb", "--scene-dir", "{tmp}", "--out", "{tmp}/o"], "nav-demo", "corrupt.glb"),
     (local_trainer.cli, ["--no-such-flag", "1"], "python -m nav_learner.local_trainer", "unrecognized arguments"),
@@ -77,7 +77,7 @@ CASES = [  # (main, argv, prog, text the one line must hold)
      "cannot read config file"),
     (local_trainer.cli, ["--episode_file", "{tmp}/corrupt.json"], "python -m nav_learner.local_trainer",
      "not valid JSON"),
-    (local_trainer.cli, ["--env.camera.width", "32", "--env.camera.height", "32"],
+    (local_trainer.cli, ["--env.camera.width", "32", "--env.camera.height", "32", "--policy.depth", "64", "64"],
      "python -m nav_learner.local_trainer", "--policy.depth 64 64 must equal the camera's"),
     (local_trainer.cli, ["--scenes", "proc://kitchen/0"], "python -m nav_learner.local_trainer", "unknown family"),
 ]

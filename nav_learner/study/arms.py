@@ -74,7 +74,7 @@ def learner_flags(arm: Arm, cfg: StudyConfig) -> list[str]:
     (--bc.epochs, --steps) is budget_flags'."""
     c = cfg.camera
     flags = ["--algo", arm.algo, "--env.camera.width", str(c), "--env.camera.height", str(c),
-             "--policy.depth", str(c), str(c), "--policy.hidden", str(cfg.hidden), "--env.max_steps", str(cfg.max_steps),
+             "--policy.hidden", str(cfg.hidden), "--env.max_steps", str(cfg.max_steps),
              "--ppo.rollout_steps", str(cfg.rollout_steps), "--ppo.epochs", str(cfg.ppo_epochs),
              "--ppo.num_minibatches", str(min(2, cfg.envs)), "--ppo.lr", str(cfg.ppo_lr),
              "--ppo.entropy_coef", str(cfg.maxent_entropy_coef if arm.name == "ppo_maxent" else cfg.entropy_coef),
@@ -89,4 +89,4 @@ def budget_flags(arm: Arm, cfg: StudyConfig, budget: int) -> list[str]:
     epochs (cumulative too; after learner_flags' --bc.epochs, so it wins), under the wall-time cap."""
     steps = ["--steps", str(budget)] if arm.algo == "ppo" else ["--bc.epochs", str(budget)]
     every = cfg.ppo_checkpoint_every if arm.algo == "ppo" else cfg.bc_checkpoint_every
-    return [*steps, "--minutes", str(cfg.minutes), "--eval-every", str(every)]
+    return [*steps, "--minutes", str(cfg.minutes), "--checkpoint-every", str(every)]
