@@ -218,3 +218,28 @@ def test_split_from_beside_procedural_training_scenes(tmp_path, shared_data):
     assert m["scenes"] == {"train": ["proc://train/0?seed=0&size=0.5"], "val": [sid]}
     assert sorted(p.stem for p in (out / "fields").glob("*.npz")) == ["train_0_seed_0_size_0.5", "van-gogh-room"]
     assert [e.episode_id for e in read_split(out, "unseen_scenes")] == ["0", "1"]
+
+
+def test_a_scene_that_cannot_hold_the_pairs_is_one_clear_error(tmp_path):
+    """Rules no pair of the room can meet (a geodesic in [1, 1.0001] m), and more distinct pairs than the scene
+    holds at the near-duplicate tolerance: each an EpisodeError naming the scene and the rules to change (the
+    nav-dataset build turns it into one line that adds which flags to change)."""
+    from nav_common.data.splits import PairIndex, distinct_episodes
+    from nav_common.errors import EpisodeError
+    from nav_common.sim.episode import EpisodeRules
+    from nav_common.sim.geodesic import FieldCache
+    from nav_common.sim.scenes import load_scene
+
+    scene = tmp_path / "room.glb"
+    box_room(4.0, 4.0).export(scene)
+    sid = f"{scene}?up=y"
+    grid = load_scene(sid).grid
+    tight = EpisodeRules(max_geodesic=1.0001, max_tries=20)
+    with pytest.raises(EpisodeError, match=r"room\.glb.* after 20 tries \(geodesic 1-1.0001 m") as e:
+        list(distinct_episodes(grid, sid, 2, np.random.default_rng(0), tight, PairIndex(), FieldCache()))
+    assert "\n" not in str(e.value)
+    # A 50 m tolerance makes every pair after the first a near-duplicate of it: the scene "holds" one pair
+    # (easy_ratio 0 keeps straight-line pairs too, so each try costs one fast marching, not ~12).
+    with pytest.raises(EpisodeError, match=r"room\.glb.*cannot find 3 distinct pairs"):
+        list(distinct_episodes(grid, sid, 3, np.random.default_rng(0), EpisodeRules(easy_ratio=0.0),
+                               PairIndex(tol=50.0), FieldCache()))

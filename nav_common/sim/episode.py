@@ -104,5 +104,6 @@ def sample_episode(grid: NavGrid, scene_id: str, rng: np.random.Generator, episo
             yaw = float(rng.uniform(0, 2 * np.pi))
             return Episode(episode_id, scene_id, [float(v) for v in start], yaw_to_quat(yaw),
                            [float(v) for v in goal], rules.goal_radius, float(geo))
-    raise EpisodeError(f"could not sample an episode in {scene_id} after {rules.max_tries} tries: "
-                       "the navigable area may be smaller than the 1 m minimum geodesic or 1.5 m island radius")
+    raise EpisodeError(f"could not sample an episode in {scene_id} after {rules.max_tries} tries (geodesic "
+                       f"{rules.min_geodesic:g}-{rules.max_geodesic:g} m, island radius >= "
+                       f"{rules.min_island_radius:g} m): the navigable area may be too small for these rules")
