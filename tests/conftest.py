@@ -53,10 +53,15 @@ def shared_data() -> Path:
 # timeline). The full suite (CI) runs everything.
 SLOW_FILES = {"test_netns.py", "test_fuzz.py", "test_faults.py", "test_study_e2e.py", "test_study_datasets.py",
               "test_ranks.py", "test_service.py", "test_bench.py", "test_eval_connect.py", "test_nav_train.py",
-              "test_paper_preset.py", "test_identity.py", "test_acl.py", "test_service_learning.py"}
+              "test_paper_preset.py", "test_identity.py", "test_acl.py", "test_service_learning.py", "test_learning.py",
+              "test_service_rules.py", "test_dataset.py", "test_dataset_jobs.py", "test_scene_sets.py"}
 SLOW_TESTS = {"test_same_rows_whatever_the_worker_count", "test_policy_preset_flag_then_overrides",
               "test_real_processes_one_line_and_exit_code", "test_augmented_bc_caches_each_split",
-              "test_learner_path_with_device_cpu", "test_k8s_secret_files_are_zenoh_configs_with_the_acl"}
+              "test_learner_path_with_device_cpu", "test_k8s_secret_files_are_zenoh_configs_with_the_acl",
+              "test_fmm_matches_visibility_graph_oracle", "test_bc_learns_memory_task", "test_ppo_trains_on_train_and",
+              "test_quantised_chunk_keeps_first_ratio_one", "test_nav_dataset_build_export_glb",
+              "test_exactly_once_in_order_while", "test_nav_eval_watch_end_to_end", "test_trainer_rows_and_eval_curves",
+              "test_nav_learner_refuses_cuda_without_one", "test_bad_input_is_one_line_and_exit_2"}
 
 
 def pytest_collection_modifyitems(config, items):
