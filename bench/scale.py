@@ -15,9 +15,9 @@ The model (one DD-PPO update; every worker = one core with B envs, torch threads
     SPS      = S / (t_bcast + t_collect + t_ingest + t_update)
 It bends where one term starts growing with A while t_collect stays flat: t_update (learner-bound once
 A * t_train / (L * g) > t_sim + t_infer), t_ingest (router fan-in: ~1.0-1.8 GB/s per zenoh router process on
-TCP, DESIGN.md), t_bcast (weights x workers). The JSON names the dominant term (`bound`) for each point.
-Defaults: DESIGN.md's costs at 64x64 depth, CNN + GRU-256 (t_sim 620 us, t_infer 250 us in the loop, t_train
-680 us per sample for 2 epochs, one core each); wire sizes are measured by encoding a real chunk and weights.
+TCP, docs/service.md), t_bcast (weights x workers). The JSON names the dominant term (`bound`) for each point.
+Defaults: costs measured at 64x64 depth, CNN + GRU-256 (t_sim 620 us, t_infer 250 us in the loop, t_train 680 us
+per sample for 2 epochs, one core each); wire sizes are measured by encoding a real chunk and weights.
 """
 from __future__ import annotations
 
@@ -125,7 +125,7 @@ def main() -> int:
         ap.add_argument(f"--{f}", type=float, help="seconds (overrides the default / measured value)")
     a = ap.parse_args()
     c = Costs(**wire_sizes(a.res, a.hidden, a.T, a.envs, a.epochs, a.minibatches, a.depth_dtype))
-    source = "DESIGN.md (64x64, CNN + GRU-256)"
+    source = "defaults (64x64, CNN + GRU-256)"
     if a.measure:
         for k, v in measure(a.res, a.hidden, a.envs, min(a.T, 64), a.epochs).items():
             setattr(c, k, v)

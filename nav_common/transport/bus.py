@@ -1,7 +1,7 @@
 """Zenoh sessions the navfleet way (eclipse-zenoh 1.10): config, reliable publishers, bounded subscribers,
 liveliness, a latest-value queryable, explicit close.
 
-Facts this module encodes (see shared/DESIGN.md):
+Facts this module encodes (measured: docs/service.md, "Zenoh facts"):
 - Chunks and weights go BLOCK + RELIABLE: the default DROP loses messages even on loopback.
 - Subscribers are bounded: RingChannel(1) where only the newest value matters (weights); the learner's chunks
   go to a callback into its own bounded inbox (nav_learner.inbox): a full FifoChannel blocks zenoh's receive
@@ -13,7 +13,7 @@ Facts this module encodes (see shared/DESIGN.md):
 - Shared memory is off unless the config file has a `transport/shared_memory` block: a zenoh reader maps each
   sending process's segment (16 MB pool + ~1.3 MB metadata) on first use and never unmaps it, even after
   that process dies (zenoh issues #1700, #2787, open in 1.10), so a learner whose actors are replaced keeps
-  growing by ~17 MB per actor it ever heard from. Over TCP a 4 MB chunk costs a few ms (DESIGN.md).
+  growing by ~17 MB per actor it ever heard from. Over TCP a 4 MB chunk costs a few ms.
 - Sessions must be opened in the process that uses them (spawn, never fork after open) and closed
   explicitly: Bus.close undeclares everything it declared, then closes the session.
 """

@@ -1,6 +1,6 @@
 """Access control and TLS for navfleet's zenoh sessions: config building, role config files, a test PKI.
 
-Three layers, all zenoh's own (eclipse-zenoh 1.10, see shared/DESIGN.md):
+Three layers, all zenoh's own (eclipse-zenoh 1.10; docs/hardening.md):
 - usr/pwd authentication: each process logs in as its role (learner, actor, eval, viewer); the router checks
   the `user:password` lines of its dictionary file (deploy/zenoh/credentials.example.txt) and refuses the rest.
 - access control on the router by user name: deploy/zenoh/acl.json5 (deny by default; an actor may put chunks
