@@ -173,7 +173,7 @@ class Dashboard:
         path = self.out / "eval.jsonl"
         rows = read_jsonl(path)  # (nav-eval may be appending a line right now)
         held = [r for r in rows if r["split"] == "unseen_pairs"]
-        # nav-eval's rows: step = update, env_steps = env steps; the learner's own rows: step = env steps
+        # every writer's rows: step = update, env_steps = env steps
         curve = "  ".join(f"{r.get('env_steps', r['step'])}:{r['success']:.2f}" for r in held)
         self.console.print(f"held-out success by env step: {curve or '(no evaluation)'}", highlight=False, soft_wrap=True,
                            markup=False)

@@ -3,7 +3,8 @@
 Every `every` updates the learner runs each eval split's episodes exactly once with the current weights and
 SAMPLED actions (the paper's protocol; nav_common.agent.evaluate), on held-out pairs read from a dataset
 folder in habitat's layout (`<data>/<split>/<split>.json.gz`, as `nav-dataset build` / nav-train write it).
-Each result is one row {step, update, split, episodes, success, spl, soft_spl} appended to <out>/eval.jsonl;
+Each result is one row {step, env_steps, update, split, episodes, success, spl, soft_spl} appended to
+<out>/eval.jsonl, `step` the update as in nav-eval's rows (one meaning for every writer of eval.jsonl);
 the learner also logs it to TensorBoard and publishes it on nav/<run>/metrics/learner.
 """
 from __future__ import annotations
@@ -47,7 +48,7 @@ class PeriodicEval:
         for name, eps in self.splits.items():
             t0 = time.perf_counter()
             s = evaluate(policy, eps, self.scenes, self.env, self.deterministic, self.seed, self.num_envs)
-            rows.append({"step": env_steps, "update": update, "split": name, "episodes": int(s["episodes"]),
+            rows.append({"step": update, "env_steps": env_steps, "update": update, "split": name, "episodes": int(s["episodes"]),
                          "success": float(s["success"]), "spl": float(s["spl"]), "soft_spl": float(s["soft_spl"]),
                          "eval_s": time.perf_counter() - t0})
         with open(self.out / "eval.jsonl", "a") as f:

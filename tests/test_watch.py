@@ -151,3 +151,22 @@ def test_nav_eval_watch_end_to_end(dataset, tmp_path, capsys):
     assert json.loads(state.read_text())["done"]["1"] == "ok"
     one = json.loads((run_dir / "eval" / "ckpt-000003-seen_pairs.json").read_text())
     assert one["step"] == 3 and len(one["episodes"]) == 3
+
+
+def test_the_learners_own_eval_rows_mean_by_step_what_nav_evals_do(tmp_path):
+    """Two writers of eval.jsonl (nav-eval and the learner's --service.eval_every): `step` is the update in both,
+    `env_steps` the env steps, so the dashboard and the study read either the same way."""
+    from nav_common.agent.policy import Policy, PolicyConfig
+    from nav_common.files import read_jsonl
+    from nav_common.sim.env import EnvConfig
+    from nav_common.sim.render import CameraSpec
+    from nav_learner.local_trainer import sample_episodes
+    from nav_learner.periodic_eval import PeriodicEval
+    from nav_common.sim.scenes import SceneLibrary
+
+    eps = sample_episodes(SceneLibrary(), ["proc://train/0?seed=0&size=0.5"], 2, 0)
+    env = EnvConfig(camera=CameraSpec(16, 16), max_steps=5)
+    rows = PeriodicEval({"unseen_pairs": eps}, env, None, tmp_path, num_envs=2).run(
+        Policy(PolicyConfig(depth=(16, 16), hidden=8)), update=3, env_steps=1234)
+    assert [(r["step"], r["env_steps"], r["update"], r["episodes"]) for r in rows] == [(3, 1234, 3, 2)]
+    assert read_jsonl(tmp_path / "eval.jsonl") == rows
