@@ -52,7 +52,7 @@ ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.env
 
 
 def learner_cmd(endpoint: str, run: str, out: Path, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "nav_learner.learner", "--num_envs", str(B), "--num_updates", "100000",
+    return [sys.executable, "-m", "nav_learner.learner_cli", "--num_envs", str(B), "--num_updates", "100000",
             "--scenes", ROOM, "--episodes_per_scene", "6", "--env.camera.height", str(HW), "--env.camera.width",
             str(HW), "--env.max_steps", "30", "--policy.hidden", "32",
             "--ppo.rollout_steps", str(T), "--ppo.epochs", "1", "--no-progress", "--log_every", "100000",

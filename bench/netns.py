@@ -181,7 +181,7 @@ def write_zenoh(path: Path, mode: str, endpoints: list[str], lease_ms: int = 100
 def learner_argv(run: str, out: Path, zcfg: Path, updates: int, min_workers: int, envs: int = 2, T: int = 16,
                  res: int = 32, hidden: int = 32, extra: list[str] | None = None) -> list[str]:
     """A small PPO nav-learner (CPU-sized so a test stays short)."""
-    return [sys.executable, "-m", "nav_learner.learner", "--num_envs", str(envs), "--num_updates", str(updates),
+    return [sys.executable, "-m", "nav_learner.learner_cli", "--num_envs", str(envs), "--num_updates", str(updates),
             "--ppo.rollout_steps", str(T), "--ppo.epochs", "1", "--policy.hidden", str(hidden),
             "--env.camera.width", str(res), "--env.camera.height", str(res),
             "--env.max_steps", "60", "--episodes_per_scene", "8", "--no-progress", "--log_every", "1000",

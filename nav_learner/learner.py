@@ -387,15 +387,3 @@ class Learner:
             finally:
                 self.bus.close()
         return history or self.history  # BC: its epochs; PPO: the newest HISTORY_ROWS updates
-
-
-def main(argv: list[str] | None = None) -> int:
-    """The command lives in nav_learner.learner_cli (pyproject's entry point); this stays for console scripts
-    installed before it moved (a reinstall drops the need) and for `python -m nav_learner.learner`."""
-    from nav_learner.learner_cli import main as cli_main
-
-    return cli_main(argv)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -324,7 +324,7 @@ def _main(argv: list[str]) -> int:
     dash = None
     try:
         run_config = save_config(out / RUN_CONFIG, cfg, svc)
-        learner = kids.start("learner", ["-m", "nav_learner.learner", *child_argv(run_config, svc)])
+        learner = kids.start("learner", ["-m", "nav_learner.learner_cli", *child_argv(run_config, svc)])
         actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
                                        "--connect", endpoint, "--connect-timeout", "120"])
         evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint, extra))

@@ -31,7 +31,7 @@ def test_device_spelling_and_availability_are_one_line_errors():
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without CUDA")
 def test_nav_learner_refuses_cuda_without_one_in_one_line():
-    r = subprocess.run([sys.executable, "-m", "nav_learner.learner", "--device", "cuda"], capture_output=True,
+    r = subprocess.run([sys.executable, "-m", "nav_learner.learner_cli", "--device", "cuda"], capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 2, r.stderr
     lines = [x for x in r.stderr.splitlines() if x.strip()]

@@ -250,7 +250,7 @@ def test_bc_end_to_end(cluster_factory, episodes):
 
 def learner_cmd(endpoint: str, run: str, out, updates: int, *extra) -> list[str]:
     import sys
-    return [sys.executable, "-m", "nav_learner.learner", "--num_envs", str(B), "--num_updates", str(updates),
+    return [sys.executable, "-m", "nav_learner.learner_cli", "--num_envs", str(B), "--num_updates", str(updates),
             "--scenes", ROOM, "--episodes_per_scene", "6", "--env.camera.height", str(HW), "--env.camera.width",
             str(HW), "--env.max_steps", "30", "--policy.depth", f"{HW},{HW}", "--policy.hidden", "32",
             "--ppo.rollout_steps", str(T), "--ppo.epochs", "1", "--no-progress", "--log_every", "100",

@@ -180,3 +180,10 @@ def test_report_only_reads_the_studys_saved_config(tmp_path):
     assert cfg.margin == 0.1 and cfg.seeds == [3, 4]
     cfg, _ = parse(["--out", str(out)])  # a training run starts from the preset (small) as before
     assert cfg.seeds == [0, 1, 2] and cfg.bootstrap == 2000
+
+
+def test_the_config_knows_every_arm_the_study_defines():
+    from nav_learner.study.arms import ARMS
+    from nav_learner.study.config import ALL_ARMS
+
+    assert list(ARMS) == list(ALL_ARMS)

@@ -18,6 +18,7 @@ from nav_common.agent.policy import Policy
 from nav_common.agent.rollout import obs_to_torch
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode
+from nav_common.sim.expert import expert_action
 from nav_common.sim.metrics import summarize
 from nav_common.sim.scenes import SceneLibrary
 
@@ -72,7 +73,8 @@ class ExpertActor:
         pass
 
     def act(self, obs: dict, env: PointNavBatchEnv) -> np.ndarray:
-        return np.array([env.expert_action(b) if env.active[b] else 0 for b in range(env.num_envs)], np.int64)
+        return np.array([expert_action(env.navgrid(b), env.goal_field(b), env.pos[b], float(env.yaw[b]), env.cfg)
+                         if env.active[b] else 0 for b in range(env.num_envs)], np.int64)
 
     def end_step(self, actions: np.ndarray, done: np.ndarray) -> None:
         pass

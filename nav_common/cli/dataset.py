@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 # Light modules only at the top (--help answers at once); numpy, the simulator and the dataset code are imported
 # by the subcommand that uses them.
+from nav_common.cli.console import make_console, print_splits, progress_bar
 from nav_common.cli.errors import run_cli
 from nav_common.cli.flags import Parser, add_alias
 from nav_common.errors import DatasetError, EpisodeError
@@ -34,50 +34,8 @@ class _Parser(Parser):
         raise DatasetError(f"{message} (see {self.prog} --help)")
 
 
-def _version() -> str:
-    try:
-        from importlib.metadata import version
-        return version("navfleet")
-    except Exception:  # not installed (running from a checkout)
-        return "unknown"
-
-
-def _progress():
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=_console(stderr=True), transient=False)
-
-
-def _console(stderr: bool = False):
-    from rich.console import Console
-    return Console(stderr=stderr, width=max(100, int(os.environ.get("COLUMNS", "0") or 0)))
-
-
 # -- build (nav_common.cli.dataset_build) ------------------------------------------------------------------
-from nav_common.cli.dataset_build import FORMAT, MANIFEST, cmd_build  # noqa: E402,F401  (old imports keep working)
-
-
-def _size(split_dir: Path) -> str:
-    n = sum(f.stat().st_size for f in split_dir.rglob("*.json.gz"))
-    return f"{n / 1024:.1f} KiB"
-
-
-def _table(title, splits, problems, extra_col=None) -> None:
-    import numpy as np
-
-    from rich.table import Table
-    t = Table(title=title)
-    for c in ("split", "episodes", "scenes", "mean geodesic (m)", *(extra_col[:1] if extra_col else ()), "problems"):
-        t.add_column(c, justify="left" if c == "split" else "right")
-    for s, eps in splits.items():
-        geo = [e.geodesic_distance for e in eps if e.geodesic_distance is not None]
-        row = [s, str(len(eps)), str(len({e.scene_id for e in eps})), f"{np.mean(geo):.2f}" if geo else "-"]
-        if extra_col:
-            row.append(extra_col[1](s))
-        n = problems.get(s, 0)
-        row.append(f"[red]{n}[/red]" if n else "0")
-        t.add_row(*row)
-    _console().print(t)
+from nav_common.cli.dataset_build import MANIFEST, cmd_build  # noqa: E402  (it imports nothing of this module)
 
 
 # -- check ----------------------------------------------------------------------------------------------
@@ -127,7 +85,7 @@ def cmd_check(a) -> int:
     rules = EpisodeRules(**manifest["rules"]) if manifest and isinstance(manifest.get("rules"), dict) else EpisodeRules()
     lib, cache = scene_library(a, "nav-dataset"), FieldCache()
     problems = check_splits(splits)
-    with _progress() as prog:
+    with progress_bar() as prog:
         task = prog.add_task("checking episodes", total=sum(len(v) for v in splits.values()))
         for s, eps in splits.items():
             if a.sample and len(eps) > a.sample:  # geometry on a fixed random subset; cross-split checks see all
@@ -145,13 +103,13 @@ def cmd_check(a) -> int:
     for p in problems:
         per_split[p.split] = per_split.get(p.split, 0) + 1
         by_kind.setdefault(p.kind, []).append(p)
-    _table(f"check {a.path}", splits, per_split)
+    print_splits(f"check {a.path}", splits, per_split)
     for kind, ps in by_kind.items():
         p = ps[0]
         print(f"problem: {kind}: {len(ps)} episode{'s' if len(ps) > 1 else ''} "
               f"(e.g. {p.split} episode {p.episode_id}: {p.detail})", file=sys.stderr)
     if not by_kind:
-        _console().print(f"ok: {sum(len(v) for v in splits.values())} episodes in {len(splits)} splits")
+        make_console().print(f"ok: {sum(len(v) for v in splits.values())} episodes in {len(splits)} splits")
     return 1 if by_kind else 0
 
 
@@ -220,7 +178,7 @@ def cmd_show(a) -> int:
         p = out / f"map_{scene_name(sid)}.png"
         cv2.imwrite(str(p), td.titled(img, f"{sid}: {split}, {sum(e.scene_id == sid for e in episodes)} episodes"))
         written.append(p)
-    _console().print(f"wrote {len(written)} images to {out}")
+    make_console().print(f"wrote {len(written)} images to {out}")
     return 0
 
 

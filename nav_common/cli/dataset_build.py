@@ -202,9 +202,10 @@ def cmd_build(a) -> int:
 
 
 def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
-    from nav_common.cli.dataset import _console, _progress, _size, _table, _version
+    from nav_common.cli.console import make_console, progress_bar, split_bytes, print_splits, navfleet_version
     from nav_common.cli.scene_args import scene_library
-    from nav_common.data.dataset import attach_shortest_paths, write_split
+    from nav_common.data.dataset import write_split
+    from nav_common.data.demos import attach_shortest_paths
     from nav_common.files import atomic_write
     from nav_common.data.fields import FIELDS_DIR
     from nav_common.data.official import summary_line, take_split
@@ -226,7 +227,7 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
     t0 = time.perf_counter()
     fields = out if a.fields else None
     reports = {}
-    with _progress() as prog:
+    with progress_bar() as prog:
         task = prog.add_task("sampling episodes" + (" and storing their fields" if a.fields else ""), total=None)
         try:
             splits = build_splits(scene_set, sizes if own_val else
@@ -258,7 +259,7 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
     all_train = list(dict.fromkeys(train_ids + [e.scene_id for s in ("train", "unseen_pairs", "train_aug")
                                                 for e in splits[s]]))
     all_val = list(dict.fromkeys(val_ids + [e.scene_id for e in splits["unseen_scenes"]]))
-    manifest = {"format": FORMAT, "navfleet_version": _version(), "preset": a.preset, "seed": a.seed,
+    manifest = {"format": FORMAT, "navfleet_version": navfleet_version(), "preset": a.preset, "seed": a.seed,
                 "scene_set": {"name": scene_set.name, "seed": None if from_files else a.scene_set_seed,
                               **({"families": {"train": a.train_family, "val": a.val_family}}
                                  if not from_files and (a.train_family, a.val_family) != ("apartment",) * 2 else {})},
@@ -288,10 +289,10 @@ def _build(a, out: Path, scene_set, from_files, sizes, taken) -> None:
                 export_glb(generate_scene(sid), out / "scenes" / f"{scene_name(sid)}.glb")
     # No timestamps: the same arguments must give the same bytes.
     atomic_write(out / MANIFEST, (json.dumps(manifest, indent=2, sort_keys=True) + "\n").encode())
-    _table("dataset " + a.out, splits, {}, extra_col=("bytes", lambda s: _size(out / s)))
+    print_splits("dataset " + a.out, splits, {}, extra_col=("bytes", lambda s: split_bytes(out / s)))
     for s, rep in reports.items():
-        _console().print(summary_line(s, rep))
-    _console().print(f"built in {elapsed:.1f} s: {len(manifest['scenes']['train'])} training and "
+        make_console().print(summary_line(s, rep))
+    make_console().print(f"built in {elapsed:.1f} s: {len(manifest['scenes']['train'])} training and "
                      f"{len(manifest['scenes']['val'])} validation scenes"
                      + (f"; goal fields {manifest['fields']['bytes'] / 2**20:.1f} MiB in {a.out}/{FIELDS_DIR}"
                         if a.fields else ""))

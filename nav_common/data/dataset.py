@@ -226,15 +226,3 @@ def read_split(path_or_root: str | Path, split: str | None = None) -> list[Episo
     if not p.is_file():
         raise DatasetError(f"{p}: no such episode file")
     return read_episodes_file(p)
-
-
-# -- demonstrations: moved to nav_common.data.demos (trajectories, observations rendered on demand) -----------
-_MOVED = ("build_demonstrations", "attach_shortest_paths", "shortest_path_points")
-
-
-def __getattr__(name: str):  # old imports from this module keep working (demos imports this module: no cycle)
-    if name in _MOVED:
-        from nav_common.data import demos
-
-        return getattr(demos, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

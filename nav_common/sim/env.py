@@ -146,12 +146,6 @@ class PointNavBatchEnv:
         """The geodesic GoalField to env b's current goal (None before its first episode)."""
         return self._field[b]
 
-    def expert_action(self, b: int) -> int:
-        """The shortest-path expert's action for env b's current pose."""
-        from nav_common.sim.expert import expert_action  # the expert imports this module
-
-        return expert_action(self._grid[b], self._field[b], self.pos[b], float(self.yaw[b]), self.cfg)
-
     # -- observations ----------------------------------------------------------------------------
     def _observe(self, rows: np.ndarray, final: list[tuple]):
         """Render the current state of `rows` plus (env, pos, yaw, slot, goal) final states in one call."""

@@ -7,7 +7,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from nav_learner.study.config import StudyConfig
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only: config checks arm names against ARMS (no import circle)
+    from nav_learner.study.config import StudyConfig
 
 
 @dataclass(frozen=True)

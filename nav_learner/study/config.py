@@ -88,11 +88,9 @@ class StudyConfig:
     progress: bool = True  # rich progress on the console
 
     def check(self) -> "StudyConfig":
-        from nav_learner.study.arms import ARMS
-
-        bad = [a for a in self.arms if a not in ARMS]
+        bad = [a for a in self.arms if a not in ALL_ARMS]  # (arms.ARMS defines them: tests/test_study_units.py)
         if bad:
-            raise ValueError(f"--arms: unknown arm {bad[0]!r} (arms: {', '.join(ARMS)})")
+            raise ValueError(f"--arms: unknown arm {bad[0]!r} (arms: {', '.join(ALL_ARMS)})")
         if not self.arms or not self.seeds:
             raise ValueError("--arms and --seeds need at least one value each")
         if len(set(self.seeds)) != len(self.seeds) or min(self.seeds) < 0:
