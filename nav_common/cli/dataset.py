@@ -150,6 +150,7 @@ def cmd_show(a) -> int:
     out.mkdir(parents=True, exist_ok=True)
     maps: dict[str, np.ndarray] = {}
     written = []
+    legend = [item for item in td.LEGEND if item[0] != "agent"] + [("expert path", td.EXPERT)]  # no agent here
     for ep in episodes:
         asset = lib.get(ep.scene_id)  # SceneError ("scene file ... not found") for absent scenes
         grid, px = asset.grid, a.px
@@ -166,9 +167,11 @@ def cmd_show(a) -> int:
         one = td.draw_episode(td.map_image(grid, px), grid, ep, px, geo, expert)
         pts = [ep.start_position, ep.goal_position, *([] if geo is None else geo), *([] if expert is None else expert)]
         frames = td.render_start(asset, ep, cfg.camera)
-        panels = [td.titled(td.crop_around(one, grid, pts, px), f"{split} {ep.episode_id}: "
-                            f"geodesic {ep.geodesic_distance or float('nan'):.2f} m"),
-                  td.titled(td.depth_image(frames["depth"]), "depth at start")]
+        depth = td.depth_image(frames["depth"])
+        panels = [td.titled(td.with_legend(td.crop_around(one, grid, pts, px), px, legend), f"{split} "
+                            f"{ep.episode_id}: geodesic {ep.geodesic_distance or float('nan'):.2f} m"),
+                  td.titled(td.hstack([depth, td.depth_colorbar(depth.shape[0], cfg.camera.max_depth)], pad=2),
+                            "depth at start")]
         if "rgb" in frames:
             panels.append(td.titled(td.rgb_image(frames["rgb"]), "rgb at start"))
         p = out / f"{split}_{scene_name(ep.scene_id)}_{ep.episode_id}.png"
@@ -176,7 +179,8 @@ def cmd_show(a) -> int:
         written.append(p)
     for sid, img in maps.items():
         p = out / f"map_{scene_name(sid)}.png"
-        cv2.imwrite(str(p), td.titled(img, f"{sid}: {split}, {sum(e.scene_id == sid for e in episodes)} episodes"))
+        cv2.imwrite(str(p), td.titled(td.with_legend(img, a.px, legend),
+                                      f"{sid}: {split}, {sum(e.scene_id == sid for e in episodes)} episodes"))
         written.append(p)
     make_console().print(f"wrote {len(written)} images to {out}")
     return 0
