@@ -84,11 +84,12 @@ def save_config(path, cfg: TrainConfig, svc: ServiceConfig):
     """The configs as one file in the shape --config reads back exactly ({"train": ..., "service": ...}: the
     run folder's config.json, nav-train's run_config.json); returns `path`."""
     import json
-    from pathlib import Path
 
     from nav_common.config import to_dict
+    from nav_common.files import atomic_write
 
-    Path(path).write_text(json.dumps({"train": to_dict(cfg), "service": to_dict(svc)}, indent=2) + "\n")
+    # atomic: nav-eval, a resume and the children read it while a run may be writing it
+    atomic_write(path, (json.dumps({"train": to_dict(cfg), "service": to_dict(svc)}, indent=2) + "\n").encode())
     return path
 
 
@@ -99,7 +100,6 @@ def child_argv(config, svc: ServiceConfig) -> list[str]:
 
 
 def parser():
-
     from nav_common.cli.flags import Parser, add_alias
     from nav_common.config import add_dataclass_args
 
