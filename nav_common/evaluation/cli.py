@@ -37,6 +37,7 @@ class _Parser(Parser):
 
 
 def parser() -> argparse.ArgumentParser:
+    from nav_common import wandb_log
     from nav_common.agent.policy_config import PolicyConfig  # settings modules: --help loads no torch or trimesh
     from nav_common.config import add_dataclass_args
     from nav_common.sim.settings import EnvConfig
@@ -71,7 +72,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     ap.add_argument("--wandb", metavar="PROJECT",
                     help="also log the curves (per checkpoint and split) to this Weights & Biases project")
-    ap.add_argument("--wandb-mode", "--wandb_mode", default="auto", choices=("auto", "online", "offline", "disabled"),
+    ap.add_argument("--wandb-mode", default="auto", choices=wandb_log.MODES,  # (Parser: --wandb_mode too)
                     help="auto (default): $WANDB_MODE, else online; offline writes files only")
     ap.add_argument("--connect", metavar="ENDPOINT", help="--watch: the learner's zenoh router (tcp/HOST:PORT; default $NAVFLEET_CONNECT)")
     ap.add_argument("--zenoh-config", metavar="FILE", help="--watch: a zenoh json5 client config (its settings win; default $NAVFLEET_ZENOH_CONFIG)")
