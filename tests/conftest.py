@@ -50,7 +50,8 @@ def shared_data() -> Path:
 # The fast tier (`pytest -m "not slow"`) leaves out what starts the whole service, trains to a bar or waits out
 # real deadlines: these files as a whole (each test starts routers, learners and workers), tests marked
 # `learning` or `soak`, and the single tests named here (each > ~15 s on 2 cores, measured from the suite's
-# timeline). The full suite (CI) runs everything.
+# timeline). The full suite (CI) runs everything. SLOW_FILES are file names, wherever under tests/ they sit: names
+# stay unique across the folders (pytest_configure below refuses a duplicate or a name that is gone).
 SLOW_FILES = {"test_netns.py", "test_fuzz.py", "test_faults.py", "test_study_e2e.py", "test_study_datasets.py",
               "test_ranks.py", "test_service.py", "test_bench.py", "test_eval_connect.py", "test_nav_train.py",
               "test_paper_preset.py", "test_identity.py", "test_acl.py", "test_service_learning.py", "test_learning.py",
@@ -62,6 +63,13 @@ SLOW_TESTS = {"test_same_rows_whatever_the_worker_count", "test_policy_preset_fl
               "test_quantised_chunk_keeps_first_ratio_one", "test_nav_dataset_build_export_glb",
               "test_exactly_once_in_order_while", "test_nav_eval_watch_end_to_end", "test_trainer_rows_and_eval_curves",
               "test_nav_learner_refuses_cuda_without_one", "test_bad_input_is_one_line_and_exit_2"}
+
+
+def pytest_configure(config):
+    names = [p.name for p in Path(__file__).parent.rglob("test_*.py")]
+    twice, gone = sorted({n for n in names if names.count(n) > 1}), sorted(SLOW_FILES - set(names))
+    if twice or gone:
+        raise pytest.UsageError(f"tests/: file names must be unique (twice: {twice}) and SLOW_FILES must exist (gone: {gone})")
 
 
 def pytest_collection_modifyitems(config, items):

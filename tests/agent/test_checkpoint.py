@@ -4,7 +4,7 @@ import threading
 import pytest
 import torch
 
-from conftest import assert_one_line
+from tests.conftest import assert_one_line
 from nav_common.agent.checkpoint import (FORMAT, checkpoint_path, list_checkpoints, load_checkpoint,
                                          policy_from_checkpoint, save_checkpoint)
 from nav_common.agent.policy import Policy, PolicyConfig

@@ -10,8 +10,8 @@ from nav_common.agent import device
 from nav_common.agent.policy import PolicyConfig
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update
 from nav_learner.train_config import TrainConfig
-from tests.test_ppo import collect, make_policy
-from tests.test_service import HW, RATIO_TOL, cluster_factory, episodes, train_cfg  # noqa: F401 (fixtures)
+from tests.agent.test_ppo import collect, make_policy
+from tests.service.test_service import HW, RATIO_TOL, cluster_factory, episodes, train_cfg  # noqa: F401 (fixtures)
 
 torch.set_num_threads(1)
 

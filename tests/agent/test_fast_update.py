@@ -8,7 +8,7 @@ import torch
 from nav_common.agent.fast_rnn import masked_gru
 from nav_common.agent.policy import Policy, PolicyConfig
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update
-from tests.test_ppo import HW, _pad_env, collect
+from tests.agent.test_ppo import HW, _pad_env, collect
 
 torch.set_num_threads(1)
 

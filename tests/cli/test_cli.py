@@ -18,7 +18,7 @@ from nav_common.cli import dataset, demo
 from nav_common.cli.errors import DEBUG_ENV, UsageError, run_cli
 from nav_learner import local_trainer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 BUG = "import sys; from nav_common.cli.errors import run_cli; sys.exit(run_cli(lambda argv: 1 / 0, prog='nav-bug'))"
 
 

@@ -5,7 +5,7 @@ import cv2
 
 from nav_common.cli.demo import main
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_demo_writes_pngs(tmp_path, capsys):

@@ -15,7 +15,7 @@ yaml = pytest.importorskip("yaml", reason="PyYAML is in the test extras: pip ins
 from nav_common.cli import env as envvars  # noqa: E402
 from nav_common.cli.errors import UsageError, _one_line_argparse  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 DEPLOY = ROOT / "deploy"
 C, R, Z = envvars.CONNECT, envvars.RUN, envvars.ZENOH_CONFIG
 READS = {"nav-actor": {C, R, Z}, "nav-eval": {C, R, Z}, "nav-router": {C, Z}, "nav-learner": {R, Z}, "nav-dataset": set()}

@@ -16,7 +16,7 @@ from nav_common.cli.errors import UsageError
 from nav_common.cli.router import router_config
 from nav_common.transport.bus import Bus, free_port, zenoh_config
 
-ZDIR = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+ZDIR = Path(__file__).resolve().parents[2] / "deploy" / "zenoh"
 ROLES = {"learner-router.json5": "router", "router.json5": "router", "actor.json5": "client",
          "evaluator.json5": "client"}
 
@@ -84,7 +84,7 @@ def test_router_config_flags_and_file():
 
 
 def _router(*args):
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     return subprocess.Popen([sys.executable, "-m", "nav_common.cli.router", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
 
@@ -131,7 +131,7 @@ def test_acl_package_data_is_deploy_acl_and_make_acl_runs_outside_a_checkout(tmp
     import subprocess
     import sys
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     assert (root / "deploy/zenoh/acl.json5").read_bytes() == (root / "nav_common/transport/acl.json5").read_bytes()
     site = tmp_path / "site"
     shutil.copytree(root / "nav_common", site / "nav_common", ignore=shutil.ignore_patterns("__pycache__"))

@@ -14,7 +14,7 @@ import pytest
 from nav_common.agent.checkpoint import list_checkpoints
 from nav_common.agent.policy import PolicyConfig
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
 PAPER = PolicyConfig.PRESETS["paper"]
 

@@ -4,7 +4,7 @@ import warnings
 import numpy as np
 import pytest
 
-from conftest import assert_one_line, box_room
+from tests.conftest import assert_one_line, box_room
 from nav_common.cli.dataset import main as dataset_cli
 from nav_common.data.dataset import read_split
 from nav_common.data.fields import SceneFieldWriter, open_field_store

@@ -9,7 +9,7 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import HABITAT_DATA, box_room
+from tests.conftest import HABITAT_DATA, box_room
 from nav_common.cli.dataset import main
 from nav_common.data.dataset import dumps, read_episodes_file, read_split
 from nav_common.data.fields import open_field_store

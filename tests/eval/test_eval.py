@@ -26,7 +26,7 @@ ROOM, OTHER = "proc://room/0?w=4&d=4", "proc://room/1?w=5&d=3"
 CAM = CameraSpec(40, 40)
 ENV = EnvConfig(camera=CAM, max_steps=30)
 PCFG = PolicyConfig(depth=(40, 40), hidden=32)
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _episodes(scene, n, seed, prefix):

@@ -13,9 +13,9 @@ from nav_common.data.dataset import write_split
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, LiveSet, zenoh_config
 from nav_common.transport.wire import Expect, decode
-from tests.test_service import Cluster, episodes, train_cfg  # noqa: F401 (episodes: the fixture)
+from tests.service.test_service import Cluster, episodes, train_cfg  # noqa: F401 (episodes: the fixture)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_nav_eval_connect_evaluates_each_announced_checkpoint_once_in_order(tmp_path, episodes):

@@ -15,7 +15,7 @@ from nav_common.evaluation.output import append_jsonl, read_jsonl
 from nav_common.evaluation.watch import WatchState, watch
 from nav_common.sim.env import EnvConfig
 from nav_common.sim.render import CameraSpec
-from test_eval import dataset  # noqa: F401 - the tiny dataset fixture
+from tests.eval.test_eval import dataset  # noqa: F401 - the tiny dataset fixture
 
 PCFG = PolicyConfig(depth=(40, 40), hidden=16)
 

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from test_service import B, T, cluster_factory, episodes, train_cfg  # noqa: F401 (fixtures)
+from tests.service.test_service import B, T, cluster_factory, episodes, train_cfg  # noqa: F401 (fixtures)
 
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, zenoh_config

@@ -14,7 +14,7 @@ import pytest
 from nav_common.agent.checkpoint import checkpoint_path
 from nav_learner.nav_train import RUN_ENV
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--workers", "2", "--envs", "2", "--pairs", "10", "--eval-pairs", "4", "--eval-every", "1",
         "--env.camera.width", "16", "--env.camera.height", "16", "--policy.hidden", "32", "--env.max_steps", "20", "--ppo.rollout_steps", "8", "--ppo.epochs", "1",
         "--no-dashboard"]

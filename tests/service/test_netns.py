@@ -5,7 +5,7 @@ process is removed in the fixture's teardown, also after a failure."""
 import secrets
 
 import pytest
-from conftest import RATIO_TOL
+from tests.conftest import RATIO_TOL
 
 from bench.netns import Lab, actor_argv, learner_argv, rows, unavailable_reason, wait_rows, write_zenoh
 

@@ -9,13 +9,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import RATIO_TOL
+from tests.conftest import RATIO_TOL
 
 from nav_common.agent.policy import Policy, PolicyConfig
 from nav_common.agent.rollout import RolloutBatch
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 T, N, HW, SPLIT = 8, 5, 16, 3  # rank 0 holds columns 0..2, rank 1 columns 3..4 (uneven on purpose)
 
 

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import RATIO_TOL
+from tests.conftest import RATIO_TOL
 
 from nav_actors.worker import WorkerArgs, worker_main
 from nav_common.agent.policy import PolicyConfig

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_learning import GoalHeadingController, ZeroDepth, euclid
-from test_nav_train import reap, rows, wait_gone
+from tests.agent.test_learning import GoalHeadingController, ZeroDepth, euclid
+from tests.service.test_nav_train import reap, rows, wait_gone
 
 from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint, policy_from_checkpoint
 from nav_common.agent.evaluate import evaluate
@@ -37,7 +37,7 @@ from nav_common.sim.episode import EpisodeRules
 from nav_common.sim.scenes import SceneLibrary
 from nav_learner.local_trainer import sample_episodes
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ROOM = "proc://room/3?w=4&d=3&wall=1"
 MAX_STEPS, TRAIN_PAIRS, HELD_PAIRS, MAX_GEODESIC = 60, 100, 40, 3.0
 STEPS, SEED = 100_000, 0

@@ -8,7 +8,7 @@ import time
 
 import pytest
 import torch
-from test_service import B, T, cluster_factory, episodes, train_cfg, zero_chunk  # noqa: F401 (fixtures)
+from tests.service.test_service import B, T, cluster_factory, episodes, train_cfg, zero_chunk  # noqa: F401 (fixtures)
 
 from nav_common.transport import keys
 from nav_common.transport.bus import Bus, zenoh_config
@@ -131,7 +131,7 @@ def test_lag_1_chunks_carry_the_behaviour_versions_log_probs(cluster_factory):
     """Lag 1: update v + 2 trains version v's chunks while the learner holds weights v + 1. Re-evaluating a
     chunk's actions under checkpoint v gives its stored log-probs (to float32 rounding across batch shapes) and
     under checkpoint v + 1 does not: the label the barrier keys on is the policy that acted."""
-    from conftest import RATIO_TOL
+    from tests.conftest import RATIO_TOL
 
     from nav_common.agent.checkpoint import checkpoint_path, load_checkpoint
     from nav_common.agent.policy import Policy

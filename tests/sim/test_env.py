@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from conftest import box_room
+from tests.conftest import box_room
 from nav_common.sim.env import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, yaw_to_quat
 from nav_common.errors import EpisodeError, SceneError

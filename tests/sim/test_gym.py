@@ -31,7 +31,7 @@ def test_registered_and_deterministic():
     env.close()
 
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+ROOT = __import__("pathlib").Path(__file__).resolve().parents[2]
 FRESH = r"""
 import sys, tomllib
 import gymnasium

@@ -10,9 +10,9 @@ from PIL import Image
 
 from nav_common.errors import SceneError
 from nav_common.sim.mesh_io import export_glb, load_mesh
-from conftest import assert_one_line
+from tests.conftest import assert_one_line
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "habitat"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "habitat"
 needs_data = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared habitat data folder {DATA} is absent")
 
 

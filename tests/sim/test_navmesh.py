@@ -10,9 +10,9 @@ import pytest
 from nav_common.errors import SceneError
 from nav_common.sim.grid import GridSpec
 from nav_common.sim.navmesh import CEILING_RGBA, FLOOR_RGBA, WALL_RGBA, read_navmesh
-from conftest import assert_one_line
+from tests.conftest import assert_one_line
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "habitat"
+DATA = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "habitat"
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"shared habitat data folder {DATA} is absent")
 
 # name: (polygons, walkable m², x extent, z extent or None)

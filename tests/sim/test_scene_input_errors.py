@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import box_room
+from tests.conftest import box_room
 from nav_common.errors import EpisodeError, SceneError, SceneWarning
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, check_episode_numbers, yaw_to_quat

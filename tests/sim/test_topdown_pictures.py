@@ -3,7 +3,7 @@
 length, the depth colour bar runs bright (near) to dark (far) like depth_image."""
 import numpy as np
 
-from conftest import box_room
+from tests.conftest import box_room
 from nav_common.sim import topdown as td
 from nav_common.sim.navgrid import build_navgrid
 

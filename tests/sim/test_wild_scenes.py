@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 import pytest
 import trimesh
-from conftest import assert_one_line, box_room
+from tests.conftest import assert_one_line, box_room
 
 from nav_common.data.dataset import scene_name
 from nav_common.data.splits import check_episodes

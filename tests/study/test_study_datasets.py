@@ -15,7 +15,7 @@ from nav_common.cli.dataset import main as dataset_main
 from nav_common.data.dataset import dumps, read_split
 from nav_learner.study.data import EVAL_SPLITS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--train", "3", "--seen", "2", "--unseen", "2", "--aug", "2", "--max-geodesic", "6"]
 
 

@@ -18,7 +18,7 @@ import pytest
 from nav_common.agent.checkpoint import list_checkpoints
 from nav_learner.study.data import EVAL_SPLITS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def study(out: Path, *extra: str, popen: bool = False, preset: bool = True):

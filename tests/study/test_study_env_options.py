@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import box_room
+from tests.conftest import box_room
 from nav_common.sim.env import MOVE_FORWARD, TURN_LEFT, EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, yaw_to_quat
 from nav_common.sim.navgrid import build_navgrid

@@ -3,7 +3,7 @@ every allowed one does (so a denial is the ACL's doing, not a slow link); then a
 under the ACL with the actor's own credentials, so the rules are not too tight either."""
 import time
 
-from tests.test_service import episodes  # noqa: F401 (the fixture)
+from tests.service.test_service import episodes  # noqa: F401 (the fixture)
 
 import pytest
 
@@ -95,7 +95,7 @@ def _train(tmp_path, episodes, router_cfg: dict, actor_cfg: dict, endpoint: str)
 
     from nav_actors.worker import WorkerArgs, worker_main
     from nav_learner.learner import Learner, ServiceConfig
-    from tests.test_service import train_cfg
+    from tests.service.test_service import train_cfg
 
     svc = ServiceConfig(run=RUN, endpoint=endpoint, out=str(tmp_path / "run"), checkpoint_every=0,
                         zenoh_config=str(write_json5(tmp_path / "learner-router.json5", router_cfg)))

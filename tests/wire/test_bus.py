@@ -127,7 +127,7 @@ def test_weights_reach_every_worker_and_a_late_joiner_queries_them(router, procs
 
 
 def test_wrong_password_is_refused_with_one_line(tmp_path):
-    from conftest import assert_one_line
+    from tests.conftest import assert_one_line
 
     users = tmp_path / "users.txt"
     users.write_text("actor:right-secret\n")
@@ -141,7 +141,7 @@ def test_wrong_password_is_refused_with_one_line(tmp_path):
 
 
 def test_config_file_and_one_line_errors(tmp_path):
-    from conftest import assert_one_line
+    from tests.conftest import assert_one_line
 
     f = tmp_path / "z.json5"
     f.write_text('{ mode: "client", connect: { endpoints: ["tcp/127.0.0.1:1"] } }')
