@@ -34,10 +34,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
+if not __package__:  # run as `python bench/faults.py`: the checkout's packages without an install
+    sys.path.insert(0, str(ROOT))
 
-from fuzz import ENV, ROOM, learner_cmd, rows  # noqa: E402
+from bench.fuzz import ENV, ROOM, learner_cmd, rows  # noqa: E402
 from nav_actors.worker import WorkerArgs, worker_main  # noqa: E402
 from nav_common.transport.bus import free_port  # noqa: E402
 

@@ -37,7 +37,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+if not __package__:  # run as `python bench/fuzz.py`: the checkout's packages without an install
+    sys.path.insert(0, str(ROOT))
 
 import msgpack  # noqa: E402
 import numpy as np  # noqa: E402

@@ -28,7 +28,8 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+if not __package__:  # run as `python bench/scale.py`: the checkout's packages without an install
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 @dataclass

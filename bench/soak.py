@@ -25,10 +25,11 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+if not __package__:  # run as `python bench/soak.py`: the checkout's packages without an install
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from faults import Run, lease_config  # noqa: E402
-from fuzz import rss_kb  # noqa: E402
+from bench.faults import Run, lease_config  # noqa: E402
+from bench.fuzz import rss_kb  # noqa: E402
 
 
 def _slope(samples: list[tuple[float, int, int]], col: int) -> float | None:

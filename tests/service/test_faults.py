@@ -1,11 +1,7 @@
 """Injected faults, short (bench/faults.py runs them longer): real processes, real signals, a real tmpfs."""
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
-import faults  # noqa: E402
+from bench import faults  # the installed harness package (pyproject: bench)
 
 
 def test_worker_kill9_repeated_and_sigstop_hang_then_rejoin(tmp_path):

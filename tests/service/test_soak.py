@@ -1,13 +1,9 @@
 """bench/soak.py for 2 minutes: an actor killed (SIGKILL) and a new one started every 40 s while a real tiny run
 trains. The chunk ledger closes (every chunk a worker sent was used or dropped for a reason), no barrier stuck,
 no memory growth after warm-up. Deselect with -m 'not soak'."""
-import sys
-from pathlib import Path
-
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
-import soak  # noqa: E402
+from bench import soak  # the installed harness package (pyproject: bench)
 
 
 @pytest.mark.soak
