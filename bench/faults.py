@@ -3,7 +3,7 @@
     python bench/faults.py [--only workers,ckpt_kill9,eval_restart,eval_reconnect,disk_full] [--kills 5] [--lease-ms 2000]
 
 Each scenario starts its own tiny run (nav-learner = the router, in a subprocess; spawned actor workers) and
-returns a dict; the last line is one JSON object {scenario: result}. tests/test_faults.py runs each briefly.
+returns a dict; the last line is one JSON object {scenario: result}. tests/service/test_faults.py runs each briefly.
 
 - workers (one run, three workers): kill9: a worker is killed with SIGKILL mid-rollout --kills times (a new
   one started each time); measured: seconds from the kill to the next update (must be < lease + 2 s).

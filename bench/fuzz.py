@@ -13,7 +13,7 @@ stale-version chunks, and one unknown sender flooding its own chunk key with wel
 
 What is not fuzzed, and why: a forged, well-formed chunk of the current version on a live worker's own key (or a
 forged liveliness token) is indistinguishable from that worker on the wire; keeping others off those keys is
-the ACL's job (deploy/zenoh/acl.json5, tests/test_acl.py).
+the ACL's job (deploy/zenoh/acl.json5, tests/wire/test_acl.py).
 
 Last line, JSON: sent (by target), rejected (the learner's rejected_* and dropped_* counters from its log.jsonl,
 and nav-eval's own count), accepted_bad (updates that used a chunk not from the real worker, non-finite losses,

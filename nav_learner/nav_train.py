@@ -36,7 +36,7 @@ from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
 from nav_common.cli.flags import Parser, add_alias
-from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (test_cli.py)
+from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (tests/cli/test_cli.py)
 
 RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
 

@@ -128,7 +128,7 @@ def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: Rollo
 
     `reference=True` switches every speed-up of the update off (the policy's fast RNN / conv paths, the
     padded-mask trick, the batched metrics; pass an optimizer from make_optimizer(reference=True) too): the
-    same algorithm, what bench/e2e.py's t_train_reference times and tests/test_fast_update.py compares to.
+    same algorithm, what bench/e2e.py's t_train_reference times and tests/agent/test_fast_update.py compares to.
     The batch is moved to the policy's device (once per update; a no-op on CPU); `amp`: see ppo_loss."""
     if getattr(policy, "critic", None) is None:
         raise ValueError("ppo_update needs a policy with a critic (PolicyConfig(critic=True))")

@@ -12,7 +12,7 @@ Weights are nn.GRU's own (weight_ih_l{k}, weight_hh_l{k}, bias_ih_l{k}, bias_hh_
     r = sigmoid(W_ir x + b_ir + W_hr h + b_hr)      z = sigmoid(W_iz x + b_iz + W_hz h + b_hz)
     n = tanh(W_in x + b_in + r * (W_hn h + b_hn))   h' = (1 - z) * n + z * h
 (torch.nn.GRU's documentation), so checkpoints and the wire are unchanged. Results equal the reference to float32
-rounding (different summation order), which tests/test_fast_update.py checks.
+rounding (different summation order), which tests/agent/test_fast_update.py checks.
 """
 from __future__ import annotations
 

@@ -5,7 +5,7 @@ up front as float32 64x64 depth that is ~10 GB of RAM (~20 GB). The env is deter
 stored as what determines it - its episode, the expert's actions and the agent's pose (position, yaw: the
 env's own float64 values) before each action and after the last - and its observations are rendered when a
 minibatch needs them, with the env's Renderer and the env's pointgoal formula. The bytes equal the ones the
-env gave the expert (tests/test_demos.py checks it with np.array_equal); a minibatch costs a few Embree calls.
+env gave the expert (tests/data/test_demos.py checks it with np.array_equal); a minibatch costs a few Embree calls.
 
 Disk cache: `{out_dir}/{scene}.npz` per scene, arrays only (no pickle), keyed by the episodes and the env's
 dynamics (not the camera: one cache serves every resolution); ~33 bytes per step.

@@ -7,7 +7,7 @@ do it in one call each.
 
 try_step_many is NavGrid.try_step transcribed per agent (same samples, same float expressions in the same
 order, float32 where the scalar code computes in float32), so it returns the same positions bit for bit as
-NavGrid.try_step and motion.try_step_counted (tests/test_kernels.py checks both on thousands of moves).
+NavGrid.try_step and motion.try_step_counted (tests/sim/test_kernels.py checks both on thousands of moves).
 numba compiles without fastmath: no reassociation, no FMA contraction, so IEEE results match CPython's.
 The one expression not shared with CPython is math.hypot for the wall-tangent candidate's sample count
 (libm's hypot vs CPython's own): they can differ in the last bit, which changes a count only if

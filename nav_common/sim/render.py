@@ -84,7 +84,7 @@ class Renderer:
         res = self.cast(self._origins[:n], self._dirs[:n])
         tfar = (res["tfar"] if cam.rgb else res).reshape(b, hw)
         # clip to [min_depth, max_depth], a miss reads 0 m clipped to min_depth as habitat-lab does (or max_depth),
-        # scaled to [0, 1]: one compiled pass (the numpy ufunc chain it replaced is in tests/test_kernels.py)
+        # scaled to [0, 1]: one compiled pass (the numpy ufunc chain it replaced is in tests/sim/test_kernels.py)
         depth_postprocess(tfar, depth_out.reshape(b, hw), cam.min_depth, cam.max_depth, cam.depth_miss == "zero",
                           _MISS32)
         if rgb_out is not None:

@@ -26,7 +26,7 @@ import zenoh
 from nav_common.transport import keys
 
 ROLES = ("learner", "actor", "eval", "viewer")
-# Package data (a copy of deploy/zenoh/acl.json5; tests/test_deploy_zenoh.py keeps them equal), so make-acl and
+# Package data (a copy of deploy/zenoh/acl.json5; tests/cli/test_deploy_zenoh.py keeps them equal), so make-acl and
 # router_config work from an installed wheel, not only from a checkout.
 ACL_FILE = Path(str(resources.files(__package__).joinpath("acl.json5")))
 K8S_MOUNT = "/etc/navfleet/zenoh"  # where deploy/k8s/*.yaml mount the navfleet-zenoh Secret

@@ -88,7 +88,7 @@ class StudyConfig:
     progress: bool = True  # rich progress on the console
 
     def check(self) -> "StudyConfig":
-        bad = [a for a in self.arms if a not in ALL_ARMS]  # (arms.ARMS defines them: tests/test_study_units.py)
+        bad = [a for a in self.arms if a not in ALL_ARMS]  # (arms.ARMS defines them: tests/study/test_study_units.py)
         if bad:
             raise ValueError(f"--arms: unknown arm {bad[0]!r} (arms: {', '.join(ALL_ARMS)})")
         if not self.arms or not self.seeds:

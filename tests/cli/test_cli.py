@@ -154,7 +154,7 @@ def test_help_imports_nothing_heavy(name, sub):
     """`--help` of every console script (and subcommand) answers from the parser alone, in a fresh interpreter:
     the modules it imports are counted (not timed), and none of the heavy libraries (torch, zenoh, trimesh,
     Embree, numba, matplotlib...: seconds each on a loaded box) is among them. (Whole help sentences from the
-    config comments: tests/test_config.py.)"""
+    config comments: tests/cli/test_config.py.)"""
     module, attr = SCRIPTS[name].split(":")
     code = (f"import contextlib, io, sys, json; from {module} import {attr} as main\n"
             f"with contextlib.redirect_stdout(io.StringIO()) as f: rc = main({[*sub, '--help']!r})\n"

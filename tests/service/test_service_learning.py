@@ -2,7 +2,7 @@
 lag 1; nav-actor --workers 2 with 8 envs each; nav-eval --watch as the evaluator) as real processes on a free
 loopback port, every algorithm setting nav-train's own. The test's are the problem: a small walled room, its
 pairs, a 60-step cap and the env-step budget. The bar reads nav-eval's eval.jsonl (not the learner's numbers) and
-sets beside it, on the same held-out pairs, the blind GoalHeadingController (tests/test_learning.py) and the
+sets beside it, on the same held-out pairs, the blind GoalHeadingController (tests/agent/test_learning.py) and the
 trained policy with depth zeroed: what the service learned must need sight.
 
 The room `proc://room/3?w=4&d=3&wall=1`: two 2 x 3 m halves, the inner wall's 0.8 m doorway at z = 0.55 (off-centre). Held-out

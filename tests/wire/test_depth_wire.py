@@ -18,7 +18,7 @@ from nav_learner.local_trainer import sample_episodes
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update
 
 torch.set_num_threads(1)
-RATIO_TOL = 1e-5  # float32 rounding of the same network on the same inputs (as tests/test_service.py)
+RATIO_TOL = 1e-5  # float32 rounding of the same network on the same inputs (as tests/service/test_service.py)
 
 
 def test_quantisation_error_and_one_decoding_for_every_input():
