@@ -54,6 +54,7 @@ def shared_data() -> Path:
 SLOW_FILES = {"test_netns.py", "test_fuzz.py", "test_faults.py", "test_study_e2e.py", "test_study_datasets.py",
               "test_ranks.py", "test_service.py", "test_bench.py", "test_eval_connect.py", "test_nav_train.py",
               "test_paper_preset.py", "test_identity.py", "test_acl.py", "test_service_learning.py", "test_learning.py",
+              "test_learning_ppo_bar.py", "test_learning_bc_bar.py",
               "test_service_rules.py", "test_dataset.py", "test_dataset_jobs.py", "test_scene_sets.py"}
 SLOW_TESTS = {"test_same_rows_whatever_the_worker_count", "test_policy_preset_flag_then_overrides",
               "test_real_processes_one_line_and_exit_code", "test_augmented_bc_caches_each_split",
@@ -64,7 +65,19 @@ SLOW_TESTS = {"test_same_rows_whatever_the_worker_count", "test_policy_preset_fl
               "test_nav_learner_refuses_cuda_without_one", "test_bad_input_is_one_line_and_exit_2"}
 
 
+# The suite runs on 2 cores as two pytest-xdist workers, each taking whole files (`--dist loadfile`, in
+# pyproject) in collection order (`--no-loadscope-reorder`): the costliest files go first, so the run does not end
+# with one worker alone on a long file. Most costly first, from the suite's `--durations` on 2 cores; any other
+# file keeps its place after these.
+HEAVY_FIRST = ("test_learning_ppo_bar.py", "test_paper_preset.py", "test_study_e2e.py", "test_identity.py",
+               "test_service.py", "test_faults.py", "test_learning_bc_bar.py", "test_service_learning.py",
+               "test_nav_train.py", "test_study_datasets.py", "test_soak.py", "test_netns.py", "test_service_rules.py",
+               "test_fuzz.py", "test_bench.py", "test_dataset.py", "test_ranks.py")
+
+
 def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's tests keep their order
     for item in items:
         name = item.name.split("[")[0]
         if (item.path.name in SLOW_FILES or item.get_closest_marker("learning") or item.get_closest_marker("soak")

@@ -14,6 +14,7 @@ from nav_common.transport import keys
 from nav_common.transport.bus import Bus, zenoh_config
 from nav_common.transport.runspec import worker_seeds
 from nav_common.transport.wire import decode
+from nav_learner import barrier
 from nav_learner.join import CLAIM_S, JoinDesk
 
 
@@ -109,10 +110,13 @@ def test_a_second_live_worker_with_an_id_in_use_is_refused_in_one_line(cluster_f
     assert all(r["worker_ids"] == "d0" for r in c.learner.history)  # the holder kept training alone
 
 
-@pytest.mark.slow  # the first version's auto deadline is 60 s
-def test_first_version_has_a_deadline_under_the_default_auto_timeout(cluster_factory):
+@pytest.mark.slow
+def test_first_version_has_a_deadline_under_the_default_auto_timeout(cluster_factory, monkeypatch):
     """A liveliness token that never sends, from the start, with --service.barrier_timeout_s at its default
-    (auto). Old: no deadline until some update had finished: the first update waited forever."""
+    (auto). Old: no deadline until some update had finished: the first update waited forever. The auto rule's
+    first-version deadline (60 s) is shortened to 15 s so the test does not wait out a minute: the rule under
+    test is that auto gives the first version a deadline at all, not its length."""
+    monkeypatch.setattr(barrier, "FIRST_DEADLINE_S", 15.0)
     c = cluster_factory(train_cfg(num_updates=2), checkpoint_every=0, min_workers=2, policy_lag=0)
     assert c.svc.barrier_timeout_s == 0
     ghost = Bus.open(zenoh_config("client", c.endpoint))

@@ -1,24 +1,10 @@
-"""The trainer end to end: rollout semantics, determinism, and LEARNING BARS that really train.
-
-The `learning`-marked tests train real agents and run by default (CI too): they are the proof that PPO and BC
-learn through this code, and that what they learn needs sight. Deselect them while iterating with
-`pytest -m "not learning"`.
+"""The trainer end to end: rollout semantics, determinism, and the walled room the LEARNING BARS train in
+(tests/test_learning_ppo_bar.py, tests/test_learning_bc_bar.py; their helpers live here).
 
 The walled room: `proc://room/3?w=6&d=4&wall=1`, an inner wall with one 0.8 m doorway. Held-out pairs start and
 end on opposite sides, their straight line blocked (geodesic / Euclidean >= 1.3). A blind controller that heads
-for the goal solves the open room (the old bar's room) and fails here; a policy must see the doorway.
-Budgets and the numbers they reached when tuned (the seeds below are asserted; others checked by hand), all on
-the same 50 held-out pairs, actions sampled, 100-step cap, 40x40 depth, GRU-128:
-
-  blind GoalHeadingController: open room 1.00, walled room 0.00.
-  PPO, 200 training pairs (habitat's rules), 16 envs x 64 steps, 2 epochs x 4 minibatches (4 envs each), lr 1e-3
-      annealed, 200K env steps (196 updates): success 0.88 / 0.86 / 0.82 / 0.84 for seeds 0 / 1 / 2 / 3 (SPL
-      0.69-0.81); with depth zeroed at evaluation 0.00 for every seed. Seed 2 is asserted (the lowest of the four).
-      About the compute of the earlier 4 epochs x 2 minibatches at 140K (an update costs epochs x samples: 166-172
-      CPU-s of training here, 166 for 4 x 4 at 140K, at load 10-14), which reached 0.70 / 0.86 / 0.92 / 0.78: twice
-      the gradient steps per pass and 43 % more samples narrow the spread (seed 0 with 4 x 4 at 140K: 0.82).
-  BC, the expert's trajectories for those 200 pairs, 20 epochs of batch 8, lr 2e-3: success 0.86 / 0.82 for
-      seeds 0 / 1; trained and evaluated with depth zeroed 0.22 (seed 0).
+for the goal solves the open room (the old bar's room) and fails here (open room 1.00, walled room 0.00): a
+policy must see the doorway. The bars' budgets and the numbers they reached are in the bar files.
 """
 from dataclasses import fields
 
@@ -33,17 +19,14 @@ from nav_common.sim.geodesic import DistanceField
 from nav_common.agent.policy import Policy, PolicyConfig, export_weights
 from nav_common.sim.render import CameraSpec
 from nav_common.sim.scenes import SceneLibrary
-from nav_learner.bc import BCConfig
 from nav_common.agent.evaluate import evaluate
-from nav_learner.local_trainer import collect_demos, sample_episodes, train_bc, train_ppo
+from nav_learner.local_trainer import sample_episodes, train_ppo
 from nav_learner.ppo import PPOConfig
 from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_learner.train_config import TrainConfig
 
 ROOM = "proc://room/0?w=4&d=4"
 HW = 40  # the smallest comfortable size for the 3-conv CNN (it needs >= 36)
-PPO_SEED, PPO_STEPS = 2, 300_000  # 200K passed the 0.8 bar at exactly 0.80 (0.74 on another kernel path): a margin
-BC_DEMOS, BC_EPOCHS, BC_BAR = 200, 20, 0.7
 CAMERA = CameraSpec(HW, HW)
 
 
@@ -169,7 +152,7 @@ def test_config_mismatch_is_a_clear_error(scenes, room_pairs):
         train_ppo(small_cfg(policy=PolicyConfig(depth=(64, 64))), room_pairs[0], scenes)
 
 
-# ---- learning bars (slow: each trains real agents) --------------------------------------------------------------
+# ---- the walled room and its baselines (the bars: test_learning_ppo_bar.py, test_learning_bc_bar.py) ------------
 WALLED = "proc://room/3?w=6&d=4&wall=1"  # two 3 x 4 m halves; the inner wall's 0.8 m doorway is at z = -1.1
 MIN_DETOUR = 1.3  # held-out pairs: geodesic / Euclidean distance at least this (the straight line hits the wall)
 BLIND_MAX = 0.1  # the blind controller's success on the held-out pairs must stay at or below this
@@ -253,20 +236,6 @@ def walled_pairs(scenes):
     return train, held
 
 
-@pytest.fixture(scope="module")
-def walled_ppo(scenes, walled_pairs):
-    cfg = TrainConfig(seed=PPO_SEED, num_envs=16, total_env_steps=PPO_STEPS, anneal_lr=True, scenes=[WALLED],
-                      progress=False, torch_threads=1, env=bar_env(), policy=bar_policy(critic=True), ppo=bar_ppo())
-    return train_ppo(cfg, walled_pairs[0], scenes)
-
-
-@pytest.fixture(scope="module")
-def walled_demos(scenes, walled_pairs):
-    demos = collect_demos(walled_pairs[0][:BC_DEMOS], scenes, bar_env())
-    assert all(d["actions"][-1] == STOP for d in demos)  # every expert trajectory ends with STOP
-    return demos
-
-
 def test_blind_controller_solves_the_open_room_but_not_the_walled_one(scenes, room_pairs, walled_pairs):
     held = walled_pairs[1]
     assert all(np.sign(e.start_position[0]) != np.sign(e.goal_position[0]) for e in held)
@@ -276,42 +245,3 @@ def test_blind_controller_solves_the_open_room_but_not_the_walled_one(scenes, ro
     walled = evaluate(GoalHeadingController(), held, scenes, bar_env())
     print(f"blind controller: open-room held-out success {open_room['success']:.2f}, walled {walled['success']:.2f}")
     assert open_room["success"] >= 0.9 and walled["success"] <= BLIND_MAX
-
-
-@pytest.mark.learning
-def test_learning_bar_ppo_walled_room_heldout_pairs(scenes, walled_pairs, walled_ppo):
-    policy, history = walled_ppo
-    held = walled_pairs[1]
-    sampled = evaluate(policy, held, scenes, bar_env(), deterministic=False, seed=0)
-    blind = evaluate(GoalHeadingController(), held, scenes, bar_env())
-    print(f"PPO {history[-1]['env_steps']} env steps / {len(history)} updates: held-out success "
-          f"{sampled['success']:.2f} (SPL {sampled['spl']:.2f}) sampled; blind controller {blind['success']:.2f}")
-    assert sampled["success"] >= 0.8, sampled  # the paper samples actions at evaluation
-    assert blind["success"] <= BLIND_MAX
-
-
-@pytest.mark.learning
-def test_learning_bar_ppo_success_falls_without_depth(scenes, walled_pairs, walled_ppo):
-    policy, _ = walled_ppo
-    held = walled_pairs[1]
-    sight = evaluate(policy, held, scenes, bar_env(), seed=0)
-    blind = evaluate(ZeroDepth(policy), held, scenes, bar_env(), seed=0)
-    print(f"PPO held-out success {sight['success']:.2f} with depth, {blind['success']:.2f} with depth zeroed")
-    # A drop of at least 0.5 is the property; trained longer, goal vector and memory alone reach ~0.25 here.
-    assert blind["success"] <= sight["success"] - 0.5 and blind["success"] <= 0.3
-
-
-@pytest.mark.learning
-def test_learning_bar_bc_needs_depth(scenes, walled_pairs, walled_demos):
-    held = walled_pairs[1]
-    bc = BCConfig(lr=2e-3, adam_eps=1e-5, epochs=BC_EPOCHS, batch_size=8, max_grad_norm=1.0)
-    cfg = TrainConfig(algo="bc", seed=0, scenes=[WALLED], progress=False, torch_threads=1, env=bar_env(),
-                      policy=bar_policy(critic=False), bc=bc)
-    sight, _ = train_bc(cfg, walled_demos, scenes)
-    blind, _ = train_bc(cfg, [{**d, "obs": {**d["obs"], "depth": np.zeros_like(d["obs"]["depth"])}}
-                              for d in walled_demos], scenes)
-    with_depth = evaluate(sight, held, scenes, bar_env(), seed=0)["success"]
-    without = evaluate(ZeroDepth(blind), held, scenes, bar_env(), seed=0)["success"]
-    print(f"BC {len(walled_demos)} demos x {BC_EPOCHS} epochs: held-out success {with_depth:.2f} with depth, "
-          f"{without:.2f} trained and evaluated with depth zeroed")
-    assert with_depth >= BC_BAR and without <= with_depth - 0.4
