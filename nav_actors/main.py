@@ -1,5 +1,11 @@
 """nav-actor --workers N: N spawned worker processes (nav_actors.worker), reaped on exit.
 
+With `--config FILE` (nav-train's <out>/run_config.json, a run folder's config.json, any nav-learner --config file)
+the run id and the router come from the run's one config: --run is its service.run, --connect its service.connect
+(the router the learner joined) else its service.endpoint; flags given beside it win, and it wins over
+$NAVFLEET_RUN / $NAVFLEET_CONNECT. The rest of the run's settings (env, camera, policy, seed, T) reach the
+workers from the learner at their join, as without a file.
+
 Each worker opens its own zenoh client session (spawn, never fork after zenoh.open), fetches the run spec
 from the learner and loops until the learner says stop. SIGINT / SIGTERM go to every worker, which closes
 its session (liveliness token undeclared); workers still alive after a grace period are killed.
@@ -15,7 +21,7 @@ import time
 from nav_common.cli import env as envvars
 from nav_common.agent.device import resolve as resolve_device
 from nav_common.cli.errors import UsageError, run_cli
-from nav_common.cli.flags import Parser
+from nav_common.cli.flags import Parser, typed
 from nav_common.transport import keys
 
 # nav_actors.worker (torch, zenoh, the simulator) is imported once the flags are read: --help stays instant.
@@ -54,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
 
 def parser() -> argparse.ArgumentParser:
     ap = Parser(prog="nav-actor", description=__doc__.splitlines()[0])
+    ap.add_argument("--config", metavar="FILE",
+                    help="the run's config file (nav-train's run_config.json, a run's config.json, a nav-learner "
+                         "--config file): --run and --connect default to its service.run and its router; flags win")
     ap.add_argument("--workers", type=int, default=2, help="worker processes (each B envs, torch threads 1)")
     # Launch files pass the router by environment (nav_common.cli.env); a flag wins over its variable.
     ap.add_argument("--run", default=envvars.env(envvars.RUN, "navfleet"),
@@ -71,9 +80,24 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
+def from_config(args, given: set[str]) -> None:
+    """--run and --connect from the run's config file (args.config) where no flag gave them; ValueError for a bad
+    file (one line)."""
+    from nav_common.run_config import load_run_config
+
+    rf = load_run_config(args.config)
+    svc = rf.service
+    router = ("service.connect", svc.connect) if svc.connect else ("service.endpoint", svc.endpoint)
+    rf.take(args, given, {"run": ("service.run", svc.run), "connect": router})
+
+
 def _main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    p = parser()
+    args = p.parse_args(argv)
     try:
+        if args.config:
+            from_config(args, typed(p, argv))
         if args.workers < 1:
             raise ValueError("--workers must be >= 1")
         keys.check_id(args.run, "--run")

@@ -275,11 +275,41 @@ def save_config(path, cfg: TrainConfig, svc: ServiceConfig):
     return path
 
 
-def load_run_config(path) -> tuple[TrainConfig, ServiceConfig]:
-    """The configs a run's file gives (defaults for what it leaves out), checked as nav-learner --config checks
-    the file: a missing or unreadable file, bad JSON / TOML, an unknown key or a value of the wrong type is a
-    one-line ValueError naming it. Combinations are not checked here (cfg.check() is the learner's: its
-    --device cuda need not hold on an actor host)."""
+@dataclass
+class RunFile:
+    """A run's config file as read by a process that takes only part of it (nav-actor, nav-eval --config)."""
+    path: str
+    train: TrainConfig
+    service: ServiceConfig
+    keys: frozenset[str]  # the dotted keys the file itself gives ("seed", "service.run", "env.camera.width")
+
+    def gives(self, key: str) -> bool:
+        return key in self.keys
+
+    def take(self, args, typed: set[str], values: dict) -> None:
+        """args.<dest> = value for each {dest: (file key, value)} the file gives and no flag typed (`typed`:
+        nav_common.cli.flags.typed): flags override the file, the file overrides the environment and defaults."""
+        for dest, (key, value) in values.items():
+            if dest not in typed and self.gives(key):
+                setattr(args, dest, value)
+
+
+def _dotted(d: dict, prefix: str = "") -> set[str]:
+    out = set()
+    for k, v in d.items():
+        out.add(prefix + k)
+        if isinstance(v, dict):
+            out |= _dotted(v, f"{prefix}{k}.")
+    return out
+
+
+def load_run_config(path) -> RunFile:
+    """A run's file, checked as nav-learner --config checks it: a missing or unreadable file, bad JSON / TOML, an
+    unknown key or a value of the wrong type is a one-line ValueError naming it; what it leaves out is the
+    default. Combinations are not checked here (TrainConfig.check() is the learner's: its --device cuda need
+    not hold on an actor host)."""
     from nav_common.config import from_dict
 
-    return from_dict(LearnerConfig, file_dict(path)).split()
+    d = file_dict(path)
+    train, service = from_dict(LearnerConfig, d).split()
+    return RunFile(str(path), train, service, frozenset(_dotted(d)))

@@ -5,17 +5,20 @@
 Builds the default benchmark's dataset when absent (nav_learner.benchmark), then starts as child processes,
 each in its own process group, on a free loopback port:
     nav-learner  (the zenoh router; PPO; a checkpoint every --checkpoint-every updates, announced on the bus)
-    nav-actor --workers N  (N spawned simulator workers)
-    nav-eval --watch <out> --connect ... --split unseen_pairs  (the evaluator: every checkpoint once, in order,
-                 on held-out pairs; eval.jsonl, eval/, its lines on nav/<run>/metrics/eval)
+    nav-actor --config <out>/run_config.json --workers N  (N spawned simulator workers)
+    nav-eval --config <out>/run_config.json --split unseen_pairs  (the evaluator: --watch <out> on the learner's
+                 router; every checkpoint once, in order, on held-out pairs; eval.jsonl, eval/, its lines on
+                 nav/<run>/metrics/eval)
 and shows a live dashboard fed by nav/<run>/metrics/* (the same key any dashboard elsewhere can read).
 It stops at the end of the budget (the learner's own --service.minutes / --total_env_steps and a final
 checkpoint; nav-train then waits for nav-eval to evaluate it), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
 case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process group).
 
-The learner's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
-flags below, and handed over as one file: <out>/run_config.json, read by `nav-learner --config` (the shape of
-the config.json the learner saves; only the resume decision travels as a flag).
+The run's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
+flags below, and handed over as one file: <out>/run_config.json (the shape of the config.json the learner
+saves), read by every child with `--config`: nav-learner (only the resume decision travels as a flag beside it),
+nav-actor (its run id and router; beside it --workers and --connect-timeout) and nav-eval (dataset, run folder,
+run id, router, seed, W&B; beside it --split and --workers).
 The run folder (--out): run_config.json, config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
 checkpoints/, eval/ (nav-eval's per-episode results), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
 Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
@@ -101,21 +104,18 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
             *extra]
 
 
-def wandb_flags(extra: list[str]) -> list[str]:
-    """The learner's --wandb PROJECT / --wandb_mode M among `extra`: nav-eval logs its curves to the same project."""
-    out = []
-    for i, f in enumerate(extra):
-        name, eq, value = f.partition("=")
-        if name in ("--wandb", "--wandb_mode") and (eq or i + 1 < len(extra)):
-            out += [name, value if eq else extra[i + 1]]
-    return out
+def actor_argv(a, run_config: Path) -> list[str]:
+    """nav-actor's command line: the run's file (its run id and router) plus what is the actors' own."""
+    return ["-m", "nav_actors.main", "--config", str(run_config), "--workers", str(a.workers),
+            "--connect-timeout", "120"]
 
 
-def eval_argv(a, data: Path, run: str, endpoint: str, extra: list[str] = ()) -> list[str]:
+def eval_argv(a, run_config: Path) -> list[str]:
+    """nav-eval's command line: the run's file (dataset, run folder, run id, router, seed, W&B project and mode,
+    no progress bars) plus what is the evaluator's own (its splits and workers)."""
     splits = [x for v in (a.eval_split or ["unseen_pairs"]) for x in v.split(",") if x]
-    return ["-m", "nav_common.evaluation.cli", "--dataset", str(data), *(f for x in splits for f in ("--split", x)),
-            "--watch", str(a.out), "--connect", endpoint, "--run", run, "--workers", str(a.eval_workers),
-            "--no-progress", "--seed", str(a.seed), *wandb_flags(list(extra))]
+    return ["-m", "nav_common.evaluation.cli", "--config", str(run_config),
+            *(f for x in splits for f in ("--split", x)), "--workers", str(a.eval_workers)]
 
 
 def final_evaluated(out: Path) -> bool:
@@ -292,7 +292,7 @@ def _main(argv: list[str]) -> int:
     from nav_common.cli.flags import canonical_argv
     from nav_learner.service_config import parser as learner_parser
 
-    extra = canonical_argv(learner_parser(), extra)  # one spelling: wandb_flags and the preset look read them
+    extra = canonical_argv(learner_parser(), extra)  # one spelling: the preset look reads it
     largv = learner_argv(a, extra, bench, data, run, endpoint)
     try:
         cfg, svc = parse_args(largv)  # every learner flag checked before anything starts
@@ -325,9 +325,8 @@ def _main(argv: list[str]) -> int:
     try:
         run_config = save_config(out / RUN_CONFIG, cfg, svc)
         learner = kids.start("learner", ["-m", "nav_learner.learner_cli", *child_argv(run_config, svc)])
-        actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
-                                       "--connect", endpoint, "--connect-timeout", "120"])
-        evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint, extra))
+        actors = kids.start("actors", actor_argv(a, run_config))
+        evaluator = kids.start("evaluator", eval_argv(a, run_config))
         up = wait_for_router(learner, endpoint)
         dash = Dashboard(run, endpoint if up else None, out, a, live=not a.no_dashboard, connect_s=10)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None

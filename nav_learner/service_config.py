@@ -8,7 +8,7 @@ so a run's config can be handed on as it was saved. Flags override the file.
 from __future__ import annotations
 
 from nav_common.run_config import (RUN_CONFIG, LearnerConfig, ServiceConfig, TrainConfig, file_dict,  # noqa: F401
-                                   load_run_config, save_config)
+                                   save_config)
 from nav_common.transport import keys
 
 

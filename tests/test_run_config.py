@@ -108,3 +108,113 @@ def test_the_learner_child_resolves_exactly_what_nav_train_resolved(tmp_path, mo
     assert (to_dict(cfg2), to_dict(svc2)) == (to_dict(cfg), to_dict(svc))
     assert (cfg2.num_envs, cfg2.seed, cfg2.ppo.lr, cfg2.policy.depth) == (3, 4, 5e-4, (32, 48))
     assert (svc2.run, svc2.checkpoint_every, svc2.policy_lag) == ("train-x", 6, 0)
+
+
+# ---- ... and its actor and evaluator children the same file (their own flags beside it) --------------------------
+def _old_children_argv(a, data, run, endpoint, extra):
+    """nav-train's actor and nav-eval command lines before they read the run's file (every setting a flag)."""
+    wandb = []
+    for i, f in enumerate(extra):
+        name, eq, value = f.partition("=")
+        if name in ("--wandb", "--wandb_mode") and (eq or i + 1 < len(extra)):
+            wandb += [name, value if eq else extra[i + 1]]
+    splits = [x for v in (a.eval_split or ["unseen_pairs"]) for x in v.split(",") if x]
+    actors = ["--workers", str(a.workers), "--run", run, "--connect", endpoint, "--connect-timeout", "120"]
+    evaluator = ["--dataset", str(data), *(f for x in splits for f in ("--split", x)), "--watch", str(a.out),
+                 "--connect", endpoint, "--run", run, "--workers", str(a.eval_workers), "--no-progress",
+                 "--seed", str(a.seed), *wandb]
+    return actors, evaluator
+
+
+def _resolved(parser, from_config, argv):
+    from nav_common.cli.flags import typed
+
+    p = parser()
+    ns = p.parse_args(argv)
+    if ns.config:
+        from_config(ns, typed(p, argv))
+    return {k: v for k, v in vars(ns).items() if k != "config"}
+
+
+@pytest.mark.parametrize("flags", [
+    [],
+    ["--workers", "3", "--eval-workers", "2", "--seed", "7", "--eval-split", "seen_pairs,unseen_pairs"],
+    ["--wandb", "proj", "--wandb_mode", "offline", "--env.camera.width", "48", "--num-envs", "4"],
+])
+def test_actor_and_evaluator_children_resolve_the_settings_they_got_as_flags(tmp_path, monkeypatch, flags):
+    import dataclasses
+
+    from nav_actors.main import from_config as actor_from_config, parser as actor_parser
+    from nav_common.evaluation.cli import from_config as eval_from_config, parser as eval_parser
+    from nav_learner.benchmark import DEFAULT
+    from nav_learner.nav_train import actor_argv, eval_argv, learner_argv, parser as train_parser
+    from nav_learner.service_config import save_config
+
+    monkeypatch.setenv("NAVFLEET_RUN", "not-this-one")  # the children inherit nav-train's environment
+    monkeypatch.setenv("NAVFLEET_CONNECT", "tcp/10.9.9.9:1")
+    out, data = tmp_path / "run", tmp_path / "data"
+    a, extra = train_parser().parse_known_args(["--out", str(out), *flags])
+    run, endpoint = "train-x", "tcp/127.0.0.1:1"
+    cfg, svc = parse_args(learner_argv(a, extra, dataclasses.replace(DEFAULT, train=a.pairs), data, run, endpoint))
+    out.mkdir()
+    path = save_config(out / "run_config.json", cfg, svc)
+    old_actors, old_eval = _old_children_argv(a, data, run, endpoint, extra)
+    new_actors, new_eval = actor_argv(a, path)[2:], eval_argv(a, path)[2:]  # after "-m module"
+    assert "--run" not in new_actors + new_eval and "--connect" not in new_actors + new_eval
+    assert _resolved(actor_parser, actor_from_config, new_actors) == _resolved(actor_parser, actor_from_config,
+                                                                               old_actors)
+    assert _resolved(eval_parser, eval_from_config, new_eval) == _resolved(eval_parser, eval_from_config, old_eval)
+
+
+def test_flags_beside_the_file_win_and_the_file_beats_the_environment(tmp_path, monkeypatch):
+    from nav_actors.main import from_config as actor_from_config, parser as actor_parser
+    from nav_common.evaluation.cli import from_config as eval_from_config, parser as eval_parser
+
+    monkeypatch.setenv("NAVFLEET_RUN", "from-env")
+    f = tmp_path / "run.json"
+    f.write_text(json.dumps({"seed": 3, "service": {"run": "from-file", "endpoint": "tcp/127.0.0.1:9",
+                                                    "out": "runs/f", "eval_data": "data/f"}}))
+    got = _resolved(actor_parser, actor_from_config, ["--config", str(f)])
+    assert (got["run"], got["connect"]) == ("from-file", "tcp/127.0.0.1:9")
+    got = _resolved(actor_parser, actor_from_config, ["--config", str(f), "--run", "flag", "--connect=tcp/h:1"])
+    assert (got["run"], got["connect"]) == ("flag", "tcp/h:1")
+    f2 = tmp_path / "joined.json"  # a learner that joined a router: its actors connect there
+    f2.write_text(json.dumps({"service": {"connect": "tcp/10.0.0.2:7447"}}))
+    got = _resolved(actor_parser, actor_from_config, ["--config", str(f2)])
+    assert (got["run"], got["connect"]) == ("from-env", "tcp/10.0.0.2:7447")  # the file has no run: env holds
+    got = _resolved(eval_parser, eval_from_config, ["--config", str(f), "--split", "all"])
+    assert (got["dataset"], got["watch"], got["run"], got["seed"]) == ("data/f", "runs/f", "from-file", 3)
+    got = _resolved(eval_parser, eval_from_config, ["--config", str(f), "--split", "all", "--checkpoint", "c.pt",
+                                                    "--seed", "5", "--dataset", "D"])
+    assert (got["dataset"], got["watch"], got["run"], got["connect"], got["seed"]) == ("D", None, None, None, 5)
+
+
+BAD_FILES = {"missing": (None, "cannot read config file"), "bad JSON": ('{"seed": ', "invalid JSON"),
+             "unknown key": ('{"service": {"no_such": 1}}', "unknown config key service.'no_such'"),
+             "bad value": ('{"seed": "three"}', "seed: expected an integer")}
+
+
+@pytest.mark.parametrize("case", list(BAD_FILES))
+@pytest.mark.parametrize("command", ["nav-actor", "nav-eval"])
+def test_a_bad_config_file_is_one_line_and_exit_2(tmp_path, capsys, command, case):
+    from nav_actors.main import main as actor_main
+    from nav_common.evaluation.cli import main as eval_main
+
+    body, words = BAD_FILES[case]
+    f = tmp_path / "run.json"
+    if body is not None:
+        f.write_text(body)
+    main, argv = {"nav-actor": (actor_main, []), "nav-eval": (eval_main, ["--split", "all"])}[command]
+    assert main(["--config", str(f), *argv]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"{command}: error: ") and words in lines[0], lines
+
+
+def test_nav_eval_without_a_dataset_or_a_target_says_which_flag(capsys):
+    from nav_common.evaluation.cli import main as eval_main
+
+    assert eval_main(["--split", "all", "--expert"]) == 2
+    assert eval_main(["--split", "all", "--dataset", "D"]) == 2
+    first, second = capsys.readouterr().err.strip().splitlines()
+    assert first.startswith("nav-eval: error: the following arguments are required: --dataset")
+    assert second.startswith("nav-eval: error: one of the arguments --checkpoint --watch --expert is required")

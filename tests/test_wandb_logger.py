@@ -137,19 +137,30 @@ def test_bad_wandb_flags_are_one_line_exit_2(entry, argv, words, monkeypatch, ca
     assert len(err.strip().splitlines()) <= 2  # at most argparse's usage line, then the one message
 
 
-def test_nav_train_passes_the_project_to_nav_eval_in_flags_it_parses():
-    """nav-train hands --wandb / --wandb_mode (learner flags, either spelling) to nav-eval too, and nav-eval's
-    parser reads them: its curves land in the learner's project, in the same mode."""
-    import argparse
+def test_nav_train_passes_the_project_to_nav_eval_in_flags_it_parses(tmp_path):
+    """nav-train hands --wandb / --wandb_mode (learner flags, either spelling) to nav-eval too, through the run's
+    config file nav-eval reads: its curves land in the learner's project, in the same mode."""
+    import dataclasses
 
-    from nav_common.evaluation.cli import parser
-    from nav_learner.nav_train import eval_argv
+    from nav_common.cli.flags import typed
+    from nav_common.evaluation.cli import from_config, parser
+    from nav_learner.benchmark import DEFAULT
+    from nav_learner.nav_train import eval_argv, learner_argv, parser as train_parser
+    from nav_learner.service_config import parse_args, save_config
 
-    a = argparse.Namespace(eval_split=None, out="runs/x", eval_workers=1, seed=0)
+    def evaluator(extra):
+        a, extra = train_parser().parse_known_args(["--out", str(tmp_path / "run"), *extra])
+        cfg, svc = parse_args(learner_argv(a, extra, dataclasses.replace(DEFAULT, train=a.pairs), tmp_path / "data",
+                                           "run1", "tcp/127.0.0.1:1"))
+        argv = eval_argv(a, save_config(tmp_path / "run_config.json", cfg, svc))[2:]  # after "-m nav_common..."
+        p = parser()
+        ns = p.parse_args(argv)
+        from_config(ns, typed(p, argv))
+        return ns
+
     for extra in (["--ppo.lr", "1e-3", "--wandb", "proj", "--wandb_mode", "offline"],
-                  ["--wandb=proj", "--wandb_mode=offline", "--seed", "1"]):
-        argv = eval_argv(a, Path("data"), "run1", "tcp/127.0.0.1:1", extra)
-        ns = parser().parse_args(argv[2:])  # after "-m nav_common.evaluation.cli"
+                  ["--wandb=proj", "--wandb-mode=offline", "--seed", "1"]):
+        ns = evaluator(extra)
         assert (ns.wandb, ns.wandb_mode) == ("proj", "offline")
-    ns = parser().parse_args(eval_argv(a, Path("data"), "run1", "tcp/127.0.0.1:1", ["--ppo.lr", "1"])[2:])
+    ns = evaluator(["--ppo.lr", "1"])
     assert ns.wandb is None and ns.wandb_mode == "auto"

@@ -64,3 +64,24 @@ class Parser(argparse.ArgumentParser):
     def parse_known_args(self, args=None, namespace=None):
         args = sys.argv[1:] if args is None else list(args)
         return super().parse_known_args(canonical_argv(self, args), namespace)
+
+
+def typed(parser: argparse.ArgumentParser, argv: list[str]) -> set[str]:
+    """The dests of the options typed in argv (any spelling, alias or abbreviation), whatever their defaults: what
+    a `--config` file must not override. argv must already parse (parse it first; this repeats the parse with
+    every default suppressed and nothing required)."""
+    groups = [g for g in parser._mutually_exclusive_groups if g.required]
+    saved = [(a, a.default, a.required) for a in parser._actions]
+    try:
+        for g in groups:
+            g.required = False
+        for a in parser._actions:
+            if a.dest != "help":
+                a.default, a.required = argparse.SUPPRESS, False
+        ns, _ = parser.parse_known_args(list(argv))
+    finally:
+        for g in groups:
+            g.required = True
+        for a, default, required in saved:
+            a.default, a.required = default, required
+    return set(vars(ns))

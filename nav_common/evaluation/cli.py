@@ -13,6 +13,13 @@ any --policy.* setting the checkpoint's architecture does not have. Outputs go t
 eval/{ckpt}-{split}.json (per-episode rows + aggregate), a line per (checkpoint, split) in eval.jsonl, and
 with --viz K, eval/viz/{ckpt}/{split}-NNNN.png (map, paths, legend, scale bar); with --video K,
 eval/video/{ckpt}/{split}-NNNN.mp4 (or .gif: --video-format gif; nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
+
+  nav-eval --config RUN/run_config.json --split unseen_pairs      (how nav-train starts it)
+      The run's one config (nav-train's run_config.json, a run folder's config.json, a nav-learner --config file)
+      gives --dataset (its service.eval_data, else its dataset), --seed, --scene-dir, --no-progress, --wandb and
+      --wandb-mode, and unless --checkpoint / --expert is given, --watch (its service.out) with --run and
+      --connect (its service.run; its service.connect, else service.endpoint). Flags given beside it win; it
+      wins over $NAVFLEET_RUN / $NAVFLEET_CONNECT. The env and policy come from each checkpoint, as without it.
 """
 from __future__ import annotations
 
@@ -25,7 +32,7 @@ import time
 from pathlib import Path
 
 from nav_common.cli.errors import run_cli
-from nav_common.cli.flags import Parser
+from nav_common.cli.flags import Parser, typed
 from nav_common.errors import EvalError
 
 EVAL_SPLITS = ("seen_pairs", "unseen_pairs", "unseen_scenes")
@@ -43,10 +50,13 @@ def parser() -> argparse.ArgumentParser:
     from nav_common.sim.settings import EnvConfig
 
     ap = _Parser(prog="nav-eval", description="Evaluate PointNav checkpoints on the paper's splits.")
-    ap.add_argument("--dataset", required=True, help="a `nav-dataset build` folder")
+    ap.add_argument("--config", metavar="FILE",
+                    help="the run's config file (nav-train's run_config.json, a run's config.json): --dataset, "
+                         "--watch, --run, --connect, --seed ... default to its settings; flags win")
+    ap.add_argument("--dataset", help="a `nav-dataset build` folder (required unless --config gives one)")
     ap.add_argument("--split", action="append", required=True,
                     help=f"{', '.join(EVAL_SPLITS)} or all; repeat or comma-separate for several")
-    what = ap.add_mutually_exclusive_group(required=True)
+    what = ap.add_mutually_exclusive_group()  # one is required: run() checks it (--config may give --watch)
     what.add_argument("--checkpoint", help="one checkpoint file")
     what.add_argument("--watch", metavar="RUN", help="a run folder: evaluate each of its checkpoints once, in order")
     what.add_argument("--expert", action="store_true", help="evaluate the shortest-path expert")
@@ -80,6 +90,29 @@ def parser() -> argparse.ArgumentParser:
     add_dataclass_args(ap, EnvConfig, prefix="env.")
     add_dataclass_args(ap, PolicyConfig, prefix="policy.")
     return ap
+
+
+WHAT = "one of the arguments --checkpoint --watch --expert is required"
+
+
+def from_config(a, given: set[str]) -> None:
+    """The settings nav-eval takes from the run's config file (a.config) where no flag gave them (see the module
+    docstring); EvalError for a bad file (one line)."""
+    from nav_common.run_config import load_run_config
+
+    try:
+        rf = load_run_config(a.config)
+    except ValueError as e:
+        raise EvalError(str(e)) from None
+    cfg, svc = rf.train, rf.service
+    values = {"dataset": ("service.eval_data", svc.eval_data) if svc.eval_data else ("dataset", cfg.dataset),
+              "seed": ("seed", cfg.seed), "scene_dir": ("scene_dir", cfg.scene_dir),
+              "no_progress": ("progress", not cfg.progress), "wandb": ("wandb", cfg.wandb),
+              "wandb_mode": ("wandb_mode", cfg.wandb_mode)}
+    if not {"checkpoint", "expert"} & given:  # watching the run: its folder, run id and router
+        router = ("service.connect", svc.connect) if svc.connect else ("service.endpoint", svc.endpoint)
+        values.update(watch=("service.out", svc.out), run=("service.run", svc.run), connect=router)
+    rf.take(a, given, values)
 
 
 def parse_splits(values: list[str]) -> list[str]:
@@ -250,7 +283,16 @@ class Evaluator:
 def run(argv: list[str] | None = None, announcements=None, on_line=None, stop=None) -> int:
     """The CLI as a function. `announcements`: a queue of (update, path) items for --watch (the zenoh subscriber
     feeds it); `on_line`: called with every eval.jsonl record; `stop`: a threading.Event ending --watch."""
-    a = parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    p = parser()
+    a = p.parse_args(argv)
+    if a.config:
+        from_config(a, typed(p, argv))
+    if not a.dataset:
+        raise EvalError(f"the following arguments are required: --dataset (or --config FILE giving one) "
+                        f"(see {p.prog} --help)")
+    if not (a.checkpoint or a.watch or a.expert):
+        raise EvalError(f"{WHAT} (or --config FILE: --watch its run folder) (see {p.prog} --help)")
     if a.watch:  # launch files pass these by environment (nav_common.cli.env); a flag wins
         from nav_common.cli import env as envvars
         a.connect = a.connect or envvars.env(envvars.CONNECT)
