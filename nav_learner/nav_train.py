@@ -69,8 +69,9 @@ def parser() -> argparse.ArgumentParser:
                    help="seconds to wait at the end for nav-eval to evaluate the final checkpoint")
     p.add_argument("--keep-checkpoints", type=int, default=0, metavar="N",
                    help="keep the newest N checkpoints and every one nav-eval has not evaluated yet (0 = all)")
-    p.add_argument("--learner-eval-every", type=int, default=0,
-                   help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it)")
+    p.add_argument("--service.eval_every", dest="learner_eval_every", type=int, default=0, metavar="K",
+                   help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it; "
+                        "the learner's flag of the same name)")
     # 1: the default model's update was fastest on one thread on the 2-core box (0.55 s vs 0.69 s an update with
     # 2; bench/e2e.py's t_train vs t_train_learner: 0.52 vs 1.17 ms a sample). Raise it for big models, many cores.
     p.add_argument("--learner-threads", type=int, default=1,
@@ -78,6 +79,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
     add_alias(p, "--envs", "--num-envs")  # the old spellings (scripts, the study's runs)
     add_alias(p, "--eval-every", "--checkpoint-every")
+    add_alias(p, "--learner-eval-every", "--service.eval_every")  # its nav-train-only name before
     return p
 
 
@@ -142,7 +144,7 @@ def _check(a) -> None:
             flag = {"envs": "num-envs"}.get(name, name.replace("_", "-"))
             raise UsageError(f"--{flag} must be >= 1, got {getattr(a, name)}")
     if a.minutes < 0 or a.steps < 0 or a.eval_every < 0 or a.learner_eval_every < 0:
-        raise UsageError("--minutes, --steps, --checkpoint-every and --learner-eval-every must be >= 0")
+        raise UsageError("--minutes, --steps, --checkpoint-every and --service.eval_every must be >= 0")
     from nav_common.errors import EvalError
     from nav_common.evaluation.cli import parse_splits
 

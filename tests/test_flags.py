@@ -20,6 +20,9 @@ CASES = {
         (["--num-envs", "--num_envs", "--envs"], "3", "envs", 3),
         (["--checkpoint-every", "--checkpoint_every", "--eval-every", "--eval_every"], "5", "eval_every", 5),
         (["--eval-pairs", "--eval_pairs"], "7", "eval_pairs", 7),
+        # the learner's name for the learner's in-process evaluation (not --eval-every: --checkpoint-every's alias)
+        (["--service.eval_every", "--service.eval-every", "--learner-eval-every", "--learner_eval_every"], "6",
+         "learner_eval_every", 6),
         (["--seed"], "4", "seed", 4)]),
     "nav-learner": (learner_parser, [], [
         (["--num_envs", "--num-envs"], "3", "num_envs", 3),
@@ -72,6 +75,7 @@ def test_bool_flags_take_both_spellings_of_their_no_form():
 def test_old_spellings_are_not_shown_in_help():
     text = train_parser().format_help()
     assert "--checkpoint-every" in text and "--eval-every" not in text and "--envs" not in text
+    assert "--service.eval_every" in text and "--learner-eval-every" not in text
     assert "--res " not in demo_parser().format_help()
     assert "--ranks" not in learner_parser().format_help().replace("--service.ranks", "")
 
