@@ -39,6 +39,7 @@ from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
 from nav_common.cli.flags import Parser, add_alias
+from nav_common.procs import Supervisor, checkout_env
 from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (test_cli.py)
 
 RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
@@ -156,63 +157,12 @@ def _check(a) -> None:
         raise UsageError("give a budget: --minutes M or --steps N (or both)")
 
 
-class Children:
-    """Child processes, each leading its own process group (so Ctrl-C in the terminal reaches nav-train
-    only, and a group kill reaches the actor workers nav-actor spawned)."""
-
-    def __init__(self, out: Path, marker: str):
-        self.out, self.procs, self.files = out, {}, []
-        # PASSIVE: OpenMP threads sleep instead of spinning at barriers (see nav_learner/learner.py)
-        self.env = {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, RUN_ENV: marker}
-        here = str(Path(__file__).resolve().parents[1])  # this checkout wins in the children too
-        self.env["PYTHONPATH"] = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        log = open(self.out / f"{name}.log", "ab")
-        self.files.append(log)
-        p = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=self.env,
-                             start_new_session=True, stdin=subprocess.DEVNULL)
-        self.procs[name] = p
-        return p
-
-    def signal_group(self, p: subprocess.Popen, sig: int) -> None:
-        try:
-            os.killpg(p.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-    def signal_one(self, p: subprocess.Popen, sig: int) -> None:
-        """The group leader only (nav-eval ends --watch on SIGTERM; its pool workers must not die first)."""
-        try:
-            if p.poll() is None:
-                os.kill(p.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-    def stop(self, name: str, wait_s: float, term_s: float = 10.0) -> None:
-        """Wait up to wait_s for a clean exit, then SIGTERM the group, then SIGKILL it."""
-        p = self.procs.get(name)
-        if p is None:
-            return
-        for sig, secs in ((None, wait_s), (signal.SIGTERM, term_s), (signal.SIGKILL, 5.0)):
-            if p.poll() is not None:
-                break
-            if sig is not None:
-                self.signal_group(p, sig)
-            try:
-                p.wait(secs)
-            except subprocess.TimeoutExpired:
-                pass
-        self.signal_group(p, signal.SIGKILL)  # grandchildren left in the group (workers, resource tracker)
-
-    def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                self.signal_group(p, signal.SIGKILL)
-                p.wait(5)
-            self.signal_group(p, signal.SIGKILL)
-        for f in self.files:
-            f.close()
+def supervisor(out: Path) -> Supervisor:
+    """nav-train's children, each leading its own process group (so Ctrl-C in the terminal reaches nav-train
+    only, and a group kill reaches the actor workers nav-actor spawned), marked as this run's (RUN_ENV)."""
+    # PASSIVE: OpenMP threads sleep instead of spinning at barriers (see nav_learner/learner.py)
+    env = checkout_env({"OMP_WAIT_POLICY": "PASSIVE", **os.environ}, **{RUN_ENV: f"{out.resolve()}:{os.getpid()}"})
+    return Supervisor(env=env, prefix=[sys.executable])
 
 
 ERROR_LINE = re.compile(r"^(nav-[\w-]+: (internal )?error\b|[\w.]*(Error|Exception)\b:?)")
@@ -322,13 +272,14 @@ def _main(argv: list[str]) -> int:
         stop["finished"] = learner is not None and learner.poll() == 0  # the run was over: nothing was cut short
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    kids = Children(out, f"{out.resolve()}:{os.getpid()}")
+    kids = supervisor(out)
     dash = None
     try:
         run_config = save_config(out / RUN_CONFIG, cfg, svc)
-        learner = kids.start("learner", ["-m", "nav_learner.learner_cli", *child_argv(run_config, svc)])
-        actors = kids.start("actors", actor_argv(a, run_config))
-        evaluator = kids.start("evaluator", eval_argv(a, run_config))
+        learner = kids.start("learner", ["-m", "nav_learner.learner_cli", *child_argv(run_config, svc)],
+                             log=out / "learner.log")
+        actors = kids.start("actors", actor_argv(a, run_config), log=out / "actors.log")
+        evaluator = kids.start("evaluator", eval_argv(a, run_config), log=out / "evaluator.log")
         up = wait_for_router(learner, endpoint)
         dash = Dashboard(run, endpoint if up else None, out, a, live=not a.no_dashboard, connect_s=10)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None
@@ -345,7 +296,7 @@ def _main(argv: list[str]) -> int:
                 failed["evaluator"] = False
                 dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
         if learner.poll() is None:  # Ctrl-C / SIGTERM / watchdog: the learner saves and tells actors to stop
-            kids.signal_group(learner, signal.SIGTERM)
+            kids.signal(learner, signal.SIGTERM)
         kids.stop("learner", wait_s=120)
         early = learner.returncode not in (0, None) and stop["sig"] is None  # it failed: nothing to wait for
         kids.stop("actors", wait_s=0 if early else 30)
@@ -361,7 +312,8 @@ def _main(argv: list[str]) -> int:
                       f"evaluate it later: nav-eval --dataset {data} --watch {out} (or raise --eval-wait)")
         if evaluator.poll() not in (None, 0) and "evaluator" not in failed:
             dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
-        kids.signal_one(evaluator, signal.SIGTERM)  # it finishes the checkpoint at hand, then exits
+        kids.signal(evaluator, signal.SIGTERM, group=False)  # the leader only (its pool workers must not die first):
+        # it finishes the checkpoint at hand, then exits
         kids.stop("evaluator", wait_s=0 if early else 30)
         dash.poll(until=time.monotonic() + 0.2)
     finally:

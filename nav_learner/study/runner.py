@@ -30,6 +30,7 @@ from pathlib import Path
 from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint
 from nav_common.errors import CheckpointError
 from nav_common.evaluation.output import result_path
+from nav_common.procs import Supervisor, checkout_env
 from nav_learner.study import convergence
 from nav_learner.study.arms import Arm, budget_flags, cap_budget, extension, first_budget, learner_flags
 from nav_learner.study.config import StudyConfig
@@ -51,9 +52,7 @@ def run_dir(cfg: StudyConfig, arm: str, seed: int) -> Path:
 
 
 def _env() -> dict:
-    here = str(Path(__file__).resolve().parents[2])  # this checkout wins in the children
-    return {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p),
-            "OMP_WAIT_POLICY": "PASSIVE"}
+    return checkout_env(OMP_WAIT_POLICY="PASSIVE")  # this checkout wins in the children
 
 
 def read_done(run: Path, splits=EVAL_SPLITS) -> dict | None:
@@ -121,13 +120,13 @@ def progress_of(arm: Arm, cfg: StudyConfig, run: Path, total: float | None = Non
 
 
 def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
-    with open(log, "ab") as f:
-        p = subprocess.Popen(argv, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=_env())
+    kids = Supervisor(env=_env(), new_session=False)  # in our group: Ctrl-C in the terminal reaches it too
+    p = kids.start(what, argv, log=log)
     stopped = []
 
     def on_term(signum, frame):
         stopped.append(signum)
-        p.send_signal(signal.SIGTERM)
+        kids.signal(p, signal.SIGTERM)
 
     old = signal.signal(signal.SIGTERM, on_term)
     try:
@@ -139,7 +138,7 @@ def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
             except subprocess.TimeoutExpired:
                 pass
     except KeyboardInterrupt:
-        p.send_signal(signal.SIGINT)  # Ctrl-C in a terminal reached it too; a direct one reaches only us
+        kids.signal(p, signal.SIGINT)  # Ctrl-C in a terminal reached it too; a direct one reaches only us
         p.wait(180)
         raise
     finally:
@@ -149,8 +148,6 @@ def _run(argv: list[str], log: Path, what: str, tick=None) -> None:
     if p.returncode != 0:
         tail = [x for x in log.read_text(errors="replace").splitlines() if x.strip()][-1:] or [""]
         raise StudyError(f"{what} exited with code {p.returncode}: {tail[0].strip()[:300]} (see {log})")
-
-
 
 
 def _train_to(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, budget: int, tick, splits) -> bool:
