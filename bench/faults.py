@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from fuzz import ENV, ROOM, learner_cmd, rows  # noqa: E402
 from nav_actors.worker import WorkerArgs, worker_main  # noqa: E402
+from nav_common.procs import Supervisor  # noqa: E402
 from nav_common.transport.bus import free_port  # noqa: E402
 
 CTX = mp.get_context("spawn")
@@ -57,15 +58,17 @@ def lease_config(folder: Path, lease_ms: int, shm: bool | None = None) -> Path:
 
 
 class Run:
-    """nav-learner in a subprocess + spawned workers; close() kills whatever is left."""
+    """nav-learner in a subprocess (and nav-eval, when a scenario starts one: `sup`, the one supervisor of
+    nav_common/procs.py) + spawned workers; close() stops whatever is left."""
 
     def __init__(self, folder: Path, *extra: str, zcfg: Path | None = None, out: Path | None = None):
         self.endpoint, self.run = f"tcp/127.0.0.1:{free_port()}", f"f{os.getpid()}x{free_port()}"
         self.out, self.zcfg, self.folder = out or folder / "run", zcfg, folder
-        self.err = open(folder / f"learner-{self.run}.err", "w")
+        self.err = folder / f"learner-{self.run}.err"
         flags = (["--service.zenoh_config", str(zcfg)] if zcfg else []) + list(extra)
-        self.learner = subprocess.Popen(learner_cmd(self.endpoint, self.run, self.out, *flags), env=ENV,
-                                        stdout=self.err, stderr=self.err)
+        self.sup = Supervisor(env=ENV)
+        self.learner = self.sup.start("learner", learner_cmd(self.endpoint, self.run, self.out, *flags),
+                                      log=self.err, mode="w")
         self.workers: dict[str, mp.Process] = {}
 
     def worker(self, ident: str, index: int, step_delay_s: float = 0.0) -> mp.Process:
@@ -84,22 +87,16 @@ class Run:
         while not pred():
             if time.monotonic() > deadline or self.learner.poll() is not None:
                 raise RuntimeError(f"faults: timed out or learner gone waiting for {what} "
-                                   f"(see {self.err.name})")
+                                   f"(see {self.err})")
             time.sleep(0.02)
 
     def close(self) -> None:
-        if self.learner.poll() is None:
-            self.learner.send_signal(signal.SIGTERM)
-            try:
-                self.learner.wait(30)
-            except subprocess.TimeoutExpired:
-                self.learner.kill()
+        self.sup.stop_all(term_s=30)  # nav-eval first, then the learner: SIGTERM, 30 s, SIGKILL
         for p in self.workers.values():
             if p.is_alive():
                 os.kill(p.pid, signal.SIGCONT)
                 p.kill()
             p.join(10)
-        self.err.close()
 
 
 def workers(folder: Path, kills: int = 5, lease_ms: int = 2000, **_) -> dict:
@@ -163,13 +160,13 @@ def ckpt_kill9(folder: Path, kills: int = 5, floats: int = 4_000_000, seed: int 
     from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint
 
     rng, run_dir, k, newest, leftovers = random.Random(seed), folder / "ckw", 0, [], 0
+    sup = Supervisor(env=ENV)
     for _ in range(kills):
-        p = subprocess.Popen([sys.executable, "-c", _WRITER, str(run_dir), str(floats), str(k)], env=ENV,
-                             stdout=subprocess.PIPE, text=True)
+        p = sup.start("writer", [sys.executable, "-c", _WRITER, str(run_dir), str(floats), str(k)],
+                      stdout=subprocess.PIPE, stderr=None)
         p.stdout.readline()  # one checkpoint written: the writer is in its loop
         time.sleep(rng.random() * 0.5)  # then somewhere inside a later write (each takes ~0.1-0.3 s)
-        p.kill()
-        p.wait(10)
+        sup.kill(p, 10)  # SIGKILL, reaped
         found = list_checkpoints(run_dir / "checkpoints")
         if found:
             ck = load_checkpoint(found[-1][1])  # raises on a torn newest file
@@ -198,16 +195,14 @@ def eval_restart(folder: Path, checkpoints: int = 8, kill_after: int = 2, **_) -
     try:
         run.worker("w0", 0)
         run.out.mkdir(parents=True, exist_ok=True)
-        ev = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        ev = run.sup.start("eval", cmd)
         deadline = time.monotonic() + 120
         while n_lines() < kill_after and time.monotonic() < deadline:
             time.sleep(0.05)
-        ev.kill()  # mid-run: the learner keeps writing checkpoints meanwhile
-        ev.wait(10)
+        run.sup.kill(ev, 10)  # SIGKILL mid-run: the learner keeps writing checkpoints meanwhile
         kills += 1
         run.learner.wait(120)
-        ev = subprocess.Popen(cmd + ["--exit-when-idle", "3"], env=ENV, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+        ev = run.sup.start("eval", cmd + ["--exit-when-idle", "3"])
         ev.wait(180)
         steps = [r["step"] for r in rows(lines)]
         return {"checkpoints": checkpoints, "evaluated_steps": steps, "kills": kills,
@@ -240,15 +235,14 @@ def eval_reconnect(folder: Path, after: int = 4, evaluated_before: int = 2, **_)
     try:
         run.worker("w0", 0, step_delay_s=0.01)  # it reconnects too and feeds the resumed learner
         run.out.mkdir(parents=True, exist_ok=True)
-        ev = subprocess.Popen(cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=open(folder / "eval.err", "w"))
+        ev = run.sup.start("eval", cmd, stderr=open(folder / "eval.err", "w"))
         run.wait(lambda: len(steps()) >= evaluated_before, 120, "checkpoints evaluated before the kill")
-        run.learner.kill()  # SIGKILL: the router goes with it, mid-update
-        run.learner.wait(10)
+        run.sup.kill(run.learner, 10)  # SIGKILL: the router goes with it, mid-update
         t_kill = time.monotonic()
         resumed = list_checkpoints(run.out / "checkpoints")[-1][0]
-        run.learner = subprocess.Popen(learner_cmd(run.endpoint, run.run, run.out, *flags, "--service.resume",
-                                                   "--num_updates", str(resumed + after)),
-                                       env=ENV, stdout=run.err, stderr=run.err)
+        run.learner = run.sup.start("learner", learner_cmd(run.endpoint, run.run, run.out, *flags,
+                                                           "--service.resume", "--num_updates", str(resumed + after)),
+                                    log=run.err, mode="a")
         spy = Bus.open(zenoh_config("client", run.endpoint), retry_s=60)
         live = LiveSet(spy, keys.all_alive(run.run, "eval"), lambda k: keys.parse_alive(k)[2])
         run.wait(lambda: live.poll() is not None and bool(live.members), 60, "nav-eval's token on the new router")
@@ -269,12 +263,9 @@ def eval_reconnect(folder: Path, after: int = 4, evaluated_before: int = 2, **_)
     finally:
         if spy is not None:
             spy.close()
-        if ev is not None and ev.poll() is None:
-            ev.send_signal(signal.SIGTERM)
-            try:
-                ev.wait(30)
-            except subprocess.TimeoutExpired:
-                ev.kill()
+        if ev is not None:
+            run.sup.signal(ev, signal.SIGTERM, group=False)  # nav-eval alone: it ends --watch cleanly
+            run.sup.stop(ev, wait_s=30)
         run.close()
 
 
@@ -299,8 +290,7 @@ def disk_full(folder: Path, size_kb: int = 4096, **_) -> dict:
             except OSError:
                 pass
         code = run.learner.wait(60)
-        run.err.flush()
-        err = [ln for ln in Path(run.err.name).read_text().splitlines() if ln.strip()]
+        err = [ln for ln in run.err.read_text().splitlines() if ln.strip()]
         found = list_checkpoints(run.out / "checkpoints")
         newest = load_checkpoint(found[-1][1])  # raises if the newest file is not whole
         run.workers["w0"].join(30)

@@ -30,7 +30,6 @@ import json
 import os
 import signal
 import struct
-import subprocess
 import sys
 import tempfile
 import time
@@ -42,6 +41,7 @@ sys.path.insert(0, str(ROOT))
 import msgpack  # noqa: E402
 import numpy as np  # noqa: E402
 
+from nav_common.procs import Supervisor  # noqa: E402
 from nav_common.transport import keys  # noqa: E402
 from nav_common.transport.bus import Bus, free_port, zenoh_config  # noqa: E402
 from nav_common.transport.wire import decode_raw, encode  # noqa: E402
@@ -177,21 +177,20 @@ def main(argv=None) -> dict:
     write_split(data, "unseen_pairs", sample_episodes(SceneLibrary(), [ROOM], 2, seed=1))
     endpoint, run = f"tcp/127.0.0.1:{free_port()}", f"fuzz{os.getpid()}"
     logs = {n: open(tmp / f"{n}.err", "w+") for n in ("learner", "actor", "eval")}
-    procs = {"learner": subprocess.Popen(learner_cmd(endpoint, run, out, "--service.checkpoint_every", "3"),
-                                         env=ENV, stdout=logs["learner"], stderr=logs["learner"])}
+    sup = Supervisor(env=ENV)  # nav_common/procs.py; sup.procs: name -> Popen
+    procs = sup.procs
+    sup.start("learner", learner_cmd(endpoint, run, out, "--service.checkpoint_every", "3"), stdout=logs["learner"])
     sessions: list[Bus] = []
     result: dict = {}
     try:
         sniff = Bus.open(zenoh_config("client", endpoint), retry_s=60)
         sessions.append(sniff)
         real_chunks, real_ckpts = sniff.fifo(keys.chunks(run), 64), sniff.fifo(keys.checkpoint(run), 64)
-        procs["eval"] = subprocess.Popen(
-            [sys.executable, "-m", "nav_common.evaluation.cli", "--dataset", str(data), "--split", "unseen_pairs",
-             "--watch", str(out), "--connect", endpoint, "--run", run, "--poll", "1", "--no-progress",
-             "--bootstrap", "10", "--num-envs", "2"], env=ENV, stdout=subprocess.DEVNULL, stderr=logs["eval"])
-        procs["actor"] = subprocess.Popen(
-            [sys.executable, "-m", "nav_actors.main", "--workers", "1", "--run", run, "--connect", endpoint],
-            env=ENV, stdout=subprocess.DEVNULL, stderr=logs["actor"])
+        sup.start("eval", [sys.executable, "-m", "nav_common.evaluation.cli", "--dataset", str(data), "--split",
+                           "unseen_pairs", "--watch", str(out), "--connect", endpoint, "--run", run, "--poll", "1",
+                           "--no-progress", "--bootstrap", "10", "--num-envs", "2"], stderr=logs["eval"])
+        sup.start("actor", [sys.executable, "-m", "nav_actors.main", "--workers", "1", "--run", run, "--connect",
+                            endpoint], stderr=logs["actor"])
         deadline = time.monotonic() + 180
         chunks, ckpts = [], []
         while len(rows(out / "log.jsonl")) < 2 or not chunks or not ckpts:
@@ -262,11 +261,11 @@ def main(argv=None) -> dict:
         rss1 = rss_kb(procs["learner"].pid) if procs["learner"].poll() is None else 0
         crashed = [n for n, p in procs.items() if p.poll() is not None]
         log = rows(out / "log.jsonl")
-        procs["learner"].send_signal(signal.SIGTERM)  # checkpoints, tells the actor to stop
+        sup.signal("learner", signal.SIGTERM, group=False)  # checkpoints, tells the actor to stop
         procs["learner"].wait(60)
         procs["actor"].wait(60)
         time.sleep(2.0)  # nav-eval picks up the final checkpoint
-        procs["eval"].send_signal(signal.SIGTERM)
+        sup.signal("eval", signal.SIGTERM, group=False)  # nav-eval alone: it ends --watch cleanly
         procs["eval"].wait(120)
         for f in logs.values():
             f.flush()
@@ -295,10 +294,7 @@ def main(argv=None) -> dict:
     finally:
         for s in sessions:
             s.close()
-        for p in procs.values():
-            if p.poll() is None:
-                p.kill()
-                p.wait(10)
+        sup.close()  # SIGKILL and reap whatever is left, process groups included
     print(json.dumps(result))
     return result
 

@@ -69,7 +69,10 @@ class Lab:
         self.octet = 100 + secrets.randbelow(150)
         self.hosts = ["L"] + [f"A{i}" for i in range(1, actor_hosts + 1)]
         self.logdir = Path(logdir or tempfile.mkdtemp(prefix="netns-"))
-        self.procs: dict[str, subprocess.Popen] = {}
+        from nav_common.procs import Supervisor, checkout_env
+
+        self.sup = Supervisor(env=checkout_env())  # the one supervisor: children in their own process groups
+        self.procs: dict[str, subprocess.Popen] = self.sup.procs
         self.made: list[str] = []
         try:
             for h in self.hosts:
@@ -106,31 +109,17 @@ class Lab:
     # ---- processes ------------------------------------------------------------------------------------------
     def start(self, name: str, host: str, argv: list[str]) -> subprocess.Popen:
         """`argv` inside host's namespace, its own process group, output to <logdir>/<name>.log."""
-        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
-        log = open(self.logdir / f"{name}.log", "w")
-        p = subprocess.Popen(["ip", "netns", "exec", self.ns(host), *argv], stdout=log, stderr=subprocess.STDOUT,
-                             env=env, start_new_session=True)
-        log.close()
-        self.procs[name] = p
-        return p
+        return self.sup.start(name, argv, log=self.logdir / f"{name}.log", mode="w",
+                              prefix=["ip", "netns", "exec", self.ns(host)])
 
     def log(self, name: str) -> str:
         return (self.logdir / f"{name}.log").read_text(errors="replace")
 
     def stop(self, name: str, timeout: float = 20.0) -> int | None:
         """SIGTERM the process group, SIGKILL it after `timeout`; the exit code (None if it had to be killed)."""
-        p = self.procs.pop(name)
-        if p.poll() is None:
-            try:
-                os.killpg(p.pid, signal.SIGTERM)
-                return p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(10)
-                return None
-            except ProcessLookupError:
-                pass
-        return p.wait()
+        code = self.sup.stop(name, term_s=timeout, kill_s=10)
+        self.procs.pop(name)
+        return code
 
     # ---- links --------------------------------------------------------------------------------------------
     def set_link(self, i: int, up: bool) -> None:
