@@ -72,7 +72,7 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--zenoh-config", default=envvars.env(envvars.ZENOH_CONFIG),
                     help="zenoh json5 file (its settings win; default $NAVFLEET_ZENOH_CONFIG)")
     ap.add_argument("--user", default=None, help="usr/pwd authentication user")
-    ap.add_argument("--password", default=None)
+    ap.add_argument("--password", default=None, help="usr/pwd authentication password (with --user)")
     ap.add_argument("--id-prefix", default="w", help="worker ids are <prefix><index>; unique per run")
     ap.add_argument("--first-index", type=int, default=0, help="index of the first worker (seeds its streams)")
     ap.add_argument("--device", default="cpu", help="the workers' policy: cpu (default) | cuda | cuda:N | auto")

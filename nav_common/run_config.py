@@ -30,17 +30,17 @@ from nav_common.sim.settings import CameraSpec, EnvConfig, EpisodeRules
 @dataclass
 class PPOConfig:
     rollout_steps: int = 128  # T, steps per env per update (used by the actors)
-    epochs: int = 2
+    epochs: int = 2  # passes over each update's rollouts
     num_minibatches: int = 2  # split over envs; clamped to the number of envs present
     clip: float = 0.2  # policy ratio clip and value clip
-    lr: float = 2.5e-4
-    adam_eps: float = 1e-5
-    entropy_coef: float = 0.01
-    value_coef: float = 0.5
-    max_grad_norm: float = 0.2
-    gamma: float = 0.99
+    lr: float = 2.5e-4  # Adam's learning rate
+    adam_eps: float = 1e-5  # Adam's epsilon
+    entropy_coef: float = 0.01  # weight of the entropy bonus in the loss
+    value_coef: float = 0.5  # weight of the value loss in the loss
+    max_grad_norm: float = 0.2  # gradients are clipped to this global norm
+    gamma: float = 0.99  # discount factor
     gae_lambda: float = 0.95  # the paper writes Monte-Carlo returns: set 1.0 for that
-    clipped_value_loss: bool = True
+    clipped_value_loss: bool = True  # the value moves at most `clip` from the behaviour policy's value (habitat, CleanRL)
     # DD-PPO's value (habitat-lab ddppo_pointnav.yaml use_normalized_advantage: False). When on, the mean/std
     # are taken over all valid steps of the batch, once per update, as habitat's PPO.get_advantages does.
     normalize_advantages: bool = False
@@ -51,11 +51,11 @@ class PPOConfig:
 
 @dataclass
 class BCConfig:
-    lr: float = 2.5e-4
-    adam_eps: float = 1e-5
+    lr: float = 2.5e-4  # Adam's learning rate
+    adam_eps: float = 1e-5  # Adam's epsilon
     epochs: int = 10  # passes over the fixed set of expert trajectories
     batch_size: int = 16  # trajectories per gradient step
-    max_grad_norm: float = 0.2
+    max_grad_norm: float = 0.2  # gradients are clipped to this global norm
     demo_noise: float = 0.0  # service BC: share of demo steps replaced by a random move (sub-optimal demos)
 
 
@@ -72,7 +72,7 @@ class EvalConfig:
 
 @dataclass
 class TrainConfig:
-    algo: Literal["ppo", "bc"] = "ppo"
+    algo: Literal["ppo", "bc"] = "ppo"  # ppo: reinforcement learning; bc: behaviour cloning of the shortest-path expert
     seed: int = 0  # seeds the network init, action sampling, episode order and minibatch order
     num_envs: int = 8  # B envs in this process (PPO)
     num_updates: int = 100  # PPO updates (ignored when total_env_steps > 0)
@@ -84,7 +84,7 @@ class TrainConfig:
     episode_file: str | None = None  # habitat episodes .json.gz instead of sampling (read by the caller)
     dataset: str | None = None  # a `nav-dataset build` folder: the paper's protocol (train on it, evaluate its splits)
     train_splits: list[str] = field(default_factory=lambda: ["train"])  # with dataset; augmented BC: train,train_aug
-    eval_splits: list[str] = field(default_factory=lambda: ["seen_pairs", "unseen_pairs", "unseen_scenes"])
+    eval_splits: list[str] = field(default_factory=lambda: ["seen_pairs", "unseen_pairs", "unseen_scenes"])  # with dataset
     demo_cache: str | None = None  # BC expert-trajectory cache folder; None: {dataset}/demos with dataset, else none
     rules: EpisodeRules = field(default_factory=EpisodeRules)  # habitat's sampling rules for new pairs
     torch_threads: int = 1  # intra-op threads of this process; 1 in actor workers
@@ -203,7 +203,7 @@ class ServiceConfig:
     connect: str | None = None  # join an existing router (client mode) instead of hosting one
     zenoh_config: str | None = None  # zenoh json5 file (its settings win)
     user: str | None = None  # usr/pwd authentication of this session
-    password: str | None = None
+    password: str | None = None  # usr/pwd authentication password of this session (with user)
     users_file: str | None = None  # router: user:password lines the clients must match
     out: str = "runs/navfleet"  # checkpoints/, log.jsonl, tb/
     resume: bool = False  # continue from the latest checkpoint in <out>/checkpoints ("auto": only if there is one;

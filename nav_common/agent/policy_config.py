@@ -24,13 +24,13 @@ class PolicyConfig:
     rgb: bool = False  # also feed an RGB image of the same size
     encoder: Literal["cnn", "resnet", "resnet50"] = "cnn"  # cnn: 3-conv CPU default | resnet: small ResNet | resnet50: DD-PPO's
     hidden: int = 256  # RNN width; DD-PPO uses 512
-    rnn: Literal["gru", "lstm"] = "gru"
+    rnn: Literal["gru", "lstm"] = "gru"  # the recurrent core
     rnn_layers: int = 1  # DD-PPO uses a 2-layer LSTM
     num_actions: int = 4  # STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
     critic: bool = True  # True for PPO, False for BC (BC's net == PPO's actor, same parameter names)
     visual_features: int = 256  # width of the encoder output; DD-PPO uses 512
-    goal_features: int = 32
-    action_features: int = 32
+    goal_features: int = 32  # width of the goal-vector embedding
+    action_features: int = 32  # width of the previous-action embedding
     # What the network sees of depth and what a chunk carries: float32 | float16 | uint8
     # (nav_common.agent.depth_codec; uint8 cuts a 32x32 chunk's depth 4x). Part of the model's input, so
     # checkpoints record it.

@@ -22,13 +22,13 @@ STYLE_CODES = {"apartment": 0, "loft": 1, "warren": 2}
 
 @dataclass(frozen=True)
 class CameraSpec:
-    width: int = 64
-    height: int = 64
+    width: int = 64  # image width, pixels (16-256)
+    height: int = 64  # image height, pixels (16-256)
     hfov: float = 90.0  # degrees
-    sensor_height: float = 1.25
-    min_depth: float = 0.0
-    max_depth: float = 10.0
-    rgb: bool = False
+    sensor_height: float = 1.25  # camera height above the agent's feet, m
+    min_depth: float = 0.0  # depth is clipped to [min_depth, max_depth] m, then scaled to [0, 1]
+    max_depth: float = 10.0  # m; see min_depth
+    rgb: bool = False  # also render an RGB image of the same size
     depth_miss: Literal["zero", "max"] = "zero"  # depth of rays that hit nothing: habitat-sim's 0, or max_depth
 
     def ray_directions(self) -> np.ndarray:
@@ -45,26 +45,26 @@ class CameraSpec:
 
 @dataclass(frozen=True)
 class EpisodeRules:
-    min_geodesic: float = 1.0
-    max_geodesic: float = 30.0
-    max_dy: float = 0.5
-    min_island_radius: float = 1.5
-    easy_ratio: float = 1.1
-    goal_radius: float = 0.2
-    max_tries: int = 1000
+    min_geodesic: float = 1.0  # shortest start-goal geodesic distance of a sampled pair, m
+    max_geodesic: float = 30.0  # longest one, m
+    max_dy: float = 0.5  # largest start-goal height difference (the same floor), m
+    min_island_radius: float = 1.5  # goals only on navigable islands at least this large, m
+    easy_ratio: float = 1.1  # geodesic / euclidean below this: kept only with probability 20 (r - 0.98)^2 (habitat)
+    goal_radius: float = 0.2  # the goal radius recorded in each sampled episode, m
+    max_tries: int = 1000  # goals drawn for one pair before sampling gives up (one line)
 
 
 @dataclass
 class EnvConfig:
     camera: CameraSpec = field(default_factory=CameraSpec)
-    forward_step: float = 0.25
+    forward_step: float = 0.25  # MOVE_FORWARD's step, m
     turn_angle: float = 10.0  # degrees
-    sliding: bool = True
-    success_distance: float = 0.2
-    max_steps: int = 500
-    max_collisions: int = 200
-    success_reward: float = 2.5
-    slack_reward: float = -1e-4
+    sliding: bool = True  # a blocked step slides along the wall (habitat-sim's default); False: it stops there
+    success_distance: float = 0.2  # STOP closer than this (geodesic, m) to the goal is a success
+    max_steps: int = 500  # episode step cap (a time-limit cut)
+    max_collisions: int = 200  # the episode ends after this many blocked steps
+    success_reward: float = 2.5  # reward of a successful STOP (the paper's s)
+    slack_reward: float = -1e-4  # reward of every step (the paper's lambda)
     start_snap: float = SNAP_TOLERANCE  # a start this close to the navigable area is snapped onto it
     field_cache_mb: int = 256  # LRU of computed fields, for goals the field store does not hold
     # SPL's l. "sim" (default, habitat-lab's SPL): the simulator's geodesic start-goal distance at reset;

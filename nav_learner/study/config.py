@@ -23,7 +23,7 @@ class StudyConfig:
     # training seeds (each arm runs once per seed); with vary_data_seed, seed k also resamples the pairs (data seed
     # data_seed + k) for every arm alike, so arms of one seed stay paired; the scene set (scene_set_seed) is fixed
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
-    vary_data_seed: bool = True
+    vary_data_seed: bool = True  # seed k also resamples the pairs (see seeds)
     arms: list[str] = field(default_factory=lambda: list(ALL_ARMS))  # which arms to run (see nav_learner.study.arms)
     # -- the dataset (the paper's splits; procedural scenes) ------------------------------------------------------
     # a `nav-dataset build` folder to run on (scene files, habitat episode files, another scene-set seed) instead of
@@ -49,13 +49,13 @@ class StudyConfig:
     workers: int = 2  # actor worker processes
     envs: int = 8  # envs per worker
     rollout_steps: int = 64  # PPO T
-    ppo_epochs: int = 4
-    ppo_lr: float = 1e-3
+    ppo_epochs: int = 4  # PPO epochs per update
+    ppo_lr: float = 1e-3  # PPO's learning rate
     ppo_steps: int = 800_000  # first env-step budget of each PPO arm (then extended to a plateau, up to the cap)
     entropy_coef: float = 0.01  # PPO's entropy coefficient (DD-PPO's 0.01)
     maxent_entropy_coef: float = 0.05  # the ppo_maxent arm's stronger maximum-entropy term
     bc_epochs: int = 60  # first BC budget: passes over the fixed demonstrations (then extended, up to the cap)
-    bc_lr: float = 1e-3
+    bc_lr: float = 1e-3  # BC's learning rate
     bc_batch: int = 16  # trajectories per BC step
     demo_noise: float = 0.2  # bc_noisy: share of demo steps replaced by a random move
     minutes: float = 60.0  # wall-time cap of one arm's training (the budgets above normally end it first)
@@ -75,15 +75,15 @@ class StudyConfig:
     extra_eval_seeds: int = 2  # and with this many further action-sampling seeds
     expert_eval: bool = True  # evaluate the shortest-path expert (claim 4's margin: its own SR - SPL gap)
     # -- tuning (nav-study --tune): lr x epochs per algorithm on a dev split that no verdict reads ----------------
-    tune_lr_factors: list[float] = field(default_factory=lambda: [0.33, 1.0, 3.0])
-    tune_ppo_epochs: list[int] = field(default_factory=lambda: [2, 4])
-    tune_bc_epochs: list[int] = field(default_factory=lambda: [30, 60])
+    tune_lr_factors: list[float] = field(default_factory=lambda: [0.33, 1.0, 3.0])  # x ppo_lr / bc_lr, each tried
+    tune_ppo_epochs: list[int] = field(default_factory=lambda: [2, 4])  # PPO epochs per update, each tried
+    tune_bc_epochs: list[int] = field(default_factory=lambda: [30, 60])  # BC epoch budgets, each tried
     tune_fraction: float = 0.5  # a tuning run's PPO env steps: this x ppo_steps
     dev_pairs: int = 25  # per training scene, taken from train_aug (no verdict reads train_aug; bc_aug trains on it)
     # -- verdicts --------------------------------------------------------------------------------------------------
     margin: float = 0.05  # the equivalence band +-margin: "about equal" inside it, "beats" needs more than it
     gap_scale: float = 2.0  # claim 4's margin: max(gap_scale x the expert's SR - SPL gap on the split, gap_floor)
-    gap_floor: float = 0.02
+    gap_floor: float = 0.02  # claim 4's margin is at least this
     bootstrap: int = 2000  # bootstrap resamples of the CIs
     progress: bool = True  # rich progress on the console
 
