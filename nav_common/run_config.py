@@ -278,9 +278,9 @@ def save_config(path, cfg: TrainConfig, svc: ServiceConfig):
 @dataclass
 class RunFile:
     """A run's config file as read by a process that takes only part of it (nav-actor, nav-eval --config)."""
-    path: str
-    train: TrainConfig
-    service: ServiceConfig
+    path: str  # the file read
+    train: TrainConfig  # its settings, defaults for what it leaves out
+    service: ServiceConfig  # its service section, the same
     keys: frozenset[str]  # the dotted keys the file itself gives ("seed", "service.run", "env.camera.width")
 
     def gives(self, key: str) -> bool:
