@@ -5,17 +5,20 @@
 Builds the default benchmark's dataset when absent (nav_learner.benchmark), then starts as child processes,
 each in its own process group, on a free loopback port:
     nav-learner  (the zenoh router; PPO; a checkpoint every --checkpoint-every updates, announced on the bus)
-    nav-actor --workers N  (N spawned simulator workers)
-    nav-eval --watch <out> --connect ... --split unseen_pairs  (the evaluator: every checkpoint once, in order,
-                 on held-out pairs; eval.jsonl, eval/, its lines on nav/<run>/metrics/eval)
+    nav-actor --config <out>/run_config.json --workers N  (N spawned simulator workers)
+    nav-eval --config <out>/run_config.json --split unseen_pairs  (the evaluator: --watch <out> on the learner's
+                 router; every checkpoint once, in order, on held-out pairs; eval.jsonl, eval/, its lines on
+                 nav/<run>/metrics/eval)
 and shows a live dashboard fed by nav/<run>/metrics/* (the same key any dashboard elsewhere can read).
 It stops at the end of the budget (the learner's own --service.minutes / --total_env_steps and a final
 checkpoint; nav-train then waits for nav-eval to evaluate it), on Ctrl-C or SIGTERM (the learner saves a checkpoint and tells the actors to stop), and in every
 case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process group).
 
-The learner's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
-flags below, and handed over as one file: <out>/run_config.json, read by `nav-learner --config` (the shape of
-the config.json the learner saves; only the resume decision travels as a flag).
+The run's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
+flags below, and handed over as one file: <out>/run_config.json (the shape of the config.json the learner
+saves), read by every child with `--config`: nav-learner (only the resume decision travels as a flag beside it),
+nav-actor (its run id and router; beside it --workers and --connect-timeout) and nav-eval (dataset, run folder,
+run id, router, seed, W&B; beside it --split and --workers).
 The run folder (--out): run_config.json, config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
 checkpoints/, eval/ (nav-eval's per-episode results), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
 Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
@@ -36,6 +39,7 @@ from pathlib import Path
 
 from nav_common.cli.errors import UsageError, run_cli
 from nav_common.cli.flags import Parser, add_alias
+from nav_common.procs import Supervisor, checkout_env
 from nav_learner.benchmark import DEFAULT  # a dataclass only: `--help` imports nothing heavy (tests/cli/test_cli.py)
 
 RUN_ENV = "NAVFLEET_TRAIN_RUN"  # set in every child: marks the processes of one nav-train run
@@ -66,8 +70,9 @@ def parser() -> argparse.ArgumentParser:
                    help="seconds to wait at the end for nav-eval to evaluate the final checkpoint")
     p.add_argument("--keep-checkpoints", type=int, default=0, metavar="N",
                    help="keep the newest N checkpoints and every one nav-eval has not evaluated yet (0 = all)")
-    p.add_argument("--learner-eval-every", type=int, default=0,
-                   help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it)")
+    p.add_argument("--service.eval_every", dest="learner_eval_every", type=int, default=0, metavar="K",
+                   help="the learner's own in-process evaluation every k updates (0 = off; nav-eval does it; "
+                        "the learner's flag of the same name)")
     # 1: the default model's update was fastest on one thread on the 2-core box (0.55 s vs 0.69 s an update with
     # 2; bench/e2e.py's t_train vs t_train_learner: 0.52 vs 1.17 ms a sample). Raise it for big models, many cores.
     p.add_argument("--learner-threads", type=int, default=1,
@@ -75,6 +80,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
     add_alias(p, "--envs", "--num-envs")  # the old spellings (scripts, the study's runs)
     add_alias(p, "--eval-every", "--checkpoint-every")
+    add_alias(p, "--learner-eval-every", "--service.eval_every")  # its nav-train-only name before
     return p
 
 
@@ -101,21 +107,18 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
             *extra]
 
 
-def wandb_flags(extra: list[str]) -> list[str]:
-    """The learner's --wandb PROJECT / --wandb_mode M among `extra`: nav-eval logs its curves to the same project."""
-    out = []
-    for i, f in enumerate(extra):
-        name, eq, value = f.partition("=")
-        if name in ("--wandb", "--wandb_mode") and (eq or i + 1 < len(extra)):
-            out += [name, value if eq else extra[i + 1]]
-    return out
+def actor_argv(a, run_config: Path) -> list[str]:
+    """nav-actor's command line: the run's file (its run id and router) plus what is the actors' own."""
+    return ["-m", "nav_actors.main", "--config", str(run_config), "--workers", str(a.workers),
+            "--connect-timeout", "120"]
 
 
-def eval_argv(a, data: Path, run: str, endpoint: str, extra: list[str] = ()) -> list[str]:
+def eval_argv(a, run_config: Path) -> list[str]:
+    """nav-eval's command line: the run's file (dataset, run folder, run id, router, seed, W&B project and mode,
+    no progress bars) plus what is the evaluator's own (its splits and workers)."""
     splits = [x for v in (a.eval_split or ["unseen_pairs"]) for x in v.split(",") if x]
-    return ["-m", "nav_common.evaluation.cli", "--dataset", str(data), *(f for x in splits for f in ("--split", x)),
-            "--watch", str(a.out), "--connect", endpoint, "--run", run, "--workers", str(a.eval_workers),
-            "--no-progress", "--seed", str(a.seed), *wandb_flags(list(extra))]
+    return ["-m", "nav_common.evaluation.cli", "--config", str(run_config),
+            *(f for x in splits for f in ("--split", x)), "--workers", str(a.eval_workers)]
 
 
 def final_evaluated(out: Path) -> bool:
@@ -142,7 +145,7 @@ def _check(a) -> None:
             flag = {"envs": "num-envs"}.get(name, name.replace("_", "-"))
             raise UsageError(f"--{flag} must be >= 1, got {getattr(a, name)}")
     if a.minutes < 0 or a.steps < 0 or a.eval_every < 0 or a.learner_eval_every < 0:
-        raise UsageError("--minutes, --steps, --checkpoint-every and --learner-eval-every must be >= 0")
+        raise UsageError("--minutes, --steps, --checkpoint-every and --service.eval_every must be >= 0")
     from nav_common.errors import EvalError
     from nav_common.evaluation.cli import parse_splits
 
@@ -154,63 +157,12 @@ def _check(a) -> None:
         raise UsageError("give a budget: --minutes M or --steps N (or both)")
 
 
-class Children:
-    """Child processes, each leading its own process group (so Ctrl-C in the terminal reaches nav-train
-    only, and a group kill reaches the actor workers nav-actor spawned)."""
-
-    def __init__(self, out: Path, marker: str):
-        self.out, self.procs, self.files = out, {}, []
-        # PASSIVE: OpenMP threads sleep instead of spinning at barriers (see nav_learner/learner.py)
-        self.env = {"OMP_WAIT_POLICY": "PASSIVE", **os.environ, RUN_ENV: marker}
-        here = str(Path(__file__).resolve().parents[1])  # this checkout wins in the children too
-        self.env["PYTHONPATH"] = os.pathsep.join(p for p in (here, os.environ.get("PYTHONPATH")) if p)
-
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        log = open(self.out / f"{name}.log", "ab")
-        self.files.append(log)
-        p = subprocess.Popen([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=self.env,
-                             start_new_session=True, stdin=subprocess.DEVNULL)
-        self.procs[name] = p
-        return p
-
-    def signal_group(self, p: subprocess.Popen, sig: int) -> None:
-        try:
-            os.killpg(p.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-    def signal_one(self, p: subprocess.Popen, sig: int) -> None:
-        """The group leader only (nav-eval ends --watch on SIGTERM; its pool workers must not die first)."""
-        try:
-            if p.poll() is None:
-                os.kill(p.pid, sig)
-        except (ProcessLookupError, PermissionError):
-            pass
-
-    def stop(self, name: str, wait_s: float, term_s: float = 10.0) -> None:
-        """Wait up to wait_s for a clean exit, then SIGTERM the group, then SIGKILL it."""
-        p = self.procs.get(name)
-        if p is None:
-            return
-        for sig, secs in ((None, wait_s), (signal.SIGTERM, term_s), (signal.SIGKILL, 5.0)):
-            if p.poll() is not None:
-                break
-            if sig is not None:
-                self.signal_group(p, sig)
-            try:
-                p.wait(secs)
-            except subprocess.TimeoutExpired:
-                pass
-        self.signal_group(p, signal.SIGKILL)  # grandchildren left in the group (workers, resource tracker)
-
-    def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                self.signal_group(p, signal.SIGKILL)
-                p.wait(5)
-            self.signal_group(p, signal.SIGKILL)
-        for f in self.files:
-            f.close()
+def supervisor(out: Path) -> Supervisor:
+    """nav-train's children, each leading its own process group (so Ctrl-C in the terminal reaches nav-train
+    only, and a group kill reaches the actor workers nav-actor spawned), marked as this run's (RUN_ENV)."""
+    # PASSIVE: OpenMP threads sleep instead of spinning at barriers (see nav_learner/learner.py)
+    env = checkout_env({"OMP_WAIT_POLICY": "PASSIVE", **os.environ}, **{RUN_ENV: f"{out.resolve()}:{os.getpid()}"})
+    return Supervisor(env=env, prefix=[sys.executable])
 
 
 ERROR_LINE = re.compile(r"^(nav-[\w-]+: (internal )?error\b|[\w.]*(Error|Exception)\b:?)")
@@ -292,7 +244,7 @@ def _main(argv: list[str]) -> int:
     from nav_common.cli.flags import canonical_argv
     from nav_learner.service_config import parser as learner_parser
 
-    extra = canonical_argv(learner_parser(), extra)  # one spelling: wandb_flags and the preset look read them
+    extra = canonical_argv(learner_parser(), extra)  # one spelling: the preset look reads it
     largv = learner_argv(a, extra, bench, data, run, endpoint)
     try:
         cfg, svc = parse_args(largv)  # every learner flag checked before anything starts
@@ -320,14 +272,14 @@ def _main(argv: list[str]) -> int:
         stop["finished"] = learner is not None and learner.poll() == 0  # the run was over: nothing was cut short
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    kids = Children(out, f"{out.resolve()}:{os.getpid()}")
+    kids = supervisor(out)
     dash = None
     try:
         run_config = save_config(out / RUN_CONFIG, cfg, svc)
-        learner = kids.start("learner", ["-m", "nav_learner.learner_cli", *child_argv(run_config, svc)])
-        actors = kids.start("actors", ["-m", "nav_actors.main", "--workers", str(a.workers), "--run", run,
-                                       "--connect", endpoint, "--connect-timeout", "120"])
-        evaluator = kids.start("evaluator", eval_argv(a, data, run, endpoint, extra))
+        learner = kids.start("learner", ["-m", "nav_learner.learner_cli", *child_argv(run_config, svc)],
+                             log=out / "learner.log")
+        actors = kids.start("actors", actor_argv(a, run_config), log=out / "actors.log")
+        evaluator = kids.start("evaluator", eval_argv(a, run_config), log=out / "evaluator.log")
         up = wait_for_router(learner, endpoint)
         dash = Dashboard(run, endpoint if up else None, out, a, live=not a.no_dashboard, connect_s=10)
         watchdog = time.monotonic() + 60 * a.minutes + 600 if a.minutes else None
@@ -344,7 +296,7 @@ def _main(argv: list[str]) -> int:
                 failed["evaluator"] = False
                 dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
         if learner.poll() is None:  # Ctrl-C / SIGTERM / watchdog: the learner saves and tells actors to stop
-            kids.signal_group(learner, signal.SIGTERM)
+            kids.signal(learner, signal.SIGTERM)
         kids.stop("learner", wait_s=120)
         early = learner.returncode not in (0, None) and stop["sig"] is None  # it failed: nothing to wait for
         kids.stop("actors", wait_s=0 if early else 30)
@@ -360,7 +312,8 @@ def _main(argv: list[str]) -> int:
                       f"evaluate it later: nav-eval --dataset {data} --watch {out} (or raise --eval-wait)")
         if evaluator.poll() not in (None, 0) and "evaluator" not in failed:
             dash.note(f"nav-eval failed (exit {evaluator.returncode}): {last_line(out / 'evaluator.log')}")
-        kids.signal_one(evaluator, signal.SIGTERM)  # it finishes the checkpoint at hand, then exits
+        kids.signal(evaluator, signal.SIGTERM, group=False)  # the leader only (its pool workers must not die first):
+        # it finishes the checkpoint at hand, then exits
         kids.stop("evaluator", wait_s=0 if early else 30)
         dash.poll(until=time.monotonic() + 0.2)
     finally:
