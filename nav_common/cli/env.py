@@ -17,8 +17,3 @@ CONNECT, ZENOH_CONFIG, RUN = "NAVFLEET_CONNECT", "NAVFLEET_ZENOH_CONFIG", "NAVFL
 def env(name: str, default: str | None = None) -> str | None:
     """The variable's value, or `default` when it is unset or empty."""
     return os.environ.get(name) or default
-
-
-def flag_given(argv: list[str], flag: str) -> bool:
-    """Whether `flag` (as `--flag v` or `--flag=v`) is on the command line."""
-    return any(a == flag or a.startswith(flag + "=") for a in argv)

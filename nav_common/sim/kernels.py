@@ -128,7 +128,8 @@ def fill_rays(origins, dirs, cam_dirs, eye, yaws, sin, cos, last_eye, last_yaw):
     """Renderer.render's ray buffers: row b of origins / dirs (B, H * W, 3) float32 holds the rays of an eye at
     eye[b] (float32) looking along yaw yaws[b]; only rows whose eye or yaw changed since last_eye / last_yaw
     (NaN: never filled; updated here) are rewritten. World direction = camera direction (x right, y up,
-    z forward) through heading_vectors' right (cos, 0, -sin) and forward (-sin, 0, -cos), in float32."""
+    z forward) through the heading's right (cos, 0, -sin) and forward (-sin, 0, -cos) (habitat's convention:
+    yaw about +Y, yaw 0 looks along -Z, +X to the right), in float32."""
     hw = cam_dirs.shape[0]
     for b in range(eye.shape[0]):
         ex, ey, ez = eye[b, 0], eye[b, 1], eye[b, 2]

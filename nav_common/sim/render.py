@@ -20,14 +20,6 @@ from nav_common.sim.kernels import depth_postprocess, fill_rays
 from nav_common.sim.settings import CameraSpec  # noqa: F401  (its home before; the env and tests import it here)
 
 
-def heading_vectors(yaw: np.ndarray):
-    """Habitat convention: yaw about +Y, yaw 0 looks along -Z, +X is to the right."""
-    s, c = np.sin(yaw), np.cos(yaw)
-    forward = np.stack([-s, np.zeros_like(s), -c], -1)
-    right = np.stack([c, np.zeros_like(s), -s], -1)
-    return forward, right
-
-
 _MISS = 1e36  # Embree leaves tfar at its initial 1e37 for a ray that hits nothing
 _MISS32 = np.float32(_MISS)  # what numpy compared float32 tfar against (NEP 50)
 

@@ -22,10 +22,6 @@ class Arm:
     what: str  # one line for the report
     budget_scale: float = 1.0  # x the algorithm's budget (and cap): the scene ablation's equal-experience arms
 
-    @property
-    def one_scene(self) -> bool:
-        return self.view == "one"
-
 
 ARMS: dict[str, Arm] = {a.name: a for a in (
     Arm("ppo", "ppo", "all", "PPO", "PPO on the training scenes' train pairs"),

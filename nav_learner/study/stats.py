@@ -47,16 +47,6 @@ def metric_ci(values, metric: str, seed: int, resamples: int) -> tuple[float, fl
     return bootstrap(v, seed, resamples)  # SPL, or SR averaged over the last k checkpoints (not 0/1)
 
 
-def run_summary(rows: list[dict], seed: int = 0, resamples: int = 2000) -> dict:
-    """{metric: {mean, ci, n}} for success and spl of one run's per-episode rows."""
-    out = {}
-    for m in ("success", "spl"):
-        v = [float(r[m]) for r in rows]
-        out[m] = {"mean": float(np.mean(v)) if v else float("nan"), "ci": list(metric_ci(v, m, seed, resamples)),
-                  "n": len(v)}
-    return out
-
-
 # -- the hierarchical bootstrap -------------------------------------------------------------------------------------
 
 Groups = dict  # {seed: {scene: np.ndarray of per-episode values}}
