@@ -4,7 +4,7 @@ needs sight.
 Runs by default (CI too): the proof that BC learns through this code. Deselect with `pytest -m "not learning"`.
 Budget and the numbers it reached on the 50 held-out pairs across the wall (100-step cap, 40x40 depth, GRU-128):
 the expert's trajectories for the 200 training pairs, 20 epochs of batch 8, lr 2e-3: success 0.86 / 0.82 for
-seeds 0 / 1; trained and evaluated with depth zeroed 0.22 (seed 0). 10 epochs reach only 0.60 (seed 0): the
+seeds 0 / 1; trained and evaluated with depth zeroed 0.22 (seed 0). 10 epochs reach only 0.60 / 0.64: the
 budget stays at 20.
 """
 import numpy as np
