@@ -99,52 +99,65 @@ def ppo_loss(policy: nn.Module, mb: RolloutBatch, advantages: torch.Tensor, retu
 def explained_variance(y_pred: torch.Tensor, y_true: torch.Tensor, valid: torch.Tensor) -> float:
     """1 - Var[y_true - y_pred] / Var[y_true] over valid entries (1 = perfect critic, 0 = constant)."""
     yp, yt = y_pred[valid].float(), y_true[valid].float()
+    if yt.numel() == 0:
+        return float("nan")
     var_y = yt.var(unbiased=False)
-    if yt.numel() == 0 or var_y == 0:
+    if var_y == 0:
         return float("nan")
     return float(1 - (yt - yp).var(unbiased=False) / var_y)
 
 
 @torch.no_grad()
-def advantages_and_returns(batch: RolloutBatch, cfg: PPOConfig) -> tuple[torch.Tensor, torch.Tensor]:
+def advantages_and_returns(batch: RolloutBatch, cfg: PPOConfig, dp=None) -> tuple[torch.Tensor, torch.Tensor]:
     """GAE advantages (normalised if cfg.normalize_advantages) and value targets [T, N] for one rollout.
-    Returns are computed before any normalisation, so the value target never depends on that switch."""
+    Returns are computed before any normalisation, so the value target never depends on that switch.
+    `dp` (data parallel, see _update): the normalisation's mean and std are over all ranks' valid steps."""
     valid = batch.valid_mask()
     truncation_values = batch.truncation_values if cfg.bootstrap_truncation else None  # None: cut = terminal
     advantages, returns = gae(batch.rewards, batch.old_values, batch.dones, batch.truncated, batch.bootstrap_value,
                               truncation_values, cfg.gamma, cfg.gae_lambda, valid)
     if cfg.normalize_advantages:
         a = advantages[valid]
-        std = a.std(unbiased=False) if a.numel() > 1 else torch.ones(())
-        advantages = torch.where(valid, (advantages - a.mean()) / (std + 1e-5), torch.zeros_like(advantages))
+        if dp is None:
+            mean, std = a.mean(), a.std(unbiased=False) if a.numel() > 1 else torch.ones(())
+        else:
+            mean, std = dp.moments(a)
+        advantages = torch.where(valid, (advantages - mean) / (std + 1e-5), torch.zeros_like(advantages))
     return advantages, returns
 
 
 def ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch, cfg: PPOConfig,
                generator: torch.Generator | None = None, reference: bool = False,
-               amp: bool = False) -> dict[str, float]:
+               amp: bool = False, dp=None) -> dict[str, float]:
     """epochs x minibatches PPO steps on one rollout; returns metrics averaged over the gradient steps plus
     explained_variance (of the actors' values), first_ratio_max_abs_dev and num_valid.
 
     `reference=True` switches every speed-up of the update off (the policy's fast RNN / conv paths, the
     padded-mask trick, the batched metrics; pass an optimizer from make_optimizer(reference=True) too): the
     same algorithm, what bench/e2e.py's t_train_reference times and tests/agent/test_fast_update.py compares to.
-    The batch is moved to the policy's device (once per update; a no-op on CPU); `amp`: see ppo_loss."""
+    The batch is moved to the policy's device (once per update; a no-op on CPU); `amp`: see ppo_loss;
+    `dp`: one rank's part of a data-parallel update (see _update; nav_learner.ranks.dp_ppo_update)."""
     if getattr(policy, "critic", None) is None:
         raise ValueError("ppo_update needs a policy with a critic (PolicyConfig(critic=True))")
     was_fast = getattr(policy, "fast", None)
     if was_fast is not None:
         policy.set_fast(not reference)
     try:
-        return _update(policy, optimizer, batch.to(device_of(policy)), cfg, generator, reference, amp)
+        return _update(policy, optimizer, batch.to(device_of(policy)), cfg, generator, reference, amp, dp)
     finally:
         if was_fast is not None:
             policy.set_fast(was_fast)
 
 
-def _update(policy, optimizer, batch, cfg, generator, reference, amp):
+def _update(policy, optimizer, batch, cfg, generator, reference, amp, dp):
+    """The update loop. `dp` None: one process. Otherwise (nav_learner.ranks.DataParallel) this is one rank's part
+    of the update this loop would make on the union of all ranks' columns (in rank order), with the same
+    generator: dp.moments normalises the advantages over all ranks, the minibatches partition the GLOBAL columns
+    (dp.local: this rank's columns of one, maybe none), and dp.all_reduce turns this rank's gradient and metrics
+    into the whole minibatch's (so clipping and Adam see the same gradient on every rank)."""
     valid = batch.valid_mask()
-    advantages, returns = advantages_and_returns(batch, cfg)
+    advantages, returns = advantages_and_returns(batch, cfg, dp)
+    num_envs = batch.num_envs if dp is None else dp.num_envs
 
     sums: dict[str, float] = {}
     steps: list[dict[str, torch.Tensor]] = []
@@ -152,12 +165,16 @@ def _update(policy, optimizer, batch, cfg, generator, reference, amp):
     first_dev = None
     params = [p for p in policy.parameters() if p.requires_grad]
     for _epoch in range(cfg.epochs):
-        for idx in minibatch_env_indices(batch.num_envs, cfg.num_minibatches, generator):
-            idx = idx.to(batch.actions.device)
-            mb = batch.select_envs(idx)
-            loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg, reference, amp)
+        for idx in minibatch_env_indices(num_envs, cfg.num_minibatches, generator):
+            idx = (idx if dp is None else dp.local(idx)).to(batch.actions.device)
             optimizer.zero_grad(set_to_none=True)
-            loss.backward()
+            m = None
+            if len(idx):  # (only a data-parallel rank can hold no column of a minibatch)
+                mb = batch.select_envs(idx)
+                loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg, reference, amp)
+                loss.backward()
+            if dp is not None:
+                m = dp.all_reduce(params, m, valid[:, idx].sum())
             # clip_grad_norm_ returns the norm BEFORE clipping: the number worth logging.
             m["grad_norm"] = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm,
                                                       foreach=None if reference else True)
@@ -179,7 +196,7 @@ def _update(policy, optimizer, batch, cfg, generator, reference, amp):
         sums = {k: v for k, v in zip(keys, total) if k != "ratio_max_abs_dev"}
 
     out = {k: v / max(n_steps, 1) for k, v in sums.items()}
-    out["explained_variance"] = explained_variance(batch.old_values, returns, valid)
+    out["explained_variance"] = explained_variance(batch.old_values, returns, valid)  # (dp: this rank's columns)
     out["first_ratio_max_abs_dev"] = first_dev if first_dev is not None else float("nan")
-    out["num_valid"] = float(valid.sum())
+    out["num_valid"] = float(valid.sum()) if dp is None else dp.sum(valid.sum())
     return out

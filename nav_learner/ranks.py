@@ -11,11 +11,12 @@ gather only their shard's chunks and write nothing but <out>/rank<r>/ (TensorBoa
 assigns the live workers round-robin (sorted ids) and broadcasts the assignment (JSON bytes in a uint8 tensor:
 no pickle); each rank gathers its shard's version-k chunks, and all run `dp_ppo_update` in lockstep.
 
-`dp_ppo_update` is `ppo_update` on the union of the ranks' batches, to float error: every rank draws the same
-minibatch partition of the GLOBAL env columns (same generator; rank r's columns are [offset_r, offset_r + n_r)
-in rank order), scales its minibatch loss by (its valid steps / the minibatch's valid steps over all ranks),
-so the all-reduced SUM of gradients is the gradient of the global masked mean; clipping and Adam then see the
-same gradient everywhere. Advantage normalisation (off by default) uses all-reduced moments.
+`dp_ppo_update` is `ppo_update` on the union of the ranks' batches, to float error - the same loop
+(nav_learner.ppo._update) with a `DataParallel`: every rank draws the same minibatch partition of the GLOBAL env
+columns (same generator; rank r's columns are [offset_r, offset_r + n_r) in rank order), and one all-reduce
+per step sums the ranks' gradients and metrics weighted by their valid steps in the minibatch and divides by
+the total, which is the gradient of the global masked mean; clipping and Adam then see the same gradient
+everywhere. Advantage normalisation (off by default) uses all-reduced moments.
 
 Each rank gathers with the single learner's loop (nav_learner.barrier collect: deadline, recollect, silent
 workers) restricted to its shard, and its preemption names its shard's workers (others' workers ignore it).
@@ -42,7 +43,7 @@ from nav_common.agent.rollout import RolloutBatch
 from nav_learner.gather import Gather, assemble
 from nav_learner.train_log import episode_stats
 from nav_learner.learner import HISTORY_ROWS, Learner
-from nav_learner.ppo import PPOConfig, advantages_and_returns, explained_variance, minibatch_env_indices, ppo_loss
+from nav_learner.ppo import PPOConfig, ppo_update
 
 _METRICS = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
 
@@ -52,82 +53,75 @@ def _allreduce(x: torch.Tensor, op=dist.ReduceOp.SUM) -> torch.Tensor:
     return x
 
 
-@torch.no_grad()
-def _global_advantages(batch: RolloutBatch | None, cfg: PPOConfig, device) -> tuple[torch.Tensor, torch.Tensor]:
-    """GAE per column (local); normalised, when asked, with the mean / std over all ranks' valid steps."""
-    if batch is None:
-        adv = ret = torch.zeros(0, 0, device=device)
-        valid = torch.zeros(0, 0, dtype=torch.bool, device=device)
-    else:
-        adv, ret = advantages_and_returns(batch, replace(cfg, normalize_advantages=False))
-        valid = batch.valid_mask()
-    if cfg.normalize_advantages:
-        a = adv[valid].double()
-        n, s, ss = _allreduce(torch.stack([torch.tensor(float(a.numel()), dtype=torch.float64, device=device),
+class DataParallel:
+    """What makes nav_learner.ppo's update loop (ppo._update) this rank's part of the update on the union of all
+    ranks' columns, over the default process group: the global column count and this rank's offset in it,
+    advantage moments over all ranks, this rank's columns of a global minibatch, the gradient/metric all-reduce."""
+
+    def __init__(self, local_envs: int, device):
+        world, rank = dist.get_world_size(), dist.get_rank()
+        counts = torch.zeros(world, dtype=torch.int64, device=device)
+        counts[rank] = local_envs
+        counts = _allreduce(counts).tolist()
+        self.offset, self.mine, self.num_envs = sum(counts[:rank]), counts[rank], sum(counts)
+        self.device, self.first = device, True
+
+    def moments(self, a: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std of the advantages over all ranks' valid steps (`a`: this rank's)."""
+        a = a.double()
+        n, s, ss = _allreduce(torch.stack([torch.tensor(float(a.numel()), dtype=torch.float64, device=self.device),
                                            a.sum(), (a * a).sum()]))
         mean = s / n
         std = (ss / n - mean * mean).clamp(min=0).sqrt() if n > 1 else torch.ones((), dtype=torch.float64)
-        adv = torch.where(valid, (adv - mean.float()) / (std.float() + 1e-5), torch.zeros_like(adv))
-    return adv, ret
+        return mean.float(), std.float()
+
+    def local(self, gidx: torch.Tensor) -> torch.Tensor:
+        """This rank's columns (local indices, maybe none) of the minibatch `gidx` of global columns."""
+        return gidx[(gidx >= self.offset) & (gidx < self.offset + self.mine)] - self.offset
+
+    def all_reduce(self, params: list[torch.Tensor], m: dict | None, n_local: torch.Tensor) -> dict:
+        """This rank's minibatch gradient (in .grad) and metrics `m` (None: no column here) become the whole
+        minibatch's, in one all-reduce: sum_r n_r x_r / sum_r n_r with n_r rank r's valid steps in it (each rank's
+        loss is a masked mean over its n_r steps, so this is the masked mean over the union);
+        ratio_max_abs_dev: the max over ranks on the first step (the one reported)."""
+        n = n_local.to(self.device, torch.float32)
+        stats = (torch.stack([m[k] for k in _METRICS]).to(self.device) if m is not None
+                 else torch.zeros(len(_METRICS), device=self.device))
+        grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
+        flat = _allreduce(torch.cat([g.reshape(-1) for g in grads] + [stats, torch.ones(1, device=self.device)]) * n)
+        flat = flat[:-1] / flat[-1].clamp(min=1)
+        i = 0
+        for p in params:
+            p.grad = flat[i:i + p.numel()].view_as(p)
+            i += p.numel()
+        out = dict(zip(_METRICS, flat[i:]))
+        dev = m["ratio_max_abs_dev"].to(self.device) if m is not None else torch.zeros((), device=self.device)
+        if self.first:
+            dev, self.first = _allreduce(dev.clone(), dist.ReduceOp.MAX), False
+        out["ratio_max_abs_dev"] = dev
+        return out
+
+    def sum(self, x: torch.Tensor) -> float:
+        return float(_allreduce(x.to(self.device, torch.float32).reshape(1))[0])
+
+
+def _no_columns(rollout_steps: int) -> RolloutBatch:
+    """The batch of a rank without chunks this update: no env column (it still joins every all-reduce)."""
+    z = torch.zeros(rollout_steps, 0)
+    return RolloutBatch(obs={}, prev_actions=z.long(), masks=z, actions=z.long(), old_log_probs=z, old_values=z,
+                        rewards=z, dones=z.bool(), truncated=z.bool(), bootstrap_value=torch.zeros(0),
+                        hidden=torch.zeros(1, 0, 1))
 
 
 def dp_ppo_update(policy: nn.Module, optimizer: torch.optim.Optimizer, batch: RolloutBatch | None, cfg: PPOConfig,
-                  generator: torch.Generator | None = None) -> dict[str, float]:
+                  generator: torch.Generator | None = None, amp: bool = False) -> dict[str, float]:
     """One PPO update of this rank's shard (`batch`, or None for no columns) in lockstep with the other ranks of
     the default process group; afterwards every rank holds the weights ppo_update would give on the union batch
-    (ranks' columns concatenated in rank order) with the same generator state. Returns the global metrics."""
-    params = [p for p in policy.parameters() if p.requires_grad]
-    device = params[0].device
-    batch = batch.to(device) if batch is not None else None  # a GPU rank trains on its device
-    world, rank = dist.get_world_size(), dist.get_rank()
-    counts = torch.zeros(world, dtype=torch.int64, device=device)
-    counts[rank] = 0 if batch is None else batch.num_envs
-    counts = _allreduce(counts).tolist()
-    offset, total = sum(counts[:rank]), sum(counts)
-    mine = counts[rank]
-    adv, ret = _global_advantages(batch, cfg, device)
-    valid_all = batch.valid_mask() if batch is not None else None
-    sums, n_steps, first_dev = {k: 0.0 for k in (*_METRICS, "grad_norm")}, 0, None
-    for _epoch in range(cfg.epochs):
-        for gidx in minibatch_env_indices(total, cfg.num_minibatches, generator):
-            local = gidx[(gidx >= offset) & (gidx < offset + mine)] - offset
-            optimizer.zero_grad(set_to_none=False)
-            stats = torch.zeros(len(_METRICS) + 1, device=device)  # weighted metrics..., local valid count
-            dev = torch.zeros((), device=device)
-            if len(local):
-                local = local.to(device)
-                mb = batch.select_envs(local)
-                loss, m = ppo_loss(policy, mb, adv[:, local], ret[:, local], cfg)
-                n_local = valid_all[:, local].sum()
-                stats[-1] = n_local
-                n_mb = _allreduce(stats[-1:].clone())[0].clamp(min=1)
-                (loss * (n_local / n_mb)).backward()
-                stats[:-1] = torch.stack([m[k] for k in _METRICS]) * (n_local / n_mb)
-                dev = m["ratio_max_abs_dev"].to(device)
-            else:
-                _allreduce(stats[-1:].clone())  # this rank has no column in the minibatch: zero gradient
-            grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in params]
-            flat = _allreduce(torch.cat([g.reshape(-1) for g in grads] + [stats[:-1]]))
-            i = 0
-            for p in params:
-                p.grad = flat[i:i + p.numel()].view_as(p).clone()
-                i += p.numel()
-            m_global = flat[i:]
-            norm = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm)
-            optimizer.step()
-            if first_dev is None:
-                first_dev = float(_allreduce(dev.clone(), dist.ReduceOp.MAX))
-            for k, v in zip(_METRICS, m_global.tolist()):
-                sums[k] += v
-            sums["grad_norm"] += float(norm)
-            n_steps += 1
-    out = {k: v / max(n_steps, 1) for k, v in sums.items()}
-    n_valid = torch.tensor(0.0 if batch is None else float(valid_all.sum()), device=device)
-    out["num_valid"] = float(_allreduce(n_valid))
-    out["first_ratio_max_abs_dev"] = first_dev if first_dev is not None else float("nan")
-    out["explained_variance"] = (explained_variance(batch.old_values, ret, valid_all) if batch is not None
-                                 else float("nan"))  # this rank's shard
-    return out
+    (ranks' columns concatenated in rank order) with the same generator state. Returns the global metrics
+    (explained_variance: this rank's shard's). ppo_update itself, with a DataParallel."""
+    batch = batch if batch is not None else _no_columns(cfg.rollout_steps)
+    dp = DataParallel(batch.num_envs, next(policy.parameters()).device)  # a GPU rank trains on its device
+    return ppo_update(policy, optimizer, batch, cfg, generator, amp=amp, dp=dp)
 
 
 def broadcast_json(obj, src: int = 0):
