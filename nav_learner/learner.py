@@ -197,6 +197,10 @@ class Learner:
         return self.barrier.want(u)
 
     def out_of_budget(self, t_start: float) -> bool:
+        return self.budget_spent(t_start)  # the run loop's test (RankLearner: any rank's answer is all's)
+
+    def budget_spent(self, t_start: float) -> bool:
+        """This process's view: stopped (a signal, NaNs), --service.minutes, or the env-step / update budget."""
         c = self.cfg
         if self.stopping or (self.svc.minutes and time.monotonic() - t_start > 60 * self.svc.minutes):
             return True
@@ -212,7 +216,7 @@ class Learner:
         first = not self.history and time.monotonic() < self.t_run + 120
         need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
         t0, warned = time.monotonic(), False
-        while len(self.live.members) < need and not self.out_of_budget(self.t_run):
+        while len(self.live.members) < need and not self.budget_spent(self.t_run):  # (rank 0 alone waits)
             self.inbox.look()
             for text in self.desk.pop_refusals():
                 self.warn(text)
@@ -258,38 +262,39 @@ class Learner:
     # ---- PPO (the barrier: nav_learner.barrier) --------------------------------------------------------
     def step_ppo(self) -> dict:
         """Gather version k, update, publish weights(k + 1) at once (workers start collecting k + 1 while this
-        process logs, checkpoints and evaluates), return the update's row."""
+        process logs, checkpoints and evaluates), return the update's row. Also each --ranks rank's: its hooks."""
         t0 = time.perf_counter()
         self.inbox.chunk_path_s = 0.0
         g = self.gather()
-        if self.stopping or not g.chunks:  # stopped, or the budget ended while waiting for workers
+        stop, workers = self.agree(self.stopping, len(g.chunks))
+        if stop or not workers:  # stopped, or the budget ended while waiting for workers
             self.dropped["at_stop"] += len(g.chunks)
             return {}
         t1 = time.perf_counter()
         chunks = [g.chunks[w] for w in sorted(g.chunks)]
-        batch = assemble(chunks, self.cfg.ppo.rollout_steps)
+        batch = assemble(chunks, self.cfg.ppo.rollout_steps) if chunks else None  # None: a rank's empty shard
         self.anneal()
         saved = self.nan_guard.snapshot(self.policy, self.optimizer)
-        metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen,
-                             amp=self.cfg.amp)  # the batch moves to the policy's device inside
-        self.guard(metrics, saved)
+        metrics = self.ppo_step(batch)  # the batch moves to the policy's device inside
+        self.guard(metrics, saved)  # (--ranks: the all-reduced gradient, so every rank undoes the same update)
         self.ledger.used += len(chunks)
         lags = [self.update - m.version for m in chunks]  # --service.policy_lag in steady state
         self.update += 1
         self.publish_weights()
         t2 = time.perf_counter()
-        steps = int(batch.valid_mask().sum())
+        steps = int(metrics["num_valid"])  # (--ranks: all ranks' valid steps)
         self.env_steps += steps
         cycle, self.t_cycle = t2 - self.t_cycle, t2
         ended = [e for m in chunks for e in m.meta.get("episodes", [])]
         returns = [r for m in chunks for r in m.meta.get("returns", [])]
         collect = [float(m.meta.get("collect_s", 0.0)) for m in chunks]
         idle = [float(m.meta.get("wait_s", 0.0)) for m in chunks]  # actors waiting for weights before it
+        mean = lambda xs: float(np.mean(xs)) if xs else 0.0  # noqa: E731 (a rank's shard may have no chunk)
         return {"update": self.update, "env_steps": self.env_steps, **episode_stats(ended, returns), **metrics,
                 "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
-                "collect_s": float(np.mean(collect)), "actor_wait_s": float(np.mean(idle)),
-                "chunk_path_s": self.inbox.chunk_path_s / len(chunks), "policy_lag": float(np.mean(lags)),
-                "policy_lag_max": max(lags), "workers": len(chunks), "worker_ids": ",".join(sorted(g.chunks)),
+                "collect_s": mean(collect), "actor_wait_s": mean(idle),
+                "chunk_path_s": self.inbox.chunk_path_s / max(len(chunks), 1), "policy_lag": mean(lags),
+                "policy_lag_max": max(lags, default=0), "workers": workers, **self.shard_fields(g),
                 # < workers: two workers sent the same actions (shared random streams: nav_learner.join)
                 "distinct_chunks": len({zlib.crc32(m.arrays["actions"].tobytes()) for m in chunks}),
                 "live_workers": len(self.live.members), "preempted": int(g.preempted),
@@ -302,6 +307,16 @@ class Learner:
                 **chunk_field_counts(chunks),
                 **{f"dropped_{k}": v for k, v in self.dropped.items()},
                 **{f"rejected_{k}": v for k, v in self.rejected.items()}}
+
+    # step_ppo's hooks: a rank of --ranks overrides them (and gather; nav_learner.ranks.RankLearner)
+    def agree(self, stopping: bool, chunks: int) -> tuple[bool, int]:
+        return stopping, chunks  # after the gather: (stop now, the workers whose chunks this update trains on)
+
+    def ppo_step(self, batch) -> dict:
+        return ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen, amp=self.cfg.amp)
+
+    def shard_fields(self, g: Gather) -> dict:
+        return {"worker_ids": ",".join(sorted(g.chunks))}  # the row's fields that say whose chunks it trained on
 
     # ---- BC: nav_learner.bc_service -------------------------------------------------------------------------
     def train_bc(self, log: Logger, t_start: float) -> list[dict]:

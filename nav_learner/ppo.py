@@ -166,14 +166,16 @@ def _update(policy, optimizer, batch, cfg, generator, reference, amp, dp):
     params = [p for p in policy.parameters() if p.requires_grad]
     for _epoch in range(cfg.epochs):
         for idx in minibatch_env_indices(num_envs, cfg.num_minibatches, generator):
-            idx = (idx if dp is None else dp.local(idx)).to(batch.actions.device)
+            if dp is not None:
+                idx = dp.local(idx)  # this rank's columns of the global minibatch
+            idx = idx.to(batch.actions.device)
             optimizer.zero_grad(set_to_none=True)
             m = None
             if len(idx):  # (only a data-parallel rank can hold no column of a minibatch)
                 mb = batch.select_envs(idx)
                 loss, m = ppo_loss(policy, mb, advantages[:, idx], returns[:, idx], cfg, reference, amp)
                 loss.backward()
-            if dp is not None:
+            if dp is not None:  # the whole minibatch's gradient (in .grad) and metrics, over all ranks
                 m = dp.all_reduce(params, m, valid[:, idx].sum())
             # clip_grad_norm_ returns the norm BEFORE clipping: the number worth logging.
             m["grad_norm"] = nn.utils.clip_grad_norm_(params, cfg.max_grad_norm,

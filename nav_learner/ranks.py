@@ -9,7 +9,11 @@ are honoured) hold identical weights. Rank 0 is the learner the actors know: it 
 0's router as clients (tcp/<MASTER_ADDR or 127.0.0.1>:<port of --service.endpoint>, or --service.connect),
 gather only their shard's chunks and write nothing but <out>/rank<r>/ (TensorBoard). Each version, rank 0
 assigns the live workers round-robin (sorted ids) and broadcasts the assignment (JSON bytes in a uint8 tensor:
-no pickle); each rank gathers its shard's version-k chunks, and all run `dp_ppo_update` in lockstep.
+no pickle); each rank gathers its shard's version-k chunks, and all run `dp_ppo_update` in lockstep. The step
+is the single learner's (Learner.step_ppo): RankLearner overrides its hooks (gather, agree, ppo_step,
+shard_fields), so a rank's row has the single learner's keys: `workers`, `num_valid`, `env_steps` and the
+update's metrics over all ranks (explained_variance aside), the rest this rank's (`rank_worker_ids`: its
+shard's workers, in place of worker_ids).
 
 `dp_ppo_update` is `ppo_update` on the union of the ranks' batches, to float error - the same loop
 (nav_learner.ppo._update) with a `DataParallel`: every rank draws the same minibatch partition of the GLOBAL env
@@ -34,14 +38,12 @@ import time
 from dataclasses import replace
 from datetime import timedelta
 
-import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn as nn
 
 from nav_common.agent.rollout import RolloutBatch
-from nav_learner.gather import Gather, assemble
-from nav_learner.train_log import episode_stats
+from nav_learner.gather import Gather
 from nav_learner.learner import HISTORY_ROWS, Learner
 from nav_learner.ppo import PPOConfig, ppo_update
 
@@ -209,61 +211,36 @@ class RankLearner(Learner):
         return row
 
     def out_of_budget(self, t_start: float) -> bool:
-        flag = torch.tensor([int(super().out_of_budget(t_start))])
+        flag = torch.tensor([int(self.budget_spent(t_start))])
         return bool(_allreduce(flag, dist.ReduceOp.MAX)[0])  # every rank leaves the loop at the same update
 
+    # ---- Learner.step_ppo's hooks --------------------------------------------------------------------------
     def gather(self) -> Gather:
-        """Rank 0 waits for --service.min_workers, assigns the live set to shards and broadcasts it; each rank
-        then gathers its shard's version-k chunks."""
+        """Rank 0 waits for --service.min_workers (Learner.await_workers), assigns the live set to shards and
+        broadcasts it; each rank then gathers its shard's version-k chunks with the barrier's loop (its deadline,
+        recollect and silent handling)."""
         if self.rank == 0:
-            first = not self.history and time.monotonic() < self.t_run + 120  # as Learner.gather: start_workers
-            need = max(self.svc.min_workers, self.svc.start_workers if first else 0)
-            while len(self.live.members) < need and not self.stopping:
-                self.inbox.look()
-                time.sleep(0.01)
-                if first and time.monotonic() > self.t_run + 120:
-                    need = self.svc.min_workers
-            shards = assign(list(self.live.members), self.world)
-        shards = broadcast_json(shards if self.rank == 0 else None)
+            self.await_workers()
+        shards = broadcast_json(assign(list(self.live.members), self.world) if self.rank == 0 else None)
         self.inbox.look()
         mine = set(shards[self.rank])
         self.inbox.t_listen = time.time()
-        # the single learner's loop, on this shard: its deadline, recollect and silent handling
         return self.barrier.collect(self.update, mine - self.barrier.silent, shard=mine,
                                     stopping=lambda: self.stopping)
 
-    def step_ppo(self) -> dict:
-        t0 = time.perf_counter()
-        self.inbox.chunk_path_s = 0.0
-        g = self.gather()
-        if bool(_allreduce(torch.tensor([int(self.stopping)]), dist.ReduceOp.MAX)[0]):
-            self.stopping = True  # all ranks skip this update together
-            return {}
-        t1 = time.perf_counter()
-        chunks = [g.chunks[w] for w in sorted(g.chunks)]
-        batch = assemble(chunks, self.cfg.ppo.rollout_steps) if chunks else None
-        self.anneal()
-        saved = self.nan_guard.snapshot(self.policy, self.optimizer)
-        metrics = dp_ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen)
-        self.guard(metrics, saved)  # the all-reduced gradient: every rank undoes the same update
-        self.update += 1
-        self.publish_weights()
-        t2 = time.perf_counter()
-        steps = int(metrics["num_valid"])
-        self.env_steps += steps
-        cycle, self.t_cycle = t2 - self.t_cycle, t2
-        n_workers = int(_allreduce(torch.tensor([len(chunks)]))[0])
-        ended = [e for m in chunks for e in m.meta.get("episodes", [])]
-        returns = [r for m in chunks for r in m.meta.get("returns", [])]
-        return {"update": self.update, "env_steps": self.env_steps, **episode_stats(ended, returns), **metrics,
-                "sps": steps / cycle, "cycle_s": cycle, "gather_s": t1 - t0, "update_s": t2 - t1,
-                "collect_s": float(np.mean([float(m.meta.get("collect_s", 0.0)) for m in chunks])) if chunks else 0.0,
-                "partial_chunks": sum(int(m.meta.get("steps", 0)) < self.cfg.ppo.rollout_steps for m in chunks),
-                "policy_lag": 0.0, "workers": n_workers, "ranks": self.world,
-                "rank_worker_ids": ",".join(sorted(g.chunks)), "live_workers": len(self.live.members),
-                "preempted": int(g.preempted), "timed_out": len(g.timed_out), "recollects": self.barrier.recollects,
-                "dropped": sum(self.dropped.values()),
-                "rejected": sum(self.rejected.values())}
+    def agree(self, stopping: bool, chunks: int) -> tuple[bool, int]:
+        """One all-reduce: any rank's stop is every rank's (all skip this update together), and the update's
+        workers are all ranks' (a rank whose shard sent nothing still takes part)."""
+        stop, workers = _allreduce(torch.tensor([int(stopping), chunks], dtype=torch.int64)).tolist()
+        self.stopping = self.stopping or stop > 0
+        return stop > 0, workers
+
+    def ppo_step(self, batch) -> dict:
+        return dp_ppo_update(self.policy, self.optimizer, batch, self.cfg.ppo, self.mb_gen, amp=self.cfg.amp)
+
+    def shard_fields(self, g: Gather) -> dict:
+        """This rank's workers (rank 0's shard in log.jsonl): `workers` counts all ranks'."""
+        return {"ranks": self.world, "rank_worker_ids": ",".join(sorted(g.chunks))}
 
 
 # ---- processes ------------------------------------------------------------------------------------------------

@@ -42,7 +42,9 @@ def single(cfg: PPOConfig) -> np.ndarray:
 
 
 CFGS = {"plain": PPOConfig(rollout_steps=T, epochs=2, num_minibatches=2, lr=1e-3),
-        "normalized": PPOConfig(rollout_steps=T, epochs=2, num_minibatches=3, lr=1e-3, normalize_advantages=True)}
+        "normalized": PPOConfig(rollout_steps=T, epochs=2, num_minibatches=3, lr=1e-3, normalize_advantages=True),
+        # rank 1's shard sent nothing (batch None): it still takes part, rank 0 holds every column
+        "empty_shard": PPOConfig(rollout_steps=T, epochs=2, num_minibatches=3, lr=1e-3, normalize_advantages=True)}
 
 
 def _rank(rank: int, init: str, out: str) -> None:
@@ -57,7 +59,8 @@ def _rank(rank: int, init: str, out: str) -> None:
             torch.manual_seed(0)
             policy = Policy(PolicyConfig(depth=(HW, HW), hidden=16, critic=True))
             opt = make_optimizer(policy, cfg.lr, cfg.adam_eps)
-            m = dp_ppo_update(policy, opt, make_batch().select_envs(cols), cfg, torch.Generator().manual_seed(1))
+            shard = make_batch().select_envs(cols) if name != "empty_shard" else make_batch() if rank == 0 else None
+            m = dp_ppo_update(policy, opt, shard, cfg, torch.Generator().manual_seed(1))
             flat = torch.cat([p.detach().reshape(-1) for p in policy.parameters()]).numpy()
             np.save(Path(out) / f"{name}-{rank}.npy", flat, allow_pickle=False)
             (Path(out) / f"{name}-{rank}.json").write_text(json.dumps(m))
