@@ -193,9 +193,6 @@ class Learner:
         self.metrics_pub.put(encode("metrics", self.svc.run, "learner", self.update, self.seq,
                                     meta={"row": what, **meta}))
 
-    def want(self, u: int) -> int:
-        return self.barrier.want(u)
-
     def out_of_budget(self, t_start: float) -> bool:
         return self.budget_spent(t_start)  # the run loop's test (RankLearner: any rank's answer is all's)
 
