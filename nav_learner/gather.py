@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from nav_common.agent.rollout import RolloutBatch
-from nav_common.transport.messages import STEP_FIELDS
+from nav_common.agent.step_schema import STEP_FIELDS
 from nav_common.transport.wire import Message
 
 
@@ -97,14 +97,11 @@ def assemble(chunks: list[Message], rollout_steps: int) -> RolloutBatch:
 
     t = torch.from_numpy
     obs = {name[4:]: t(cat(name)) for name in chunks[0].arrays if name.startswith("obs/")}
-    step = {name: t(cat(name)) for name in STEP_FIELDS}
     valid = np.concatenate([np.broadcast_to(np.arange(T)[:, None] < m.arrays["actions"].shape[0],
                                             (T, m.arrays["actions"].shape[1]))
                             for m in chunks], axis=1)
     return RolloutBatch(
-        obs=obs, prev_actions=step["prev_actions"], masks=step["masks"], actions=step["actions"],
-        old_log_probs=step["log_probs"], old_values=step["values"], rewards=step["rewards"], dones=step["dones"],
-        truncated=step["truncated"], truncation_values=step["truncation_values"],
+        obs=obs, **{f.batch: t(cat(f.name)) for f in STEP_FIELDS},  # chunk key -> batch name (step_schema)
         bootstrap_value=t(np.concatenate([m.arrays["bootstrap_value"] for m in chunks])),
         hidden=t(np.concatenate([m.arrays["hidden"] for m in chunks], axis=1)),
         valid=None if valid.all() else t(np.ascontiguousarray(valid)))

@@ -22,11 +22,13 @@ import numpy as np
 import torch
 
 from nav_common.agent.depth_codec import quantize_obs
+from nav_common.agent.step_schema import STEP_FIELDS, STEP_NAMES, STEP_REQUIRED
 
 
 @dataclass
 class RolloutBatch:
-    """One synchronous rollout, every tensor time-major [T, N, ...] (see nav_learner/returns.py for the index convention)."""
+    """One synchronous rollout, every tensor time-major [T, N, ...] (see nav_learner/returns.py for the index convention).
+    The per-step fields are step_schema.STEP_FIELDS' `batch` names (checked below the class)."""
     obs: dict[str, torch.Tensor]  # "depth" [T,N,H,W,1], "pointgoal" [T,N,2], ("rgb" [T,N,H,W,3])
     prev_actions: torch.Tensor  # int64 [T,N], action taken at t-1 (ignored where masks == 0)
     masks: torch.Tensor  # float [T,N], 0 where obs_t starts an episode
@@ -78,6 +80,13 @@ class RolloutBatch:
         return self.valid.bool()
 
 
+assert {f.batch for f in STEP_FIELDS} <= {f.name for f in fields(RolloutBatch)}, \
+    "step_schema names a RolloutBatch field it lacks"
+
+
+_INSERT = tuple((f.name, f.optional) for f in STEP_FIELDS)  # RolloutStorage.insert's, in its argument order
+
+
 def _np(x) -> np.ndarray:
     return x.detach().cpu().numpy() if isinstance(x, torch.Tensor) else np.asarray(x)
 
@@ -90,15 +99,8 @@ class RolloutStorage:
         T, N = num_steps, num_envs
         self.num_steps, self.num_envs = T, N
         self.obs = {k: np.zeros((T, N, *shape), dtype) for k, (shape, dtype) in obs_spec.items()}
-        self.prev_actions = np.zeros((T, N), np.int64)
-        self.masks = np.zeros((T, N), np.float32)
-        self.actions = np.zeros((T, N), np.int64)
-        self.log_probs = np.zeros((T, N), np.float32)
-        self.values = np.zeros((T, N), np.float32)
-        self.rewards = np.zeros((T, N), np.float32)
-        self.dones = np.zeros((T, N), bool)
-        self.truncated = np.zeros((T, N), bool)
-        self.truncation_values = np.zeros((T, N), np.float32)
+        for f in STEP_FIELDS:  # self.prev_actions, self.masks, ... [T, N] (step_schema)
+            setattr(self, f.name, np.zeros((T, N), f.dtype))
         self.hidden = np.zeros((hidden_shape[0], N, hidden_shape[1]), np.float32)
         self.step = 0
 
@@ -113,23 +115,23 @@ class RolloutStorage:
         self.hidden[:] = _np(hidden)
         self.step = 0
 
-    def insert(self, obs: dict, prev_actions, masks, actions, log_probs, values, rewards, dones, truncated,
-               truncation_values=None) -> None:
-        """Step t = self.step for all N envs: what the agent saw (obs, prev_actions, masks), did and got."""
+    def insert(self, obs: dict, *step) -> None:
+        """Step t = self.step for all N envs: what the agent saw (obs, prev_actions, masks), did and got - obs,
+        then one [N] value per field of step_schema.STEP_FIELDS, in its order; the optional last ones may be left
+        out or None (stored as 0)."""
         t = self.step
         if t >= self.num_steps:
             raise IndexError(f"RolloutStorage is full ({self.num_steps} steps): call start() for a new rollout")
+        if not STEP_REQUIRED <= len(step) <= len(STEP_FIELDS):
+            raise TypeError(f"RolloutStorage.insert takes obs and {STEP_REQUIRED} to {len(STEP_FIELDS)} step values "
+                            f"({', '.join(STEP_NAMES)}), not {len(step)}")
         for k, buf in self.obs.items():
             buf[t] = _np(obs[k])
-        self.prev_actions[t] = _np(prev_actions)
-        self.masks[t] = _np(masks)
-        self.actions[t] = _np(actions)
-        self.log_probs[t] = _np(log_probs)
-        self.values[t] = _np(values)
-        self.rewards[t] = _np(rewards)
-        self.dones[t] = _np(dones)
-        self.truncated[t] = _np(truncated)
-        self.truncation_values[t] = 0.0 if truncation_values is None else _np(truncation_values)
+        bufs = self.__dict__  # looked up by name each step: a caller may have replaced a buffer
+        for (name, optional), v in zip(_INSERT, step):
+            bufs[name][t] = 0.0 if v is None and optional else _np(v)
+        for name, _ in _INSERT[len(step):]:
+            bufs[name][t] = 0.0
         self.step = t + 1
 
     def to_batch(self, bootstrap_value) -> RolloutBatch:
@@ -140,11 +142,9 @@ class RolloutStorage:
         t = torch.from_numpy
         return RolloutBatch(
             obs={k: t(v[:n]) for k, v in self.obs.items()},
-            prev_actions=t(self.prev_actions[:n]), masks=t(self.masks[:n]), actions=t(self.actions[:n]),
-            old_log_probs=t(self.log_probs[:n]), old_values=t(self.values[:n]), rewards=t(self.rewards[:n]),
-            dones=t(self.dones[:n]), truncated=t(self.truncated[:n]),
+            **{f.batch: t(getattr(self, f.name)[:n]) for f in STEP_FIELDS},
             bootstrap_value=torch.as_tensor(_np(bootstrap_value), dtype=torch.float32).reshape(self.num_envs),
-            hidden=t(self.hidden), truncation_values=t(self.truncation_values[:n]))
+            hidden=t(self.hidden))
 
 
 # ---- acting ------------------------------------------------------------------------------------------------------

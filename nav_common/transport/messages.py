@@ -1,9 +1,9 @@
 """The navfleet message kinds on top of wire.py: what each carries and the Expect a receiver checks it with.
 
 chunk (actor -> learner, PPO), policy version k, T' <= T steps of B envs (T' < T after preemption):
-    obs/<key> [T',B,...] (depth <f4, <f2 or |u1 [T',B,H,W,1] (PolicyConfig.depth_dtype), pointgoal_with_gps_compass <f4 [T',B,2], rgb |u1 ...), prev_actions <i8,
-    masks <f4, actions <i8, log_probs <f4, values <f4, rewards <f4, dones |b1, truncated |b1,
-    truncation_values <f4 (all [T',B]), hidden <f4 [L,B,H] (RNN state before step 0), bootstrap_value <f4 [B];
+    obs/<key> [T',B,...] (depth <f4, <f2 or |u1 [T',B,H,W,1] (PolicyConfig.depth_dtype), pointgoal_with_gps_compass <f4 [T',B,2], rgb |u1 ...),
+    the per-step fields prev_actions ... truncation_values [T',B] (names, dtypes, bounds and order:
+    nav_common.agent.step_schema.STEP_FIELDS), hidden <f4 [L,B,H] (RNN state before step 0), bootstrap_value <f4 [B];
     meta {"steps": T', "episodes": [ended-episode metrics], "returns": [their returns], "collect_s": s}
 trajectory (actor -> learner, BC): one whole expert episode as what determines it (the learner renders its
     observations on demand, nav_common.data.demos): actions <i8 [L], positions <f8 [P,3] and yaws <f8 [P], the
@@ -25,12 +25,8 @@ import numpy as np
 import math
 
 from nav_common.agent.depth_codec import WIRE_DTYPE
+from nav_common.agent.step_schema import BIG as _BIG, STEP_DIMS, STEP_FIELDS
 from nav_common.transport.wire import ArraySpec, Expect, Message, WireError
-
-STEP_FIELDS = ("prev_actions", "masks", "actions", "log_probs", "values", "rewards", "dones", "truncated",
-               "truncation_values")
-_STEP_DTYPES = {"prev_actions": "<i8", "masks": "<f4", "actions": "<i8", "log_probs": "<f4", "values": "<f4",
-                "rewards": "<f4", "dones": "|b1", "truncated": "|b1", "truncation_values": "<f4"}
 
 
 def obs_spec_of(depth_hw: tuple[int, int], rgb: bool, depth_dtype: str = "float32"
@@ -45,11 +41,8 @@ def obs_spec_of(depth_hw: tuple[int, int], rgb: bool, depth_dtype: str = "float3
     return out
 
 
-# Plausible ranges of the float fields of a chunk: finite but absurd values (1e38 rewards, -1e30 log-probs)
-# would overflow the PPO ratio exp(new - old) or the value loss; real ones are far inside.
-_BIG = 1e6
-_STEP_BOUNDS = {"masks": (0.0, 1.0), "log_probs": (-1e4, 0.0), "values": (-_BIG, _BIG), "rewards": (-_BIG, _BIG),
-                "truncation_values": (-_BIG, _BIG)}
+# Plausible ranges of a chunk's floats (the step fields' own are in step_schema): finite but absurd values
+# (1e38 rewards, -1e30 log-probs) would overflow the PPO ratio exp(new - old) or the value loss.
 EPISODE_KEYS = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions", "steps")
 
 
@@ -124,9 +117,8 @@ def chunk_specs(obs: dict, hidden_shape: tuple[int, int], num_actions: int) -> d
     # float16 depth (PolicyConfig.depth_dtype) is checked against a bound float16 can hold (1e6 overflows it)
     fbound = {"<f2": (-6.5e4, 6.5e4), "<f4": (-_BIG, _BIG), "<f8": (-_BIG, _BIG)}
     specs = {f"obs/{k}": ArraySpec(dt, ("T", "B", *shape), bound=fbound.get(dt)) for k, (shape, dt) in obs.items()}
-    for name in STEP_FIELDS:
-        rng = (0, num_actions) if name in ("actions", "prev_actions") else None
-        specs[name] = ArraySpec(_STEP_DTYPES[name], ("T", "B"), range=rng, bound=_STEP_BOUNDS.get(name))
+    for f in STEP_FIELDS:
+        specs[f.name] = ArraySpec(f.dtype, STEP_DIMS, range=(0, num_actions) if f.action else None, bound=f.bound)
     specs["hidden"] = ArraySpec("<f4", (hidden_shape[0], "B", hidden_shape[1]), bound=(-_BIG, _BIG))
     specs["bootstrap_value"] = ArraySpec("<f4", ("B",), bound=(-_BIG, _BIG))
     return specs
@@ -174,9 +166,8 @@ def storage_arrays(storage, bootstrap_value) -> dict[str, np.ndarray]:
     arrays (views of the storage: encode copies them once)."""
     n = storage.step
     arrays = {f"obs/{k}": v[:n] for k, v in storage.obs.items()}
-    names = {"log_probs": storage.log_probs, "values": storage.values}
     for f in STEP_FIELDS:
-        arrays[f] = names.get(f, getattr(storage, f))[:n]
+        arrays[f.name] = getattr(storage, f.name)[:n]
     arrays["hidden"] = storage.hidden
     bv = bootstrap_value.detach().cpu().numpy() if hasattr(bootstrap_value, "detach") else bootstrap_value
     arrays["bootstrap_value"] = np.asarray(bv, np.float32).reshape(storage.num_envs)
