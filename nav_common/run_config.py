@@ -17,12 +17,15 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Literal
+import json
 
 from nav_common import wandb_log
 from nav_common.agent.device import resolve as resolve_device
 from nav_common.agent.policy_config import PolicyConfig
 from nav_common.data.split_sizes import SPLITS
 from nav_common.sim.settings import CameraSpec, EnvConfig, EpisodeRules
+from nav_common.config import load_file, to_dict, from_dict
+from nav_common.files import atomic_write
 
 
 
@@ -110,7 +113,6 @@ class TrainConfig:
         cam = env.get("camera", {}) if isinstance(env, dict) else None
         if not isinstance(cam, dict) or not isinstance(policy, dict) or ("depth" in policy and "rgb" in policy):
             return d  # a bad section is reported by the build that follows, under its own name
-        from nav_common.config import from_dict
 
         try:
             spec = from_dict(CameraSpec, {k: v for k, v in cam.items() if k in ("width", "height", "rgb")})
@@ -249,7 +251,6 @@ class LearnerConfig(TrainConfig):
 def file_dict(path) -> dict:
     """A learner config file as LearnerConfig's dict: the saved {"train": ..., "service": ...} shape is
     flattened; anything else is read as is (TrainConfig keys plus a `service` table)."""
-    from nav_common.config import load_file
 
     d = load_file(path)
     if not isinstance(d, dict):
@@ -265,10 +266,6 @@ RUN_CONFIG = "run_config.json"  # nav-train's hand-over to its children (nav-lea
 def save_config(path, cfg: TrainConfig, svc: ServiceConfig):
     """The configs as one file in the shape --config reads back exactly ({"train": ..., "service": ...}: the
     run folder's config.json, nav-train's run_config.json); returns `path`."""
-    import json
-
-    from nav_common.config import to_dict
-    from nav_common.files import atomic_write
 
     # atomic: nav-eval, a resume and the children read it while a run may be writing it
     atomic_write(path, (json.dumps({"train": to_dict(cfg), "service": to_dict(svc)}, indent=2) + "\n").encode())
@@ -308,7 +305,6 @@ def load_run_config(path) -> RunFile:
     unknown key or a value of the wrong type is a one-line ValueError naming it; what it leaves out is the
     default. Combinations are not checked here (TrainConfig.check() is the learner's: its --device cuda need
     not hold on an actor host)."""
-    from nav_common.config import from_dict
 
     d = file_dict(path)
     train, service = from_dict(LearnerConfig, d).split()

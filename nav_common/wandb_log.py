@@ -12,6 +12,7 @@ import importlib.util
 import math
 import os
 from pathlib import Path
+from nav_common.cli.errors import one_line, UsageError
 
 MODES = ("auto", "online", "offline", "disabled")
 X = "env_steps"
@@ -35,8 +36,6 @@ class WandbRun:
         check(project, mode)
         import wandb
 
-        from nav_common.cli.errors import one_line
-
         # WANDB_DIR wins; else the run's own folder, so a run's W&B files live beside its tb/ and checkpoints
         folder = os.environ.get("WANDB_DIR") or (str(folder) if folder else None)
         if folder:
@@ -45,7 +44,6 @@ class WandbRun:
             self.run = wandb.init(project=project, mode=None if mode == "auto" else mode, config=config or {},
                                   dir=folder, job_type=job_type, name=name, reinit="create_new")
         except wandb.errors.Error as e:  # not logged in, no network, a bad project: what the user can fix
-            from nav_common.cli.errors import UsageError
 
             raise UsageError(f"--wandb {project}: {one_line(e)} (or --wandb_mode offline: files only)") from None
         self.run.define_metric(X)

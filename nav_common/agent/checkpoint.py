@@ -23,13 +23,16 @@ import io
 import os
 import re
 import struct
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, asdict
 from pathlib import Path
 
 import torch
 
 from nav_common.errors import CheckpointError
 from nav_common.files import atomic_write
+from nav_common.agent.policy import Policy, PolicyConfig
+from nav_common.config import from_dict, to_dict
+from nav_common.sim.settings import EnvConfig
 
 FORMAT = "navfleet-checkpoint-v1"
 _NAME = re.compile(r"^ckpt-(\d{6,})\.pt$")
@@ -165,11 +168,6 @@ def policy_from_checkpoint(ckpt: Checkpoint, camera=None, policy=None):
     """The checkpoint's Policy (eval mode). `camera` (a CameraSpec) and `policy` (a PolicyConfig or a dict of
     PolicyConfig fields) are what the caller expects; any difference raises a one-line CheckpointError naming
     the first mismatching setting."""
-    from dataclasses import asdict
-
-    from nav_common.agent.policy import Policy, PolicyConfig
-    from nav_common.config import from_dict, to_dict
-    from nav_common.sim.env import EnvConfig
 
     where = f"checkpoint {ckpt.path}"
     try:

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 from typing import TYPE_CHECKING
+import os
 
 if TYPE_CHECKING:
     import torch
@@ -49,7 +50,6 @@ def of(module: torch.nn.Module) -> torch.device:
 def for_rank(name: str, rank: int) -> torch.device:
     """A learner rank's device: `cuda` means one GPU per rank (LOCAL_RANK under torchrun, else the rank, modulo
     the GPUs of this host); cuda:N and cpu are taken as given."""
-    import os
 
     import torch
 

@@ -191,7 +191,7 @@ def build_trajectories(episodes: list[Episode], scenes, env_cfg, out_dir: str | 
     """The shortest-path expert on each episode (dynamics only: a 1-pixel camera), in input order. With
     out_dir, each scene's trajectories are cached in `{out_dir}/{scene}.npz` and reused when they match.
     `fields`: the dataset's goal-field store (no fast marching for the goals it holds)."""
-    from nav_common.sim.expert import demonstrate  # imported late: the expert needs the env, the I/O does not
+    from nav_common.sim.expert import demonstrate  # lazy: looked up per call (the demo-cache tests patch it)
 
     by_scene: dict[str, list[int]] = {}
     for i, ep in enumerate(episodes):

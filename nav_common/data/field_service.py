@@ -30,6 +30,7 @@ from pathlib import Path
 from nav_common.data.fields import FIELDS_DIR, FieldStore, open_field_store
 from nav_common.files import sha256_file
 from nav_common.errors import DatasetError
+from nav_common.transport import keys
 
 FORMAT = "navfleet-field-service/1"
 CHUNK = 4 << 20
@@ -37,8 +38,6 @@ RETRIES = 3
 
 
 def _prefix(run: str) -> str:
-    from nav_common.transport import keys
-
     return keys.spec(run).rsplit("/", 1)[0] + "/fields"  # nav/<run>/fields (run id checked by keys)
 
 

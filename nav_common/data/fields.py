@@ -32,9 +32,11 @@ import numpy as np
 
 from nav_common.data.dataset import scene_name
 from nav_common.files import atomic_write
-from nav_common.errors import DatasetError
+from nav_common.errors import DatasetError, SceneError
 from nav_common.sim.geodesic import _SEED_RADIUS_CELLS, GoalField, goal_key
 from nav_common.sim.navgrid import NavGrid
+from nav_common.data.scene_files import verify_scenes
+from nav_common.sim.scenes import resolve_scene_file
 
 FORMAT = "navfleet-fields/1"
 FIELDS_DIR = "fields"
@@ -180,9 +182,6 @@ def open_field_store(dataset_dir: str | Path) -> FieldStore | None:
 def check_scene_files(root: str | Path) -> None:
     """Refuse a dataset whose recorded scene files changed; scenes not found where the build found them are
     left to the scene loader (a consumer may pass another scene dir)."""
-    from nav_common.data.scene_files import verify_scenes
-    from nav_common.errors import SceneError
-    from nav_common.sim.scenes import resolve_scene_file
 
     mpath = Path(root) / "dataset.json"
     try:

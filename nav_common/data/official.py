@@ -16,6 +16,7 @@ from nav_common.data.dataset import read_episodes_file
 from nav_common.errors import DatasetError, EpisodeError, SceneError
 from nav_common.sim.episode import Episode
 from nav_common.sim.geodesic import DistanceField, GoalField, goal_key
+from nav_common.data.fields import SceneFieldWriter
 
 REL_TOL, ABS_TOL = 0.02, 0.05  # nav-dataset check's geodesic tolerance: 2 % or 5 cm
 WORST = 5
@@ -25,7 +26,6 @@ def take_split(path, split: str, scenes, fields_dir=None, skip_fields=frozenset(
                tick=lambda n: None) -> tuple[list[Episode], dict]:
     """(kept episodes, report) of one habitat episode file for `split`. `scenes`: a SceneLibrary; fields of
     scenes in `skip_fields` (already written by this build) are not stored again."""
-    from nav_common.data.fields import SceneFieldWriter
 
     episodes = read_episodes_file(path)
     if not episodes:

@@ -18,11 +18,17 @@ per-episode (or per-cell) distribution, so "unseen scenes differ from training" 
 from __future__ import annotations
 
 from pathlib import Path
+import json
 
 import numpy as np
 
 from nav_common.errors import EpisodeError
 from nav_common.sim.episode import Episode
+from nav_common.sim.expert import demonstrate
+from nav_common.sim.render import Renderer
+from nav_common.sim.env import EnvConfig
+from nav_common.data.dataset import read_split, split_path
+from nav_common.sim.scenes import SceneLibrary
 
 NEAR_WALL = 0.3  # m: clearance below this counts as cluttered
 FAR = 3.0  # m: depth pixels beyond this count as open view
@@ -45,9 +51,6 @@ def _clearance(grid) -> np.ndarray:
 
 
 def _split_stats(episodes: list[Episode], scenes, env_cfg, camera, rng, expert: bool) -> tuple[dict, dict]:
-    from nav_common.sim.expert import demonstrate
-    from nav_common.sim.render import Renderer
-
     geo, tort, path, depth_mean, depth_far = [], [], [], [], []
     by_scene: dict[str, list[Episode]] = {}
     for ep in episodes:
@@ -115,7 +118,6 @@ def distribution_shift(splits: dict[str, list[Episode]], scenes, *, reference: s
     given splits (see the module doc). `scenes`: a SceneLibrary that loads every split's scenes; `env_cfg`
     (nav_common.sim.env.EnvConfig) sets the expert's dynamics, `camera` (CameraSpec) the depth camera (both
     default to the env's defaults). Deterministic in `seed`."""
-    from nav_common.sim.env import EnvConfig
 
     env_cfg = env_cfg or EnvConfig()
     camera = camera or env_cfg.camera
@@ -140,10 +142,6 @@ def distribution_shift(splits: dict[str, list[Episode]], scenes, *, reference: s
 def dataset_shift(dataset: str | Path, scene_dir=None, splits=("train", "seen_pairs", "unseen_pairs", "unseen_scenes"),
                   **kw) -> dict:
     """distribution_shift of a dataset folder's splits (those present); scene_dir defaults to the build's."""
-    import json
-
-    from nav_common.data.dataset import read_split, split_path
-    from nav_common.sim.scenes import SceneLibrary
 
     root = Path(dataset)
     if scene_dir is None and (root / "dataset.json").is_file():

@@ -33,6 +33,8 @@ from nav_common.sim.navgrid import SNAP_TOLERANCE
 
 # the split names and sizes live apart so --help builds without numpy, scipy or the simulator
 from nav_common.data.split_sizes import DISJOINT, PAIR_TOL, PRESETS, SPLITS, SplitSizes  # noqa: E402,F401
+from nav_common.data.fields import SceneFieldWriter
+from nav_common.sim.scenes import load_scene
 
 
 def spread(total: int, n: int) -> list[int]:
@@ -116,8 +118,6 @@ def scene_splits(scene_id: str, role: str, counts: dict[str, int], seed: int, ru
                  scene_dir=None, tick: Callable[[int], None] = lambda n: None, grid=None, fields_dir=None) -> dict:
     """All splits of one scene (role 'train' or 'val'); seen_pairs are returned as indices into train.
     With fields_dir (a dataset folder), the goals' fields go to its field store as they are computed."""
-    from nav_common.data.fields import SceneFieldWriter
-    from nav_common.sim.scenes import load_scene
 
     grid = grid if grid is not None else load_scene(scene_id, scene_dir).grid
     index = PairIndex()

@@ -16,6 +16,7 @@ import os
 import queue
 import threading
 from pathlib import Path
+import sys
 
 from nav_common.agent.checkpoint import checkpoint_path
 from nav_common.transport import keys
@@ -62,8 +63,6 @@ class EvalLink:
                             meta={"row": "eval", "update": int(line.get("step", 0)), **meta}))
 
     def close(self) -> None:
-        import sys
-
         self._stop.set()
         self._thread.join(5)
         self.bus.close()

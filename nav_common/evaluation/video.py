@@ -15,6 +15,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+from nav_common.agent.evaluate import run_episodes
+from nav_common.sim import topdown as td
+from nav_common.errors import EvalError
+import cv2
 
 ACTION_NAMES = ("STOP", "FORWARD", "LEFT", "RIGHT")
 
@@ -43,8 +47,6 @@ class FrameRecorder:
 
 
 def record_episode(actor, ep, index: int, scenes, env_cfg, fields=None) -> tuple[dict, list[dict]]:
-    from nav_common.agent.evaluate import run_episodes
-
     rec = FrameRecorder(actor)
     row = run_episodes(rec, [ep], scenes, env_cfg, 1, [index], {index}, fields=fields)[0]
     return row, rec.steps
@@ -52,7 +54,6 @@ def record_episode(actor, ep, index: int, scenes, env_cfg, fields=None) -> tuple
 
 def _compass(goal, size: int = 120) -> np.ndarray:
     """The goal vector drawn egocentrically: up = the agent's forward; length ~ distance (5 m = the rim)."""
-    import cv2
 
     img = np.full((size, size, 3), 255, np.uint8)
     c, r = size // 2, size // 2 - 8
@@ -67,9 +68,6 @@ def _compass(goal, size: int = 120) -> np.ndarray:
 
 def compose(step: dict, k: int, grid, ep, base_map: np.ndarray, crop_pts, px: float, max_depth: float) -> np.ndarray:
     """One frame (BGR): depth + colour bar | top-down with the path so far | goal compass, action in the title."""
-    import cv2
-
-    from nav_common.sim import topdown as td
 
     depth = td.depth_image(step["depth"], 160)
     depth = td.hstack([depth, td.depth_colorbar(depth.shape[0], max_depth)], pad=2)
@@ -104,9 +102,6 @@ def padded(frames: list[np.ndarray], even: bool = False) -> list[np.ndarray]:
 
 def write_mp4(frames: list[np.ndarray], path: Path, fps: float = FPS) -> Path:
     """Frames (BGR) as an MP4 ('mp4v'); one line (EvalError) where this OpenCV build cannot encode it."""
-    import cv2
-
-    from nav_common.errors import EvalError
 
     frames = padded(frames, even=True)
     h, w = frames[0].shape[:2]
@@ -135,7 +130,6 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: float = FPS) -> Path:
 def episode_video(actor, ep, index: int, scenes, env_cfg, path: Path, px: float = 40.0, fields=None) -> tuple[Path, dict]:
     """Run episode `index` again with `actor` and write its video (the format is `path`'s suffix: .mp4 or .gif);
     returns (path, the re-run's metrics row)."""
-    from nav_common.sim import topdown as td
 
     row, steps = record_episode(actor, ep, index, scenes, env_cfg, fields)
     grid = scenes.get(ep.scene_id).grid

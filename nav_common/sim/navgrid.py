@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 from nav_common.errors import EpisodeError, SceneError, SceneWarning
 from nav_common.sim.grid import GridSpec
 from nav_common.sim.settings import MAX_GRID_CELLS, SNAP_TOLERANCE  # noqa: F401  (re-exported)
+from nav_common.sim.mesh_io import find_stray_parts, require_finite
 
 # One tolerance for "this point is on the navigable area": the env's start snap, the goal snap of the
 # distance fields and `nav-dataset check` all use it; farther points are errors, never silent moves.
@@ -358,7 +359,6 @@ def _check_size(spec: GridSpec, lo, hi, max_cells: int, name: str, mesh: trimesh
             f"{n / 1e6:.0f} M cells (limit {max_cells / 1e6:g} M)")
     stray = None
     if mesh is not None:
-        from nav_common.sim.mesh_io import find_stray_parts
         stray = find_stray_parts(mesh)
     if stray is not None:
         raise SceneError(f"{what}: {stray.describe()}; drop them with drop_stray=True (--drop-stray)")
@@ -407,7 +407,6 @@ def build_navgrid(mesh: trimesh.Trimesh, cell: float = 0.05, agent: AgentSpec | 
     else:
         if mesh is None or len(mesh.faces) == 0:
             raise SceneError("the mesh has no triangles: give a scene file with geometry")
-        from nav_common.sim.mesh_io import require_finite
 
         name = Path(str(mesh.metadata.get("source", "mesh"))).name
         require_finite(mesh.vertices, mesh.faces, name)

@@ -25,6 +25,9 @@ import trimesh
 
 from nav_common.errors import SceneError, SceneWarning
 from nav_common.sim.navgrid import MAX_GRID_CELLS, AgentSpec, NavGrid, build_navgrid
+from nav_common.sim.navmesh import read_navmesh
+from nav_common.sim.mesh_io import drop_stray_parts, find_stray_parts, load_mesh
+from nav_common.sim.procgen import generate_scene, parse_scene_id
 
 MESH_SUFFIXES = (".glb", ".gltf", ".obj", ".ply")
 
@@ -81,8 +84,6 @@ def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str 
                agent: AgentSpec | None = None, drop_stray: bool = False,
                max_cells: int = MAX_GRID_CELLS) -> SceneAsset:
     if scene_id.startswith("proc://"):
-        from nav_common.sim.procgen import generate_scene, parse_scene_id
-
         mesh = generate_scene(parse_scene_id(scene_id))
         return SceneAsset(scene_id, mesh, build_navgrid(mesh, cell, agent, max_cells=max_cells))
     file_id, opts = file_scene_options(scene_id)
@@ -92,13 +93,11 @@ def load_scene(scene_id: str, scene_dir: str | Path | None = None, up_axis: str 
         raise SceneError(f"unknown scene id {scene_id!r}: expected proc://FAMILY/INDEX?seed=S or a "
                          f"{'/'.join(MESH_SUFFIXES + ('.navmesh',))} file")
     path = _resolve(file_id, scene_dir)
-    from nav_common.sim.navmesh import read_navmesh
 
     if suffix == ".navmesh":
         nm = read_navmesh(path)
         return SceneAsset(scene_id, nm.extrude_walls(), build_navgrid(None, cell, agent, navmesh=nm,
                                                                       max_cells=max_cells))
-    from nav_common.sim.mesh_io import drop_stray_parts, find_stray_parts, load_mesh
 
     mesh = load_mesh(path, up_axis=up_axis)
     if drop_stray:

@@ -13,6 +13,7 @@ import numpy as np
 
 from nav_common.sim.episode import Episode
 from nav_common.sim.navgrid import NavGrid
+from nav_common.sim.render import Renderer
 
 NO_FLOOR, OBSTACLE, MAIN = (40, 40, 40), (120, 120, 120), (238, 238, 238)
 SMALL_ISLAND = (170, 170, 240)
@@ -130,7 +131,6 @@ def crop_around(img: np.ndarray, grid: NavGrid, points, px: float = 40.0, margin
 
 def render_start(asset, ep: Episode, camera) -> dict:
     """Egocentric depth (and rgb when the camera has it) at the episode start, on the floor under the start."""
-    from nav_common.sim.render import Renderer
 
     r = Renderer(camera, [asset.mesh], max_batch=1)
     pos = np.asarray(ep.start_position, np.float64).copy()

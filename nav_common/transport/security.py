@@ -20,6 +20,9 @@ import subprocess
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+import secrets
+import argparse
+import sys
 
 import zenoh
 
@@ -164,7 +167,6 @@ def per_actor_acl(actors: int, per_actor: int = 1, prefix: str = "w", run: str =
 def make_acl(folder: str | Path, actors: int, per_actor: int = 1, prefix: str = "w", run: str = "*") -> tuple[Path, Path]:
     """folder/acl.json5 (per_actor_acl) and folder/credentials.txt (user:password, random passwords, mode 600)
     for learner, eval, viewer and every actor user. Returns their paths."""
-    import secrets
 
     acl, users = per_actor_acl(actors, per_actor, prefix, run)
     d = Path(folder)
@@ -183,7 +185,6 @@ def k8s_secret(actor_endpoint: str = "tcp/nav-learner:7447", pki: str | Path | N
     and evaluator.json5 (clients logging in as actor / eval). With `pki` (a make-pki folder whose router
     certificate names the Service, e.g. --names nav-learner) the router listens on tls/ and the clients check it
     against ca.pem. Returns (the manifest, the credentials)."""
-    import secrets
 
     creds = {u: secrets.token_urlsafe(18) for u in ROLES}
     m, files = K8S_MOUNT, {}
@@ -248,8 +249,6 @@ def make_test_pki(folder: str | Path, server_names=("localhost", "127.0.0.1"), c
 def main(argv: list[str] | None = None) -> int:
     """python -m nav_common.transport.security make-pki DIR [--names HOST ...] [--clients ROLE ...]
     python -m nav_common.transport.security make-acl DIR --actors N [--workers-per-actor K] [--run ID]"""
-    import argparse
-    import sys
 
     ap = argparse.ArgumentParser(prog="python -m nav_common.transport.security",
                                  description="Make a CA and certificates for a navfleet test cluster (openssl), or "
