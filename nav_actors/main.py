@@ -23,6 +23,7 @@ from nav_common.agent.device import resolve as resolve_device
 from nav_common.cli.errors import UsageError, run_cli
 from nav_common.cli.flags import Parser, typed
 from nav_common.transport import keys
+from nav_common.run_config import load_run_config
 
 # nav_actors.worker (torch, zenoh, the simulator) is imported once the flags are read: --help stays instant.
 
@@ -83,7 +84,6 @@ def parser() -> argparse.ArgumentParser:
 def from_config(args, given: set[str]) -> None:
     """--run and --connect from the run's config file (args.config) where no flag gave them; ValueError for a bad
     file (one line)."""
-    from nav_common.run_config import load_run_config
 
     rf = load_run_config(args.config)
     svc = rf.service

@@ -25,6 +25,7 @@ import signal
 import time
 import zlib
 from dataclasses import dataclass
+import sys
 
 import numpy as np
 import torch
@@ -39,6 +40,8 @@ from nav_common.transport.bus import Bus, BusError, zenoh_config
 from nav_common.transport.messages import actor_expect, storage_arrays, weights_from_arrays
 from nav_common.transport.runspec import RunSpec, decode_spec, plain_metrics, worker_seeds
 from nav_common.transport.wire import Message, Rejections, decode, encode
+from nav_common.data.field_service import fields_counts, worker_fields
+from nav_common.sim.expert import demonstrate
 
 
 @dataclass
@@ -213,7 +216,6 @@ class Worker:
         spec, a = self.spec, self.args
         rng, action_seed = worker_seeds(spec.seed, a.worker_id, self.entropy)  # never two workers alike
         eps = self.episodes
-        from nav_common.data.field_service import fields_counts, worker_fields  # goal fields: no FMM on the hot path
         self.fields = worker_fields(self.bus, a.run, {e.scene_id for e in eps})
         self.env = env = PointNavBatchEnv(spec.env, spec.num_envs, lambda b: eps[int(rng.integers(len(eps)))],
                                           SceneLibrary(spec.scene_dir), fields=self.fields.store)
@@ -268,7 +270,6 @@ class Worker:
         row = {"row": "actor", "worker": self.args.worker_id, "version": self.version, "steps": steps,
                "collect_s": collect_s, "sps": steps / max(collect_s, 1e-9), "episodes": len(ended),
                "rejected": sum(self.rejections.values()), "chunks_sent": self.sent, "incarnation": self.incarnation}
-        from nav_common.data.field_service import fields_counts
         row.update(fields_counts(getattr(self, "env", None), getattr(self, "fields", None)))
         if ended:
             row.update(success=float(np.mean([e.get("success", 0.0) for e in ended])),
@@ -279,9 +280,6 @@ class Worker:
 
     # ---- BC ----------------------------------------------------------------------------------------------
     def run_bc(self) -> None:
-        from nav_common.data.field_service import worker_fields
-        from nav_common.sim.expert import demonstrate
-
         spec, a = self.spec, self.args
         by_id = {e.episode_id: e for e in self.episodes}
         scenes = SceneLibrary(spec.scene_dir)
@@ -310,7 +308,6 @@ class Worker:
 
 def worker_main(args: WorkerArgs) -> None:
     """Entry point of a spawned worker process; a failure is one line on stderr and exit code 2."""
-    import sys
 
     torch.set_num_threads(1)
     try:

@@ -10,6 +10,9 @@ import json
 import queue
 import time
 from pathlib import Path
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
 
 from nav_common.files import read_jsonl
 from nav_common.transport import keys
@@ -23,8 +26,6 @@ def _f(v, fmt=".3g") -> str:
 
 class Dashboard:
     def __init__(self, run: str, endpoint: str | None, out: Path, args, live: bool = True, connect_s: float = 60.0):
-        from rich.console import Console
-
         self.run, self.out, self.args = run, Path(out), args
         self.console = Console()
         self.live = None  # before anything that may note(): a failed connect below notes
@@ -47,8 +48,6 @@ class Dashboard:
         except BusError as e:  # the run goes on; only the dashboard is blind
             self.note(f"dashboard: {e}")
         if live and self.console.is_terminal:
-            from rich.live import Live
-
             self.live = Live(self.render(), console=self.console, auto_refresh=False, transient=False)
             self.live.start()
 
@@ -131,8 +130,6 @@ class Dashboard:
         return f"{last['success']:.2f} (SPL {last['spl']:.2f}; first {first['success']:.2f}, best {best:.2f})"
 
     def render(self):
-        from rich.table import Table
-
         t, a = self.train, self.args
         elapsed = time.monotonic() - self.t0
         budget = []

@@ -21,7 +21,7 @@ import torch
 
 from nav_common.cli.errors import run_cli
 from nav_common.cli.flags import Parser
-from nav_common.config import to_dict
+from nav_common.config import to_dict, add_dataclass_args, config_from_args
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode
 from nav_common.errors import DatasetError
@@ -39,6 +39,7 @@ from nav_learner.train_config import TrainConfig
 from nav_learner.episodes import sample_episodes, uniform_source  # noqa: F401 (moved; importers of this module)
 from nav_learner.policy_init import make_policy
 from nav_learner.train_log import Logger, episode_stats as _episode_stats  # noqa: F401
+from nav_common.data.fields import open_field_store
 
 
 def _periodic_eval(cfg: TrainConfig, log: Logger, k: int, step: int, policy, episodes, scenes) -> None:
@@ -163,8 +164,6 @@ def main(argv: list[str] | None = None) -> dict:
     prints one line per split and writes config.json, checkpoints/ckpt-<update>.pt and eval.json
     to cfg.log_dir."""
 
-    from nav_common.config import add_dataclass_args, config_from_args
-
     parser = Parser(prog="python -m nav_learner.local_trainer",
                     description="Train PPO or BC in one process (no transport).")
     parser.add_argument("--config", help="JSON or TOML file of TrainConfig fields (flags override it)")
@@ -184,7 +183,6 @@ def cli(argv: list[str] | None = None) -> int:
 # ---- the protocol: what to train on, what to evaluate ------------------------------------------------------------
 def _field_store(dataset_dir: str | None):
     """The dataset's precomputed goal fields (memory-mapped), so no fast marching runs on the env's hot path."""
-    from nav_common.data.fields import open_field_store
 
     return open_field_store(dataset_dir) if dataset_dir else None
 

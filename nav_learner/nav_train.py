@@ -36,6 +36,8 @@ import sys
 import time
 import uuid
 from pathlib import Path
+import json
+import socket
 
 from nav_common.cli.errors import UsageError, run_cli
 from nav_common.cli.flags import Parser, add_alias
@@ -123,7 +125,6 @@ def eval_argv(a, run_config: Path) -> list[str]:
 
 def final_evaluated(out: Path) -> bool:
     """nav-eval has a row for the newest checkpoint (the learner's last save) in eval.jsonl."""
-    import json
 
     from nav_common.agent.checkpoint import list_checkpoints
 
@@ -182,7 +183,6 @@ def last_line(path: Path) -> str:
 def wait_for_router(learner: subprocess.Popen, endpoint: str, timeout_s: float = 180.0) -> bool:
     """Until the learner's router accepts TCP connections (True) or the learner exits / timeout_s passes (False):
     a learner that fails at start is then reported at once instead of after the dashboard's connect retries."""
-    import socket
 
     host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
     deadline = time.monotonic() + timeout_s

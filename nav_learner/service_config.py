@@ -10,6 +10,10 @@ from __future__ import annotations
 from nav_common.run_config import (RUN_CONFIG, LearnerConfig, ServiceConfig, TrainConfig, file_dict,  # noqa: F401
                                    save_config)
 from nav_common.transport import keys
+from nav_common.cli.flags import Parser, add_alias, canonical_argv
+from nav_common.config import add_dataclass_args, config_from_args
+from nav_learner.resume import resolve_resume, split_resume_auto
+from nav_common.cli import env as envvars
 
 
 def child_argv(config, svc: ServiceConfig) -> list[str]:
@@ -19,9 +23,6 @@ def child_argv(config, svc: ServiceConfig) -> list[str]:
 
 
 def parser():
-    from nav_common.cli.flags import Parser, add_alias
-    from nav_common.config import add_dataclass_args
-
     p = Parser(prog="nav-learner", description="The distributed learner (hosts the zenoh router).")
     p.add_argument("--config", help="JSON or TOML file of the whole run: TrainConfig keys, a `service` table (or a "
                                     "run's saved config.json); flags override it")
@@ -36,11 +37,6 @@ def parser():
 
 def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     """The learner's configs from its command line; ValueError (one line) for any bad value or combination."""
-    from nav_common.config import config_from_args
-
-    from nav_learner.resume import resolve_resume, split_resume_auto
-
-    from nav_common.cli.flags import canonical_argv
 
     p = parser()
     argv, resume_auto = split_resume_auto(canonical_argv(p, list(argv or [])))  # one spelling for resume's look
@@ -51,7 +47,6 @@ def parse_args(argv: list[str]) -> tuple[TrainConfig, ServiceConfig]:
     # Launch files pass these by environment; a flag or the config file wins (nav-train's children inherit
     # its environment, and their run id is in the file). NAVFLEET_CONNECT is not read here: a job that exports
     # it to every step must not turn the learner into a client of its own actors' router address.
-    from nav_common.cli import env as envvars
     in_file = file.get("service", {}) if isinstance(file.get("service"), dict) else {}
     for flag, var in (("zenoh_config", envvars.ZENOH_CONFIG), ("run", envvars.RUN)):
         if envvars.env(var) and f"service.{flag}" not in vars(args) and flag not in in_file:

@@ -5,10 +5,13 @@ import json
 from pathlib import Path
 
 import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
 from nav_common.config import to_dict
 from nav_common.sim.metrics import summarize
 from nav_learner.train_config import TrainConfig
+from nav_common.wandb_log import WandbRun
 
 
 class Logger:
@@ -20,13 +23,9 @@ class Logger:
              "value_loss", "approx_kl", "explained_variance", "sps")
 
     def __init__(self, cfg: TrainConfig, total: int, what: str):
-        from rich.console import Console
-
         self.cfg, self.console, self.writer, self.calls = cfg, Console(), None, 0
         self.progress, self.wandb = None, None
         if cfg.wandb:
-            from nav_common.wandb_log import WandbRun
-
             self.wandb = WandbRun(cfg.wandb, cfg.wandb_mode, to_dict(cfg), cfg.log_dir, job_type=what)
         if cfg.log_dir:
             from torch.utils.tensorboard import SummaryWriter
@@ -36,8 +35,6 @@ class Logger:
             self.writer = SummaryWriter(cfg.log_dir)
             self.writer.add_text("config", "```\n" + json.dumps(to_dict(cfg), indent=2) + "\n```")
         if cfg.progress:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
             self.progress = Progress("[bold]" + what, BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
                                      console=self.console, transient=True)
             self.task = self.progress.add_task(what, total=total)

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from importlib.metadata import version
 
 
 def navfleet_version() -> str:
     try:
-        from importlib.metadata import version
         return version("navfleet")
     except Exception:  # not installed (running from a checkout)
         return "unknown"

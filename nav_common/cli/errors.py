@@ -27,8 +27,10 @@ import os
 import sys
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
+import threading
 
 from nav_common.errors import CheckpointError, DatasetError, EpisodeError, EvalError, SceneError
+from nav_common.cli.version import VERSION_FLAG, version_line
 
 DEBUG_FLAG = "--debug"
 DEBUG_ENV = "NAVFLEET_DEBUG"
@@ -78,13 +80,11 @@ def run_cli(main: Callable[[list[str]], Any], argv: list[str] | None = None, pro
     debug = debug_requested(argv)
     argv = [a for a in argv if a != DEBUG_FLAG]
     prog = prog or os.path.basename(sys.argv[0]) or "navfleet"
-    from nav_common.cli.version import VERSION_FLAG, version_line
 
     if VERSION_FLAG in argv:
         print(version_line(prog))  # every command, before its parser (required flags) and its imports
         return EXIT_OK
     if not debug:  # a library's background thread (TensorBoard's writer on a full disk) reports in one line too
-        import threading
 
         threading.excepthook = lambda a: print(f"{prog}: error in thread {a.thread.name if a.thread else '?'}: "
                                                f"{type(a.exc_value).__name__}: {one_line(a.exc_value)}",

@@ -18,6 +18,7 @@ import json
 import signal
 import sys
 import threading
+import socket
 
 from nav_common.cli import env as envvars
 from nav_common.cli.errors import UsageError, run_cli
@@ -30,7 +31,6 @@ IP_PROTOCOLS = ("tcp", "tls", "udp", "quic", "ws")
 
 def check_endpoint(ep: str, what: str, resolve: bool) -> None:
     """UsageError (one line) for an endpoint zenoh would reject, or (resolve) whose host does not resolve."""
-    import socket
 
     proto, sep, addr = ep.partition("/")
     if not sep or not proto or not addr:

@@ -34,6 +34,7 @@ from pathlib import Path
 from nav_common.cli.errors import run_cli
 from nav_common.cli.flags import Parser, typed
 from nav_common.errors import EvalError
+from nav_common.run_config import load_run_config
 
 EVAL_SPLITS = ("seen_pairs", "unseen_pairs", "unseen_scenes")
 
@@ -98,7 +99,6 @@ WHAT = "one of the arguments --checkpoint --watch --expert is required"
 def from_config(a, given: set[str]) -> None:
     """The settings nav-eval takes from the run's config file (a.config) where no flag gave them (see the module
     docstring); EvalError for a bad file (one line)."""
-    from nav_common.run_config import load_run_config
 
     try:
         rf = load_run_config(a.config)

@@ -17,8 +17,17 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Callable
+import torch
 
 from nav_common.errors import EvalError
+from nav_common.agent.evaluate import ExpertActor, PolicyActor, run_episodes
+from nav_common.agent.checkpoint import load_checkpoint, policy_from_checkpoint
+from nav_common.agent.device import resolve
+from nav_common.config import from_dict, to_dict
+from nav_common.data.fields import open_field_store
+from nav_common.sim.env import EnvConfig
+from nav_common.sim.scenes import SceneLibrary
+from nav_common.data.dataset import episode_from_json, episode_to_json
 
 _W: dict = {}  # per worker process: scenes, env config, actor (set by _init)
 
@@ -37,25 +46,14 @@ class ActorSpec:
 
 
 def _make_actor(spec: ActorSpec):
-    from nav_common.agent.evaluate import ExpertActor, PolicyActor
-
     if spec.kind == "expert":
         return ExpertActor()
-    from nav_common.agent.checkpoint import load_checkpoint, policy_from_checkpoint
 
-    from nav_common.agent.device import resolve
     policy = policy_from_checkpoint(load_checkpoint(spec.checkpoint)).to(resolve(spec.device))
     return PolicyActor(policy, spec.greedy, spec.seed)
 
 
 def _init(spec_json: str, env_json: str, scene_dir: str | None, dataset: str | None = None, threads: int = 1) -> None:
-    import torch
-
-    from nav_common.config import from_dict
-    from nav_common.data.fields import open_field_store
-    from nav_common.sim.env import EnvConfig
-    from nav_common.sim.scenes import SceneLibrary
-
     torch.set_num_threads(threads)
     _W.clear()
     try:
@@ -68,8 +66,6 @@ def _init(spec_json: str, env_json: str, scene_dir: str | None, dataset: str | N
 
 def _run_chunk(task_json: str) -> str:
     """One chunk -> JSON {"chunk", "rows"} or {"chunk", "error"} (errors travel as text: one line for the user)."""
-    from nav_common.agent.evaluate import run_episodes
-    from nav_common.data.dataset import episode_from_json
 
     task = json.loads(task_json)
     if "error" in _W:
@@ -84,8 +80,6 @@ def _run_chunk(task_json: str) -> str:
 
 
 def chunk_tasks(episodes, num_envs: int, chunk: int, record: set[int]) -> list[str]:
-    from nav_common.data.dataset import episode_to_json
-
     tasks = []
     for c, s in enumerate(range(0, len(episodes), chunk)):
         idx = list(range(s, min(s + chunk, len(episodes))))
@@ -100,7 +94,6 @@ def evaluate_episodes(spec: ActorSpec, episodes, env_cfg, *, scene_dir: str | No
                       progress: Callable[[int], None] | None = None) -> list[dict]:
     """Rows (habitat metrics + "index", and "path" for `record`) of every episode, in episode order.
     Raises EvalError (one line) when an episode, scene or checkpoint cannot be used."""
-    from nav_common.config import to_dict
 
     if not episodes:
         raise EvalError("no episodes to evaluate")
@@ -121,7 +114,6 @@ def evaluate_episodes(spec: ActorSpec, episodes, env_cfg, *, scene_dir: str | No
 
     workers = min(workers, len(tasks))
     if workers == 1:  # in this process, but through the same JSON hand-over as a worker
-        import torch
 
         threads = torch.get_num_threads()
         try:

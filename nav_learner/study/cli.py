@@ -19,6 +19,7 @@ import json
 import sys
 import time
 from pathlib import Path
+import dataclasses
 
 from nav_common.cli.errors import UsageError, run_cli
 from nav_common.cli.flags import Parser, add_alias
@@ -51,7 +52,6 @@ def parse(argv: list[str]) -> tuple[StudyConfig, argparse.Namespace]:
 def _config(a: argparse.Namespace) -> StudyConfig:
     """--report-only without --config reads the study's own saved config (the runs were made with it), not the
     preset's defaults; a training run takes a --tune choice (DIR/tune.json) under the flags actually given."""
-    import dataclasses
 
     from nav_common.config import config_from_args
     from nav_learner.study.tune import tuned_values

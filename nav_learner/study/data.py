@@ -23,11 +23,13 @@ import os
 from pathlib import Path
 
 from nav_common.data.dataset import read_split, split_path, write_split
-from nav_common.data.fields import FIELDS_DIR
+from nav_common.data.fields import FIELDS_DIR, check_scene_files
 from nav_common.data.splits import SplitSizes, build_splits
 from nav_common.sim.episode import Episode, EpisodeRules
 from nav_common.sim.procgen import default_scene_set
 from nav_learner.study.config import StudyConfig
+from nav_common.errors import DatasetError
+from nav_common.sim.scenes import file_scene_options, resolve_scene_file
 
 MANIFEST = "study-data.json"
 EVAL_SPLITS = ("seen_pairs", "unseen_pairs", "unseen_scenes")
@@ -70,8 +72,6 @@ def build_dataset(cfg: StudyConfig, log=print, train_family: str = "apartment", 
 def use_dataset(path: str | Path) -> Path:
     """A `nav-dataset build` folder as the study's data: every split the arms read present, training and unseen
     scenes non-empty, its scene files unchanged (DatasetError, one line, otherwise)."""
-    from nav_common.data.fields import check_scene_files
-    from nav_common.errors import DatasetError
 
     data = Path(path)
     if not (data / "dataset.json").is_file():
@@ -97,7 +97,6 @@ def _absolute_ids(data: Path):
     scene_dir = manifest.get("scene_dir")
     if not scene_dir:
         return lambda e: e
-    from nav_common.sim.scenes import file_scene_options, resolve_scene_file
 
     memo: dict[str, str] = {}
 

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from nav_learner.study import inference
+from nav_learner.study.data import episodes_of
 
 PAIRS = (("ppo", "bc"), ("ppo", "bc_aug"), ("ppo_1scene", "bc_1scene"))
 
@@ -47,7 +48,6 @@ def contingency(rows: dict, a: str, b: str, split: str) -> dict | None:
 
 def nearest_train_distance(view: Path, split: str = "unseen_pairs") -> dict[str, float]:
     """{episode key: distance in (s0, g) space to the nearest training pair of the same scene}."""
-    from nav_learner.study.data import episodes_of
 
     train: dict[str, np.ndarray] = {}
     for e in episodes_of(view, "train"):

@@ -17,6 +17,7 @@ from nav_learner.study import data as study_data
 from nav_learner.study.arms import ARMS, VIEWS
 from nav_learner.study.config import StudyConfig
 from nav_learner.study.data import EVAL_SPLITS
+from nav_common.data.dataset import read_split, write_split
 
 DEV_VIEW = "dev"
 
@@ -65,7 +66,6 @@ def dev_view(cfg: StudyConfig, log=print) -> Path:
     """DIR/views/dev: train as the `all` view; every eval split holds the dev pairs: the first dev_pairs train_aug
     pairs of each training scene, disjoint from every split a verdict reads (only bc_aug trains on train_aug, and
     no tuning run is bc_aug). The tuning runs evaluate its unseen_pairs only."""
-    from nav_common.data.dataset import read_split, write_split
 
     data = study_dataset(cfg, log)
     view = study_data.make_view(data, Path(cfg.out) / "views", DEV_VIEW, None, False)

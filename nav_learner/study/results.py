@@ -16,6 +16,7 @@ from nav_learner.study.arms import ARMS
 from nav_learner.study.config import StudyConfig
 from nav_learner.study.data import EVAL_SPLITS, episode_keys
 from nav_learner.study.verdicts import all_verdicts, compute_diffs
+from nav_common.data.shift import dataset_shift, shift_lines
 
 # The paper's own numbers. Its figures are images the LaTeX source does not carry, so only what the text states:
 # BC ~96 % SR and SPL on seen pairs, 13 points above PPO in SPL; PPO 96.75 % SR on unseen pairs; augmented BC
@@ -94,9 +95,6 @@ def distribution_shift(cfg: StudyConfig, views: dict, arms: dict | None = None) 
     expert-path and start-depth distributions, free space; W1 / KS against train), measured on the first seed's
     view that holds every training scene, cached beside it (shift.json: --report-only reuses it), plus BC's drop
     from seen pairs to unseen scenes (the paper's premise: BC degrades there). None when no view is on disk."""
-    import json
-
-    from nav_common.data.shift import dataset_shift, shift_lines
 
     cands = [v for arm in ("bc", "ppo", *sorted(views)) for _, v in sorted(views.get(arm, {}).items())]
     view = next((v for v in cands if (Path(v) / "unseen_scenes").exists()), None)

@@ -34,7 +34,7 @@ from nav_common.procs import Supervisor, checkout_env
 from nav_learner.study import convergence
 from nav_learner.study.arms import Arm, budget_flags, cap_budget, extension, first_budget, learner_flags
 from nav_learner.study.config import StudyConfig
-from nav_learner.study.data import EVAL_SPLITS
+from nav_learner.study.data import EVAL_SPLITS, episodes_of
 
 DONE = "done.json"
 
@@ -242,7 +242,6 @@ def gradient_steps(arm: Arm, cfg: StudyConfig, view: Path, update: int) -> int:
     """Optimizer steps: PPO epochs x minibatches per update; BC ceil(trajectories / batch) per epoch."""
     if arm.algo == "ppo":
         return update * cfg.ppo_epochs * min(2, cfg.envs)
-    from nav_learner.study.data import episodes_of
 
     return update * -(-len(episodes_of(view, "train")) // cfg.bc_batch)
 

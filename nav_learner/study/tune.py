@@ -16,6 +16,7 @@ from pathlib import Path
 from nav_learner.study import convergence
 from nav_learner.study.arms import ARMS
 from nav_learner.study.config import StudyConfig
+from nav_learner.study.runner import run_dir
 
 TUNE_FILE = "tune.json"
 DEV_SPLIT = ("unseen_pairs",)
@@ -46,7 +47,6 @@ def score(run: Path, k: int) -> dict:
 def run_tune(cfg: StudyConfig, view: Path, run_arm, tick_for=lambda name, arm, tcfg, run: None) -> dict:
     """Train every grid point (run_arm: nav_learner.study.runner.run_arm), pick the best per algorithm, write
     DIR/tune.json; returns its content."""
-    from nav_learner.study.runner import run_dir
 
     out, seed, rows = Path(cfg.out), cfg.seeds[0], []
     tdir = out / "tune"
