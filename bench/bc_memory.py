@@ -18,6 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from nav_common.data.dataset import read_split
+from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
+from nav_common.sim.scenes import SceneLibrary
+from nav_learner.bc import bc_update, iterate_minibatches, padded_batch
+from nav_learner.local_trainer import make_policy
+from nav_learner.ppo import make_optimizer
+from nav_learner.train_config import TrainConfig
 
 
 def rss_mb() -> float:
@@ -36,14 +43,6 @@ def main() -> None:
     ap.add_argument("--cache", help="trajectory cache folder (default: DATASET/demos)")
     ap.add_argument("--max-batches", type=int, default=0, help="stop the epoch after this many minibatches (0: all)")
     args = ap.parse_args()
-
-    from nav_common.data.dataset import read_split
-    from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
-    from nav_common.sim.scenes import SceneLibrary
-    from nav_learner.bc import bc_update, iterate_minibatches, padded_batch
-    from nav_learner.local_trainer import make_policy
-    from nav_learner.ppo import make_optimizer
-    from nav_learner.train_config import TrainConfig
 
     torch.set_num_threads(1)
     cfg = TrainConfig(algo="bc", progress=False)

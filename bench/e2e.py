@@ -58,6 +58,10 @@ from nav_learner.local_trainer import sample_episodes, train_ppo  # noqa: E402
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update  # noqa: E402
 from nav_learner.service_config import ServiceConfig  # noqa: E402
 from nav_learner.train_config import TrainConfig  # noqa: E402
+from nav_actors.main import reap, spawn_workers
+from nav_actors.worker import WorkerArgs
+from nav_common.transport.bus import free_port
+from nav_learner.learner import Learner
 
 
 def make_cfg(a, num_envs: int) -> TrainConfig:
@@ -147,10 +151,6 @@ def distributed(a, episodes, store: bool = True, fetch: bool = False) -> tuple[f
     """The service (Learner here, `--workers` spawned nav-actor workers); with --dataset, `store` False serves no
     field store (cold), `fetch` True makes the workers fetch it over zenoh into a fresh cache instead of opening
     DIR in place. Returns (env steps / cycle wall time over the timed updates, the per-cycle split)."""
-    from nav_actors.main import reap, spawn_workers
-    from nav_actors.worker import WorkerArgs
-    from nav_common.transport.bus import free_port
-    from nav_learner.learner import Learner
 
     cfg = make_cfg(a, a.envs)
     cfg.torch_threads = a.learner_threads

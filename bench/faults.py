@@ -32,6 +32,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+import random
 
 ROOT = Path(__file__).resolve().parents[1]
 if not __package__:  # run as `python bench/faults.py`: the checkout's packages without an install
@@ -41,6 +42,12 @@ from bench.fuzz import ENV, ROOM, learner_cmd, rows  # noqa: E402
 from nav_actors.worker import WorkerArgs, worker_main  # noqa: E402
 from nav_common.procs import Supervisor  # noqa: E402
 from nav_common.transport.bus import free_port  # noqa: E402
+from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint  # noqa: E402
+from nav_common.data.dataset import write_split  # noqa: E402
+from nav_common.sim.scenes import SceneLibrary  # noqa: E402
+from nav_learner.local_trainer import sample_episodes  # noqa: E402
+from nav_common.transport import keys  # noqa: E402
+from nav_common.transport.bus import Bus, LiveSet, zenoh_config  # noqa: E402
 
 CTX = mp.get_context("spawn")
 
@@ -155,9 +162,6 @@ while True:
 
 def ckpt_kill9(folder: Path, kills: int = 5, floats: int = 4_000_000, seed: int = 0, **_) -> dict:
     """kill -9 a checkpoint writer at random moments; after each, the newest file must load."""
-    import random
-
-    from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint
 
     rng, run_dir, k, newest, leftovers = random.Random(seed), folder / "ckw", 0, [], 0
     sup = Supervisor(env=ENV)
@@ -180,9 +184,6 @@ def ckpt_kill9(folder: Path, kills: int = 5, floats: int = 4_000_000, seed: int 
 
 def eval_restart(folder: Path, checkpoints: int = 8, kill_after: int = 2, **_) -> dict:
     """Checkpoints arrive (a learner saving every update) while nav-eval --watch is killed and restarted."""
-    from nav_common.data.dataset import write_split
-    from nav_common.sim.scenes import SceneLibrary
-    from nav_learner.local_trainer import sample_episodes
 
     data = folder / "data"
     write_split(data, "unseen_pairs", sample_episodes(SceneLibrary(), [ROOM], 1, seed=1))
@@ -216,12 +217,6 @@ def eval_reconnect(folder: Path, after: int = 4, evaluated_before: int = 2, **_)
     --resume: the evaluator keeps running, its session reconnects (its liveliness token is back on the new
     router), and every checkpoint of the new incarnation is evaluated exactly once. --poll is an hour, so the
     new checkpoints reach it through the reconnected announcements, not a folder scan."""
-    from nav_common.agent.checkpoint import list_checkpoints
-    from nav_common.data.dataset import write_split
-    from nav_common.sim.scenes import SceneLibrary
-    from nav_common.transport import keys
-    from nav_common.transport.bus import Bus, LiveSet, zenoh_config
-    from nav_learner.local_trainer import sample_episodes
 
     data = folder / "data"
     write_split(data, "unseen_pairs", sample_episodes(SceneLibrary(), [ROOM], 1, seed=1))
@@ -276,7 +271,6 @@ def disk_full(folder: Path, size_kb: int = 4096, **_) -> dict:
                        text=True)
     if m.returncode != 0:
         return {"skipped": f"cannot mount a tmpfs at {mnt} ({(m.stderr or m.stdout).strip()[:120]}): needs root"}
-    from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint
 
     run = Run(folder, "--service.checkpoint_every", "1", out=mnt / "run")
     try:

@@ -46,6 +46,10 @@ from nav_common.procs import Supervisor  # noqa: E402
 from nav_common.transport import keys  # noqa: E402
 from nav_common.transport.bus import Bus, free_port, zenoh_config  # noqa: E402
 from nav_common.transport.wire import decode_raw, encode  # noqa: E402
+from nav_common.files import read_jsonl  # noqa: E402
+from nav_common.data.dataset import write_split  # noqa: E402
+from nav_common.sim.scenes import SceneLibrary  # noqa: E402
+from nav_learner.local_trainer import sample_episodes  # noqa: E402
 
 ROOM, HW, T, B = "proc://room/0?w=4&d=4", 40, 16, 2
 ENV = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p),
@@ -69,8 +73,6 @@ def rss_kb(pid: int) -> int:
 
 
 def rows(path: Path) -> list[dict]:
-    from nav_common.files import read_jsonl
-
     return read_jsonl(path)  # (a line may be being written right now)
 
 
@@ -171,9 +173,6 @@ def main(argv=None) -> dict:
     tmp = Path(a.out or tempfile.mkdtemp(prefix="navfuzz-"))
     out, data = tmp / "run", tmp / "data"
     out.mkdir(parents=True, exist_ok=True)
-    from nav_common.data.dataset import write_split
-    from nav_common.sim.scenes import SceneLibrary
-    from nav_learner.local_trainer import sample_episodes
 
     write_split(data, "unseen_pairs", sample_episodes(SceneLibrary(), [ROOM], 2, seed=1))
     endpoint, run = f"tcp/127.0.0.1:{free_port()}", f"fuzz{os.getpid()}"

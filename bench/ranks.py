@@ -22,10 +22,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import torch  # noqa: E402
+import torch.distributed as dist
 
 from nav_common.agent.policy import Policy, PolicyConfig  # noqa: E402
 from nav_common.agent.rollout import RolloutBatch  # noqa: E402
 from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update  # noqa: E402
+from nav_learner.ranks import dp_ppo_update
+from nav_common.transport.bus import free_port
 
 
 def make_batch(envs: int, T: int, res: int, hidden: int, seed: int = 0) -> RolloutBatch:
@@ -58,9 +61,6 @@ def one_rank_seconds(a) -> float:
 
 
 def _rank(rank: int, world: int, init: str, a, q) -> None:
-    import torch.distributed as dist
-
-    from nav_learner.ranks import dp_ppo_update
     dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world)
     try:
         policy, opt, cfg = _setup(a)
@@ -79,7 +79,6 @@ def _rank(rank: int, world: int, init: str, a, q) -> None:
 
 
 def ranks_seconds(a) -> float:
-    from nav_common.transport.bus import free_port
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     init = f"tcp://127.0.0.1:{free_port()}"

@@ -28,6 +28,7 @@ import os
 import shutil
 import tempfile
 import time
+from collections import defaultdict
 
 import numpy as np
 
@@ -35,6 +36,11 @@ from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import sample_episode
 from nav_common.sim.render import CameraSpec
 from nav_common.sim.scenes import SceneLibrary
+from nav_common.sim import motion
+from nav_common.data.dataset import read_split
+from nav_common.data.fields import open_field_store
+from nav_common.data.splits import SplitSizes, build_splits
+from nav_common.sim.procgen import default_scene_set
 
 
 def warm_ratio(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, episodes: int, seed: int) -> dict:
@@ -79,9 +85,6 @@ def warm_ratio(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, e
 
 def profile_step(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int, episodes: int, seed: int) -> dict:
     """Where a batched step's time goes (see the module doc), the warm_ratio setup without the interleaving."""
-    from collections import defaultdict
-
-    from nav_common.sim import motion
 
     grid = lib.get(scene).grid
     rng = np.random.default_rng(seed)
@@ -125,15 +128,10 @@ def profile_step(lib: SceneLibrary, scene: str, envs: int, steps: int, res: int,
 
 def cold_store(args) -> tuple[list, object, dict]:
     """The training episodes and field store of --dataset, or of a paper-sized split built here."""
-    from nav_common.data.dataset import read_split
-    from nav_common.data.fields import open_field_store
 
     info: dict = {}
     root = args.dataset
     if root is None:
-        from nav_common.data.splits import SplitSizes, build_splits
-        from nav_common.sim.procgen import default_scene_set
-
         root = info["_tmp"] = tempfile.mkdtemp(prefix="navfleet-bench-")
         sizes = SplitSizes(train=args.cold_goals // args.cold_scenes, seen_pairs=0, unseen_pairs=0, train_aug=0,
                            unseen_scenes=0, num_train_scenes=args.cold_scenes, num_val_scenes=0)

@@ -45,7 +45,7 @@ SPLITS = ("train", "seen_pairs", "unseen_pairs")
 def ensure_dataset(data: str | Path, bench: Benchmark = DEFAULT, log=print) -> Path:
     """Build the benchmark's episodes into `data` unless they are already there; returns `data`."""
     # imported here: nav-train --help reads DEFAULT only, and these pull in numpy/scipy/trimesh (seconds)
-    from nav_common.data.dataset import split_path, write_split
+    from nav_common.data.dataset import split_path, write_split  # lazy: nav-train's --help imports DEFAULT from here
     from nav_common.data.splits import SplitSizes, build_splits
     from nav_common.sim.episode import EpisodeRules
     from nav_common.sim.procgen import SceneSet

@@ -35,7 +35,7 @@ def split_resume_auto(argv: list[str]) -> tuple[list[str], bool]:
 
 def resolve_resume(svc, argv: list[str], auto: bool) -> None:
     """Set svc.resume from the folder's contents; ValueError (one line, naming real flags) when it cannot go on."""
-    from nav_common.agent.checkpoint import list_checkpoints
+    from nav_common.agent.checkpoint import list_checkpoints  # lazy: --help reaches this module; no torch
 
     folder = Path(svc.out) / "checkpoints"
     found = list_checkpoints(folder)

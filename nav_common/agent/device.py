@@ -22,7 +22,7 @@ def check_spelling(name: str, flag: str = "--device") -> None:
 def resolve(name: str = "auto", flag: str = "--device") -> torch.device:
     """auto -> cuda (device 0) when torch sees a GPU, else cpu. cuda / cuda:N where none is visible, or N out of
     range, is a ValueError naming the flag and the way out."""
-    import torch
+    import torch  # lazy: the CLIs' parsers import this module (check_spelling); --help loads no torch
 
     check_spelling(name, flag)
     if name == "auto":

@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 
 from nav_common.files import atomic_write, read_jsonl
+from nav_common.errors import EpisodeError
 
 SUMMARY_METRICS = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions", "steps")
 
@@ -66,7 +67,7 @@ class TensorBoardCurves:
         self._writers: dict[Path, object] = {}
 
     def add(self, out_dir: Path, line: dict) -> None:
-        from torch.utils.tensorboard import SummaryWriter
+        from torch.utils.tensorboard import SummaryWriter  # lazy: only with a log dir
 
         folder = Path(out_dir) / "tb" / "eval"
         if folder not in self._writers:
@@ -87,10 +88,9 @@ AGENT = (40, 40, 230)  # BGR red: the agent's path (= topdown.AGENT_PATH, in its
 
 def draw_rows(rows: list[dict], episodes, scenes, folder: Path, split: str, px: float = 40.0) -> list[Path]:
     """One PNG per row that has a "path": the map around the episode, shortest path (green) and agent (red)."""
-    import cv2
+    import cv2  # lazy: result_path/read_rows users (nav-study's supervisor) load no OpenCV or simulator
     import numpy as np
 
-    from nav_common.errors import EpisodeError
     from nav_common.sim import topdown as td
     from nav_common.sim.geodesic import DistanceField
 

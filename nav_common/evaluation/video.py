@@ -119,7 +119,7 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: float = FPS) -> Path:
 
 def write_gif(frames: list[np.ndarray], path: Path, fps: float = FPS) -> Path:
     """Frames (BGR, possibly of different sizes: padded to the largest) as a looping GIF."""
-    from PIL import Image
+    from PIL import Image  # lazy: .gif only
 
     imgs = [Image.fromarray(f[..., ::-1]) for f in padded(frames)]
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -33,7 +33,7 @@ class CameraSpec:
 
     def ray_directions(self) -> np.ndarray:
         """(H*W, 3) camera-frame directions (right, up, forward=1): tfar along them is planar depth."""
-        import numpy as np
+        import numpy as np  # lazy: a settings module, imported by --help
 
         tx = np.tan(np.radians(self.hfov) / 2)
         ty = tx * self.height / self.width  # square pixels
