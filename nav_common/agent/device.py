@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 from typing import TYPE_CHECKING
+import os
 
 if TYPE_CHECKING:
     import torch
@@ -21,7 +22,7 @@ def check_spelling(name: str, flag: str = "--device") -> None:
 def resolve(name: str = "auto", flag: str = "--device") -> torch.device:
     """auto -> cuda (device 0) when torch sees a GPU, else cpu. cuda / cuda:N where none is visible, or N out of
     range, is a ValueError naming the flag and the way out."""
-    import torch
+    import torch  # lazy: the CLIs' parsers import this module (check_spelling); --help loads no torch
 
     check_spelling(name, flag)
     if name == "auto":
@@ -49,7 +50,6 @@ def of(module: torch.nn.Module) -> torch.device:
 def for_rank(name: str, rank: int) -> torch.device:
     """A learner rank's device: `cuda` means one GPU per rank (LOCAL_RANK under torchrun, else the rank, modulo
     the GPUs of this host); cuda:N and cpu are taken as given."""
-    import os
 
     import torch
 
