@@ -86,9 +86,7 @@ def from_config(args, given: set[str]) -> None:
     file (one line)."""
 
     rf = load_run_config(args.config)
-    svc = rf.service
-    router = ("service.connect", svc.connect) if svc.connect else ("service.endpoint", svc.endpoint)
-    rf.take(args, given, {"run": ("service.run", svc.run), "connect": router})
+    rf.take(args, given, {"run": ("service.run", rf.service.run), "connect": rf.router()})
 
 
 def _main(argv: list[str] | None = None) -> int:

@@ -14,10 +14,10 @@ re-export them).
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Literal
-import json
 
 from nav_common import wandb_log
 from nav_common.agent.device import resolve as resolve_device
@@ -26,7 +26,6 @@ from nav_common.data.split_sizes import SPLITS
 from nav_common.sim.settings import CameraSpec, EnvConfig, EpisodeRules
 from nav_common.config import load_file, to_dict, from_dict
 from nav_common.files import atomic_write
-
 
 
 # ---- PPO and BC (nav_learner.ppo, nav_learner.bc) -------------------------------------------------------------
@@ -282,6 +281,11 @@ class RunFile:
 
     def gives(self, key: str) -> bool:
         return key in self.keys
+
+    def router(self) -> tuple[str, str]:
+        """(file key, endpoint) of the run's router: the one the learner joined, else the one it hosts."""
+        svc = self.service
+        return ("service.connect", svc.connect) if svc.connect else ("service.endpoint", svc.endpoint)
 
     def take(self, args, typed: set[str], values: dict) -> None:
         """args.<dest> = value for each {dest: (file key, value)} the file gives and no flag typed (`typed`:

@@ -110,8 +110,7 @@ def from_config(a, given: set[str]) -> None:
               "no_progress": ("progress", not cfg.progress), "wandb": ("wandb", cfg.wandb),
               "wandb_mode": ("wandb_mode", cfg.wandb_mode)}
     if not {"checkpoint", "expert"} & given:  # watching the run: its folder, run id and router
-        router = ("service.connect", svc.connect) if svc.connect else ("service.endpoint", svc.endpoint)
-        values.update(watch=("service.out", svc.out), run=("service.run", svc.run), connect=router)
+        values.update(watch=("service.out", svc.out), run=("service.run", svc.run), connect=rf.router())
     rf.take(a, given, values)
 
 

@@ -41,8 +41,6 @@ def obs_spec_of(depth_hw: tuple[int, int], rgb: bool, depth_dtype: str = "float3
     return out
 
 
-# Plausible ranges of a chunk's floats (the step fields' own are in step_schema): finite but absurd values
-# (1e38 rewards, -1e30 log-probs) would overflow the PPO ratio exp(new - old) or the value loss.
 EPISODE_KEYS = ("success", "spl", "soft_spl", "distance_to_goal", "path_length", "collisions", "steps")
 
 
@@ -114,7 +112,8 @@ def check_checkpoint_meta(msg: Message) -> None:
 
 
 def chunk_specs(obs: dict, hidden_shape: tuple[int, int], num_actions: int) -> dict[str, ArraySpec]:
-    # float16 depth (PolicyConfig.depth_dtype) is checked against a bound float16 can hold (1e6 overflows it)
+    # Plausible float ranges (step_schema.BIG: finite but absurd values would overflow the PPO ratio or the value
+    # loss); float16 depth (PolicyConfig.depth_dtype) is checked against a bound float16 can hold (1e6 overflows it)
     fbound = {"<f2": (-6.5e4, 6.5e4), "<f4": (-_BIG, _BIG), "<f8": (-_BIG, _BIG)}
     specs = {f"obs/{k}": ArraySpec(dt, ("T", "B", *shape), bound=fbound.get(dt)) for k, (shape, dt) in obs.items()}
     for f in STEP_FIELDS:
