@@ -32,6 +32,23 @@ def box_room(width: float = 6.0, depth: float = 4.0, height: float = 2.5, wall: 
     return trimesh.util.concatenate(parts)
 
 
+def scene_library(mesh: trimesh.Trimesh, name: str = "room"):
+    """A SceneLibrary holding `mesh` (with its nav grid) as scene `name`."""
+    # lazy: only the tests that build scenes load the simulator
+    from nav_common.sim.navgrid import build_navgrid
+    from nav_common.sim.scenes import SceneAsset, SceneLibrary
+
+    lib = SceneLibrary()
+    lib.add(SceneAsset(name, mesh, build_navgrid(mesh)))
+    return lib
+
+
+@pytest.fixture(scope="module")
+def room():
+    """The 6 x 4 m box room as scene "room" (a test file may define its own `room`)."""
+    return scene_library(box_room(6.0, 4.0))
+
+
 def assert_one_line(exc: pytest.ExceptionInfo, *words: str) -> None:
     """A user-facing error: one short line that names what was wrong."""
     msg = str(exc.value)

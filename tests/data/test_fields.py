@@ -4,7 +4,7 @@ import warnings
 import numpy as np
 import pytest
 
-from tests.conftest import assert_one_line, box_room
+from tests.conftest import assert_one_line, box_room, scene_library
 from nav_common.cli.dataset import main as dataset_cli
 from nav_common.data.dataset import read_split
 from nav_common.data.fields import SceneFieldWriter, open_field_store
@@ -22,10 +22,7 @@ GOALS = [(2.0, 0.0, 1.0), (-2.2, 0.0, -1.3), (0.4, 0.0, 1.6)]
 
 @pytest.fixture(scope="module")
 def room():
-    mesh = box_room(6.0, 4.0, boxes=[(0.0, -0.6, 0.3, 2.8, 1.0)])  # a block to walk around
-    lib = SceneLibrary()
-    lib.add(SceneAsset("room", mesh, build_navgrid(mesh)))
-    return lib
+    return scene_library(box_room(6.0, 4.0, boxes=[(0.0, -0.6, 0.3, 2.8, 1.0)]))  # a block to walk around
 
 
 def _write(root, lib, scene="room", goals=GOALS):

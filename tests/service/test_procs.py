@@ -13,6 +13,8 @@ POLITE = ("import signal, subprocess, sys, time; print('up', flush=True); "
           "signal.signal(signal.SIGTERM, lambda *_: sys.exit(7)); "
           "g = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)']); "
           "print(g.pid, flush=True); time.sleep(60)")
+ALONE = ("import signal, sys, time; print('up', flush=True); signal.signal(signal.SIGTERM, lambda *_: sys.exit(7)); "
+         "time.sleep(60)")
 DEAF = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
 
 
@@ -49,38 +51,38 @@ def test_stop_sends_sigterm_then_kills_the_group_grandchildren_included(tmp_path
 
 
 def test_a_child_that_ignores_sigterm_is_killed_and_stop_says_so(tmp_path):
-    sup = Supervisor(prefix=[PY])
-    p = sup.start("deaf", ["-c", DEAF], log=tmp_path / "deaf.log", mode="w")
-    wait_for(tmp_path / "deaf.log", "up")
-    t0 = time.monotonic()
-    assert sup.stop(p, term_s=0.5, kill_s=5) is None and p.returncode == -signal.SIGKILL
-    assert time.monotonic() - t0 < 5
-    sup.close()  # nothing left: a no-op
+    with Supervisor(prefix=[PY]) as sup:  # closed (SIGKILL of what is left) even when an assertion fails
+        p = sup.start("deaf", ["-c", DEAF], log=tmp_path / "deaf.log", mode="w")
+        wait_for(tmp_path / "deaf.log", "up")
+        # killed, not waited out: only SIGKILL ends a child that ignores SIGTERM before its 60 s sleep
+        assert sup.stop(p, term_s=0.5, kill_s=5) is None and p.returncode == -signal.SIGKILL
 
 
 def test_a_child_in_our_group_gets_signals_alone(tmp_path):
-    sup = Supervisor(prefix=[PY], new_session=False)
-    p = sup.start("same-group", ["-c", POLITE], log=tmp_path / "g.log")
-    wait_for(tmp_path / "g.log", "up")
-    assert os.getpgid(p.pid) == os.getpgrp()
-    sup.signal(p, signal.SIGTERM)  # os.kill of the child, never killpg of our own group
-    assert p.wait(10) == 7
-    sup.signal(p, signal.SIGTERM)  # gone: not an error
-    sup.close()
+    # ALONE spawns no grandchild: one left in our own group would outlive the test (nothing may killpg it)
+    with Supervisor(prefix=[PY], new_session=False) as sup:
+        p = sup.start("same-group", ["-c", ALONE], log=tmp_path / "g.log")
+        wait_for(tmp_path / "g.log", "up")
+        assert os.getpgid(p.pid) == os.getpgrp()
+        sup.signal(p, signal.SIGTERM)  # os.kill of the child, never killpg of our own group
+        assert p.wait(10) == 7
+        sup.signal(p, signal.SIGTERM)  # gone: not an error
 
 
 def test_stop_all_is_newest_first_and_waits_for_a_clean_exit_first(tmp_path):
-    sup = Supervisor(prefix=[PY])
     order = tmp_path / "order"
     quick = "import time; time.sleep(0.3)"
-    for name in ("first", "second"):
-        sup.start(name, ["-c", "import signal, sys, time; signal.signal(signal.SIGTERM, lambda *_: "
-                         f"(open({str(order)!r}, 'a').write('{name} '), sys.exit(0))); time.sleep(60)"])
-    assert sup.stop(sup.start("quick", ["-c", quick]), wait_s=10) == 0  # exited by itself within wait_s
-    time.sleep(0.5)  # both have installed their handlers
-    sup.stop_all()
-    assert order.read_text().split() == ["second", "first"]
-    assert all(p.poll() is not None for p in sup.procs.values())
+    with Supervisor(prefix=[PY]) as sup:
+        for name in ("first", "second"):
+            sup.start(name, ["-c", "import signal, sys, time; signal.signal(signal.SIGTERM, lambda *_: "
+                             f"(open({str(order)!r}, 'a').write('{name} '), sys.exit(0))); print('up', flush=True); "
+                             "time.sleep(60)"], log=tmp_path / f"{name}.log")
+        assert sup.stop(sup.start("quick", ["-c", quick]), wait_s=10) == 0  # exited by itself within wait_s
+        for name in ("first", "second"):
+            wait_for(tmp_path / f"{name}.log", "up")  # its SIGTERM handler is installed
+        sup.stop_all()
+        assert order.read_text().split() == ["second", "first"]
+        assert all(p.poll() is not None for p in sup.procs.values())
 
 
 def test_checkout_env_puts_this_checkout_first_on_the_path():

@@ -2,25 +2,14 @@
 import numpy as np
 import pytest
 
-from tests.conftest import box_room
+from tests.conftest import box_room, scene_library
 from nav_common.sim.env import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, yaw_to_quat
 from nav_common.errors import EpisodeError, SceneError
 from nav_common.sim.metrics import soft_spl, spl
 from nav_common.sim.navgrid import build_navgrid
 from nav_common.sim.render import CameraSpec
-from nav_common.sim.scenes import SceneAsset, SceneLibrary, load_scene
-
-
-def _library(mesh, name="room"):
-    lib = SceneLibrary()
-    lib.add(SceneAsset(name, mesh, build_navgrid(mesh)))
-    return lib
-
-
-@pytest.fixture(scope="module")
-def room():
-    return _library(box_room(6.0, 4.0))
+from nav_common.sim.scenes import load_scene
 
 
 def _env(lib, start, yaw, goal, cfg=None, scene="room"):
@@ -184,7 +173,7 @@ def test_depth_matches_analytic_wall_distance(room):
 
 
 def test_depth_is_clipped_to_max():
-    lib = _library(box_room(26.0, 4.0), "long")
+    lib = scene_library(box_room(26.0, 4.0), "long")
     cam = CameraSpec(16, 16)
     env, obs = _env(lib, (-12.5, 0, 0), np.radians(-90), (-11.0, 0, 0), EnvConfig(camera=cam), scene="long")
     assert obs["depth"][0, 8, 8, 0] == 1.0  # the far wall is 25 m away
@@ -193,7 +182,7 @@ def test_depth_is_clipped_to_max():
 def test_bad_inputs_have_clear_errors(room):
     with pytest.raises(EpisodeError, match="off the navigable area"):
         _env(room, (10, 0, 10), 0.0, (0, 0, 0))
-    two = _library(box_room(6.0, 4.0, boxes=[(0, 0, 0.2, 4.0, 2.5)]), "split")
+    two = scene_library(box_room(6.0, 4.0, boxes=[(0, 0, 0.2, 4.0, 2.5)]), "split")
     with pytest.raises(EpisodeError, match="another island"):
         _env(two, (-2, 0, 0), 0.0, (2, 0, 0), scene="split")
     with pytest.raises(SceneError, match="unknown scene id"):
@@ -228,7 +217,7 @@ def test_depth_of_rays_that_hit_nothing():
 
     # A floor and no ceiling: the upper half of the view hits nothing, the lower half the floor.
     floor = trimesh.creation.box((8.0, 0.1, 8.0), trimesh.transformations.translation_matrix([0, -0.05, 0]))
-    lib = _library(floor, "open")
+    lib = scene_library(floor, "open")
     readings = {}
     for miss in ("zero", "max"):
         cam = CameraSpec(16, 16, depth_miss=miss)

@@ -13,7 +13,7 @@ from nav_common.errors import EpisodeError, SceneError, SceneWarning
 from nav_common.sim.env import EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, check_episode_numbers, yaw_to_quat
 from nav_common.sim.navgrid import build_navgrid
-from nav_common.sim.scenes import SceneAsset, SceneLibrary, load_scene
+from nav_common.sim.scenes import load_scene
 
 WALL = ([[0, 0, 0], [4, 0, 0], [4, 2.5, 0], [0, 2.5, 0]], [[0, 1, 2], [0, 2, 3]])
 WALL2 = ([[0, 0, 0], [0, 2.5, 0], [0, 2.5, 4], [0, 0, 4]], [[0, 1, 2], [0, 2, 3]])
@@ -52,14 +52,6 @@ def test_a_real_room_with_a_ceiling_does_not_warn():
     with warnings.catch_warnings():
         warnings.simplefilter("error", SceneWarning)
         build_navgrid(box_room(4.0, 3.0))
-
-
-@pytest.fixture(scope="module")
-def room():
-    lib = SceneLibrary()
-    mesh = box_room(6.0, 4.0)
-    lib.add(SceneAsset("room", mesh, build_navgrid(mesh)))
-    return lib
 
 
 def run_episode(lib, **fields):

@@ -5,22 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tests.conftest import box_room
 from nav_common.sim.env import MOVE_FORWARD, TURN_LEFT, EnvConfig, PointNavBatchEnv
 from nav_common.sim.episode import Episode, yaw_to_quat
-from nav_common.sim.navgrid import build_navgrid
 from nav_common.sim.render import CameraSpec
-from nav_common.sim.scenes import SceneAsset, SceneLibrary
 
 PG = "pointgoal_with_gps_compass"
-
-
-@pytest.fixture(scope="module")
-def room():
-    lib = SceneLibrary()
-    mesh = box_room(6.0, 4.0)
-    lib.add(SceneAsset("room", mesh, build_navgrid(mesh)))
-    return lib
 
 
 def _env(lib, **cfg):
