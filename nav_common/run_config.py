@@ -59,6 +59,9 @@ class BCConfig:
     batch_size: int = 16  # trajectories per gradient step
     max_grad_norm: float = 0.2  # gradients are clipped to this global norm
     demo_noise: float = 0.0  # service BC: share of demo steps replaced by a random move (sub-optimal demos)
+    # relabel each demo with a hindsight goal (GCSL): cut at a random step k, STOP there, goal = the pose reached
+    # (nav_common.data.demos.hindsight_relabel; the cuts seeded by the run seed and the episode id)
+    hindsight: bool = False
 
 
 # ---- the training process -------------------------------------------------------------------------------------

@@ -5,7 +5,8 @@ determines it (actions, and the env's pose before each action and after the last
 learner keeps them as nav_common.data.demos.Trajectories and renders each minibatch's observations on demand
 (DemoObservations: batched Embree calls, the same bytes the env gave the expert), as the single-process
 trainer does. So the learner's memory does not grow with the rendered set (float32 64x64 depth would be
-~16 KB per step, ~10 GB at the paper's 8,000 trajectories), at the cost of rendering every epoch.
+~16 KB per step, ~10 GB at the paper's 8,000 trajectories), at the cost of rendering every epoch. With
+bc.hindsight the collected set is relabelled once (demos.hindsight_relabel) before the epochs.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from nav_common.data.dataset import episode_from_json, episode_to_json
 from nav_common.data.field_service import chunk_field_counts
-from nav_common.data.demos import DemoObservations, Trajectories
+from nav_common.data.demos import DemoObservations, Trajectories, hindsight_relabel, hindsight_stats
 from nav_common.sim.scenes import SceneLibrary
 from nav_learner.assignments import Assignments
 
@@ -96,13 +97,17 @@ def train_bc(learner, log, t_start: float) -> list[dict]:
 
     t0 = time.perf_counter()
     tr = collect_bc(learner, t_start)
+    relabel = {}
+    if learner.cfg.bc.hindsight:  # once, after collecting: the epochs see the same relabelled set every time
+        relabelled = hindsight_relabel(tr, learner.cfg.seed)
+        relabel, tr = hindsight_stats(tr, relabelled), relabelled
     learner.bc_demos = len(tr)
-    learner.bc_trajectories = tr
+    learner.bc_trajectories = tr  # what the epochs train on (relabelled when bc.hindsight)
     demos = bc_source(learner, tr)
     history, rng = [], np.random.default_rng(learner.cfg.seed)
     log.log(0, {"demos": len(tr), "collect_s": time.perf_counter() - t0, "demo_steps": int(tr.lengths().sum()),
                 "reassigned": learner.bc_reassigned, **learner.bc_field_counts,
-                "demo_bytes": tr.nbytes()}, prefix="bc_data")
+                "demo_bytes": tr.nbytes(), **relabel}, prefix="bc_data")
     while not learner.out_of_budget(t_start) and len(tr):
         t1, sums, n = time.perf_counter(), {}, 0
         for batch in iterate_minibatches(demos, learner.cfg.bc.batch_size, rng):

@@ -27,7 +27,7 @@ from nav_common.sim.episode import Episode
 from nav_common.errors import DatasetError
 from nav_common.data.splits import PairIndex
 from nav_common.data.dataset import read_episodes_file, read_split, split_path
-from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories
+from nav_common.data.demos import DemoObservations, Trajectories, build_trajectories, hindsight_relabel
 from nav_common.agent.checkpoint import checkpoint_path, save_checkpoint
 from nav_common.agent.policy import Policy
 from nav_common.sim.scenes import SceneLibrary
@@ -109,17 +109,24 @@ def collect_demos(episodes: list[Episode], scenes: SceneLibrary, env_cfg: EnvCon
     return DemoObservations(build_trajectories(episodes, scenes, env_cfg, cache_dir), scenes, env_cfg)
 
 
-def bc_data(demos, scenes: SceneLibrary | None, env_cfg: EnvConfig):
-    """What train_bc iterates over: DemoObservations (rendered per minibatch) or a list of trajectory dicts."""
-    if isinstance(demos, Trajectories):
-        if scenes is None:
-            raise ValueError("train_bc: Trajectories need `scenes` to render their observations")
-        return DemoObservations(demos, scenes, env_cfg)
+def bc_data(demos, scenes: SceneLibrary | None, env_cfg: EnvConfig, hindsight_seed: int | None = None):
+    """What train_bc iterates over: DemoObservations (rendered per minibatch) or a list of trajectory dicts.
+    hindsight_seed: relabel the trajectories with hindsight goals first (bc.hindsight, as the service's BC)."""
     if isinstance(demos, DemoObservations):
         if demos.camera != env_cfg.camera:
             raise ValueError(f"train_bc: the demonstrations render with {demos.camera}, "
                              f"cfg.env.camera is {env_cfg.camera}")
-        return demos
+        if hindsight_seed is None:
+            return demos
+        demos, scenes = demos.trajectories, demos.scenes
+    if isinstance(demos, Trajectories):
+        if scenes is None:
+            raise ValueError("train_bc: Trajectories need `scenes` to render their observations")
+        if hindsight_seed is not None:
+            demos = hindsight_relabel(demos, hindsight_seed)
+        return DemoObservations(demos, scenes, env_cfg)
+    if hindsight_seed is not None:  # dicts of observations carry no poses and no episode to move the goal of
+        raise ValueError("train_bc: --bc.hindsight needs Trajectories or DemoObservations, not trajectory dicts")
     return [demo_to_trajectory(d) for d in demos]
 
 
@@ -131,7 +138,7 @@ def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
     of trajectory dicts / Demos. Returns the policy (no critic) and one metrics dict per epoch."""
     cfg.check()
     torch.set_num_threads(cfg.torch_threads)
-    trajectories = bc_data(demos, scenes, cfg.env)
+    trajectories = bc_data(demos, scenes, cfg.env, cfg.seed if cfg.bc.hindsight else None)
     policy = make_policy(cfg, critic=False)
     optimizer = make_optimizer(policy, cfg.bc.lr, cfg.bc.adam_eps)
     rng = np.random.default_rng(cfg.seed)

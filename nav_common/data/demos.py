@@ -27,7 +27,7 @@ from nav_common.data.dataset import _rvec, dumps, scene_name
 from nav_common.files import atomic_write
 from nav_common.errors import DatasetError
 from nav_common.sim.episode import Episode, yaw_to_quat
-from nav_common.sim.env import pointgoal
+from nav_common.sim.env import STOP, pointgoal
 from nav_common.sim.render import Renderer
 
 _FORMAT = b"navfleet-demos-v2"  # part of the cache key: caches of the older (observations) format are rebuilt
@@ -81,6 +81,42 @@ class Trajectories:
     def concat(sets: list["Trajectories"]) -> "Trajectories":
         return Trajectories.from_parts([e for t in sets for e in t.episodes],
                                        [t.part(i) for t in sets for i in range(len(t))])
+
+
+# -- hindsight relabelling (GCSL) ----------------------------------------------------------------------------
+_HINDSIGHT_STREAM = 0x68696E64  # "hind": the cuts' own stream beside the noisy demos' [seed, crc32(episode id)]
+
+
+def hindsight_relabel(tr: Trajectories, seed: int) -> Trajectories:
+    """Each trajectory cut at a step k drawn uniformly from 1..L-1 (L actions), deterministically from (seed,
+    episode id): actions[:k] then STOP, poses 0..k plus pose k again (STOP does not move), and the episode's goal
+    moved to pose k, so every kept action is a step towards the goal the agent did reach (GCSL: a sub-optimal
+    demo becomes a demo of the prefix it walked). L == 1 (STOP only) is kept as it is. The episode's geodesic
+    distance and shortest path describe the old goal and are cleared (nothing in BC reads them: DemoObservations
+    reads only scene_id and goal_position); the metrics stay the original ones (they describe the demo)."""
+    if seed < 0:
+        raise ValueError(f"hindsight_relabel: the seed must be >= 0, got {seed}")
+    episodes, parts = [], []
+    for i, ep in enumerate(tr.episodes):
+        actions, pos, yaw, metrics = tr.part(i)
+        if len(actions) > 1:
+            rng = np.random.default_rng([seed, zlib.crc32(ep.episode_id.encode()), _HINDSIGHT_STREAM])
+            k = int(rng.integers(1, len(actions)))  # 1..L-1: at least one action kept, and a new end
+            actions = np.append(actions[:k], STOP)
+            pos, yaw = np.concatenate([pos[: k + 1], pos[k: k + 1]]), np.concatenate([yaw[: k + 1], yaw[k: k + 1]])
+            extra = {key: v for key, v in ep.extra.items() if key != "shortest_paths"}
+            ep = dataclasses.replace(ep, goal_position=pos[k].tolist(), geodesic_distance=None, shortest_path=None,
+                                     extra=extra)
+        episodes.append(ep)
+        parts.append((actions, pos, yaw, metrics))
+    return Trajectories.from_parts(episodes, parts)
+
+
+def hindsight_stats(original: Trajectories, relabelled: Trajectories) -> dict[str, float]:
+    """How many trajectories hindsight_relabel cut and the mean kept share k / L of their actions."""
+    L, cut = original.lengths(), original.lengths() > 1
+    kept = (relabelled.lengths()[cut] - 1) / L[cut]  # a cut trajectory has k + 1 actions
+    return {"relabelled": int(cut.sum()), "kept_fraction": float(kept.mean()) if cut.any() else 1.0}
 
 
 # -- observations, exactly as the env makes them -------------------------------------------------------------

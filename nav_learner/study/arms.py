@@ -42,6 +42,8 @@ ARMS: dict[str, Arm] = {a.name: a for a in (
         "updated as it moves (the paper's absolute goal: -40 % SR in one room)"),
     Arm("ppo_nodist", "ppo", "all", "PPO no distance reward", "PPO without the distance-change reward (the paper: "
         "fails completely)"),
+    Arm("bc_hindsight", "bc", "all", "BC hindsight", "BC on noisy demos (noise hindsight_noise) relabelled with "
+        "hindsight goals: does supervised learning on sub-optimal fragments stitch as PPO does?"),
 )}
 ENV_FLAGS = {"ppo_absgoal": ["--env.goal_frame", "start"], "ppo_nodist": ["--env.distance_reward", "0"]}
 
@@ -78,9 +80,15 @@ def learner_flags(arm: Arm, cfg: StudyConfig) -> list[str]:
              "--ppo.num_minibatches", str(min(2, cfg.envs)), "--ppo.lr", str(cfg.ppo_lr),
              "--ppo.entropy_coef", str(cfg.maxent_entropy_coef if arm.name == "ppo_maxent" else cfg.entropy_coef),
              "--bc.lr", str(cfg.bc_lr), "--bc.batch_size", str(cfg.bc_batch),
-             "--bc.max_grad_norm", "0.5", "--bc.demo_noise", str(cfg.demo_noise if arm.name == "bc_noisy" else 0.0),
+             "--bc.max_grad_norm", "0.5", "--bc.demo_noise", str(_demo_noise(arm, cfg)),
              "--ppo.gae_lambda", str(1.0 if arm.name == "ppo_mc" else cfg.ppo_gae_lambda), *ENV_FLAGS.get(arm.name, [])]
+    if arm.name == "bc_hindsight":
+        flags.append("--bc.hindsight")  # a bool flag takes no value (--bc.hindsight / --no-bc.hindsight)
     return flags + list(cfg.learner_flags)
+
+
+def _demo_noise(arm: Arm, cfg: StudyConfig) -> float:
+    return {"bc_noisy": cfg.demo_noise, "bc_hindsight": cfg.hindsight_noise}.get(arm.name, 0.0)
 
 
 def budget_flags(arm: Arm, cfg: StudyConfig, budget: int) -> list[str]:

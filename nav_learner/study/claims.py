@@ -115,7 +115,7 @@ def needed_parts() -> list[Part]:
 
 
 REPORTED = (("ppo_maxent", "ppo"), ("bc_noisy", "bc"), ("ppo_mc", "ppo"), ("ppo_absgoal", "ppo"),
-            ("ppo_nodist", "ppo"))  # the proposals and ablations: not the paper's claims, reported only
+            ("ppo_nodist", "ppo"), ("bc_hindsight", "bc"))  # proposals and ablations: not the paper's claims, reported
 
 
 def episode_value(kind: str, row: dict) -> float:

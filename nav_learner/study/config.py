@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 ALL_ARMS = ("ppo", "bc", "bc_aug", "ppo_1scene", "bc_1scene", "ppo_1scene_ps", "bc_1scene_tot", "ppo_maxent",
-            "bc_noisy", "ppo_mc", "ppo_absgoal", "ppo_nodist")
+            "bc_noisy", "ppo_mc", "ppo_absgoal", "ppo_nodist", "bc_hindsight")
 
 
 @dataclass
@@ -58,6 +58,8 @@ class StudyConfig:
     bc_lr: float = 1e-3  # BC's learning rate
     bc_batch: int = 16  # trajectories per BC step
     demo_noise: float = 0.2  # bc_noisy: share of demo steps replaced by a random move
+    # bc_hindsight: the same for its demos, which hindsight relabelling then turns into demos of where they went
+    hindsight_noise: float = 0.5
     minutes: float = 60.0  # wall-time cap of one arm's training (the budgets above normally end it first)
     ppo_checkpoint_every: int = 75  # updates between checkpoints (each is evaluated on every split: the curves)
     bc_checkpoint_every: int = 5  # epochs between checkpoints
@@ -106,8 +108,9 @@ class StudyConfig:
             raise ValueError("arm bc_aug needs --train_aug >= 1 (augmented BC's extra pairs per scene)")
         if self.num_val_scenes < 1 or self.unseen_scenes < 1:
             raise ValueError("--num_val_scenes and --unseen_scenes must be >= 1 (the unseen-scenes split)")
-        if not 0.0 <= self.demo_noise < 1.0:
-            raise ValueError(f"--demo_noise must be in [0, 1), got {self.demo_noise}")
+        for name in ("demo_noise", "hindsight_noise"):
+            if not 0.0 <= getattr(self, name) < 1.0:  # 1: no expert step left to recover with
+                raise ValueError(f"--{name} must be in [0, 1), got {getattr(self, name)}")
         if not 0.0 < self.margin < 1.0:
             raise ValueError(f"--margin must be in (0, 1), got {self.margin}")
         if self.plateau_k < 3:

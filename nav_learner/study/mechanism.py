@@ -18,7 +18,8 @@ import numpy as np
 from nav_learner.study import inference
 from nav_learner.study.data import episodes_of
 
-PAIRS = (("ppo", "bc"), ("ppo", "bc_aug"), ("ppo_1scene", "bc_1scene"))
+# bc_hindsight: same train pairs as ppo; if relabelling gives BC PPO's stitching, its PPO-only count should shrink
+PAIRS = (("ppo", "bc"), ("ppo", "bc_aug"), ("ppo_1scene", "bc_1scene"), ("ppo", "bc_hindsight"))
 
 
 def _binary(row: dict) -> int:

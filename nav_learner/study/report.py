@@ -10,14 +10,15 @@ from pathlib import Path
 from nav_learner.study.claims import REPORTED
 from nav_learner.study.data import EVAL_SPLITS
 
-FIGURES = {  # the paper's figures (and one for its two proposals): name -> (caption, arms)
+FIGURES = {  # the paper's figures (and one for its two proposals and hindsight BC): name -> (caption, arms)
     "compr": ("PPO vs BC on the training and zero-shot tasks", ("bc", "ppo")),
     "aug_bc": ("BC, augmented BC and PPO", ("bc", "bc_aug", "ppo")),
     "ablate_scenes": ("PPO and BC on 1 vs 4 training scenes (PPO: same env steps; BC: same epochs)",
                       ("bc_1scene", "bc", "ppo_1scene", "ppo")),
     "ablate_budget": ("1 vs 4 scenes at the other budgets (PPO: 1/N env steps; BC: N x epochs)",
                       ("bc_1scene_tot", "bc", "ppo_1scene_ps", "ppo")),
-    "proposals": ("the paper's proposals: max-entropy PPO, BC on noisy demos", ("ppo", "ppo_maxent", "bc", "bc_noisy")),
+    "proposals": ("the paper's proposals (max-entropy PPO, BC on noisy demos) and hindsight-relabelled BC",
+                  ("ppo", "ppo_maxent", "bc", "bc_noisy", "bc_hindsight")),
     "ablations": ("PPO ablations: GAE lambda 1 (Monte-Carlo), goal in the start frame, no distance-change reward",
                   ("ppo", "ppo_mc", "ppo_absgoal", "ppo_nodist")),
 }
@@ -155,7 +156,7 @@ def write_report(results: dict, out: Path, title: str) -> Path:
               "corrected within each claim; a claim holds when its primary parts all hold and nothing fails. One "
               "seed: 'inconclusive (one seed)'; an arm that hit its cap unconverged: 'inconclusive (not converged)'.",
               "", *verdict_lines(results)]
-    lines += ["## Reported, not judged: the paper's proposals and the ablations", "",
+    lines += ["## Reported, not judged: the paper's proposals, hindsight BC and the ablations", "",
               "The paper: an absolute goal costs PPO 40 % of its SR (one room); without the distance-change reward "
               "PPO fails completely. Differences to the base arm (last-k means, hierarchical 95 % CI):", ""]
     for key, d in results["diffs"].items():

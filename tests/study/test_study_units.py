@@ -10,6 +10,8 @@ from nav_learner.study.config import StudyConfig
 import pytest
 
 from nav_learner.study import stats
+from tests.conftest import assert_one_line
+
 
 def test_intervals():
     lo, hi = stats.wilson(80, 100)
@@ -70,6 +72,8 @@ def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
     got = {name: parse_args(learner_flags(arm, cfg) + budget(arm))[0] for name, arm in ARMS.items()}  # its checks
     assert got["ppo_maxent"].ppo.entropy_coef > got["ppo"].ppo.entropy_coef
     assert got["bc_noisy"].bc.demo_noise == cfg.demo_noise > 0 and got["bc"].bc.demo_noise == 0.0
+    assert got["bc_hindsight"].bc.demo_noise == cfg.hindsight_noise > 0 and got["bc_hindsight"].bc.hindsight
+    assert [n for n, t in got.items() if t.bc.hindsight] == ["bc_hindsight"]
     assert {t.algo for t in got.values()} == {"ppo", "bc"} and got["ppo"].env.camera.width == cfg.camera
     assert got["ppo_mc"].ppo.gae_lambda == 1.0 and got["ppo"].ppo.gae_lambda == cfg.ppo_gae_lambda < 1.0
     assert got["ppo_absgoal"].env.goal_frame == "start" and got["ppo"].env.goal_frame == "agent"
@@ -187,3 +191,34 @@ def test_the_config_knows_every_arm_the_study_defines():
     from nav_learner.study.config import ALL_ARMS
 
     assert list(ARMS) == list(ALL_ARMS)
+
+
+def test_the_hindsight_arm_flags_round_trip_through_the_run_config(tmp_path):
+    from nav_common.config import from_dict, to_dict
+    from nav_common.run_config import load_run_config, save_config
+    from nav_learner.service_config import parse_args
+    from nav_learner.study.arms import ARMS, learner_flags
+
+    cfg = from_dict(StudyConfig, {"preset": "tiny", "hindsight_noise": 0.3}).check()
+    flags = learner_flags(ARMS["bc_hindsight"], cfg)
+    assert "--bc.hindsight" in flags and flags[flags.index("--bc.demo_noise") + 1] == "0.3"
+    for name, arm in ARMS.items():  # no other arm relabels, and only the noisy ones get noise
+        if name != "bc_hindsight":
+            other = learner_flags(arm, cfg)
+            assert "--bc.hindsight" not in other and (name == "bc_noisy") == (
+                other[other.index("--bc.demo_noise") + 1] != "0.0")
+    train, svc = parse_args(flags + ["--service.out", str(tmp_path / "run")])
+    saved = save_config(tmp_path / "config.json", train, svc)
+    assert json.loads(saved.read_text())["train"]["bc"]["hindsight"] is True
+    back = load_run_config(saved)
+    assert back.train.bc.hindsight and back.train.bc.demo_noise == 0.3 and to_dict(back.train) == to_dict(train)
+    assert parse_args(["--config", str(saved), "--no-bc.hindsight"])[0].bc.hindsight is False  # a flag still wins
+
+
+@pytest.mark.parametrize("noise", [1.0, -0.1])
+def test_an_out_of_range_hindsight_noise_is_one_line(noise):
+    from nav_common.config import from_dict
+
+    with pytest.raises(ValueError) as e:
+        from_dict(StudyConfig, {"preset": "tiny", "hindsight_noise": noise}).check()
+    assert_one_line(e, "--hindsight_noise", "[0, 1)")
