@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import signal
 import sys
 import time
@@ -78,7 +79,20 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--first-index", type=int, default=0, help="index of the first worker (seeds its streams)")
     ap.add_argument("--device", default="cpu", help="the workers' policy: cpu (default) | cuda | cuda:N | auto")
     ap.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to wait for the learner")
+    ap.add_argument("--record-paths", metavar="DIR", default=None,
+                    help="PPO: append every ended training episode's path (x, z in cm at every step) to "
+                         "DIR/<worker id>.jsonl, once per rollout (nav_common.agent.path_record; off by default)")
     return ap
+
+
+def _writable_dir(path: str) -> None:
+    """--record-paths DIR: made here (not in each worker), a one-line ValueError when it cannot be."""
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"--record-paths {path}: cannot make the folder ({e.strerror or e})") from None
+    if not os.access(path, os.W_OK):
+        raise ValueError(f"--record-paths {path}: the folder is not writable")
 
 
 def from_config(args, given: set[str]) -> None:
@@ -101,12 +115,14 @@ def _main(argv: list[str] | None = None) -> int:
         keys.check_id(args.run, "--run")
         keys.check_id(f"{args.id_prefix}{args.first_index}", "--id-prefix")
         resolve_device(args.device)  # cuda where torch sees none is one line here, not in each worker
+        if args.record_paths is not None:
+            _writable_dir(args.record_paths)
     except ValueError as e:
         raise UsageError(str(e)) from None
     from nav_actors.worker import WorkerArgs
 
     base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,
-                      args.connect_timeout, device=args.device)
+                      args.connect_timeout, device=args.device, record_paths=args.record_paths)
     stop = {"flag": False}
 
     def on_signal(signum, frame):

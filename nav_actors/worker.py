@@ -4,7 +4,10 @@ PPO loop (DD-PPO's, one rollout per policy version):
     wait for weights(k) (newest on the weights key; a query to the learner's queryable when joining late)
     -> collect T steps with collect_rollout exactly like the local trainer (stopping early when the learner
        says "preempt version k" and >= min_steps are done) -> publish one chunk of version k -> repeat.
-Episodes continue across rollouts (state carries over) as in the local trainer.
+Episodes continue across rollouts (state carries over) as in the local trainer. With --record-paths DIR
+(WorkerArgs.record_paths) the env is stepped through a PathRecorder (nav_common.agent.path_record: it reads poses
+and draws nothing, so the chunks are the same) and every ended episode's path is appended to DIR/<worker id>.jsonl
+after each rollout.
 Policy lag (the weights' meta "lag", the learner's --service.policy_lag): with lag 1 the worker starts its next
 rollout at once with the newest weights it has, as long as the learner will train on that rollout: every
 version is collected once, except the learner's first ("start"), which it trains on twice (updates 1 and 2 of
@@ -31,6 +34,7 @@ import numpy as np
 import torch
 
 from nav_common.agent.device import resolve as resolve_device
+from nav_common.agent.path_record import PathRecorder
 from nav_common.agent.policy import Policy, import_weights
 from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_common.sim.env import PointNavBatchEnv
@@ -58,6 +62,7 @@ class WorkerArgs:
     step_delay_s: float = 0.0  # sleep before every env step: makes this worker a straggler (tests, benchmarks)
     lose_chunks: tuple[int, ...] = ()  # fault injection: these rollouts (0-based) are collected but never sent
     device: str = "cpu"  # --device of the actor's policy (cuda for GPU simulator nodes)
+    record_paths: str | None = None  # PPO: append every ended training episode's path to <this>/<worker id>.jsonl
 
 
 class _Stop(Exception):
@@ -221,6 +226,9 @@ class Worker:
                                           SceneLibrary(spec.scene_dir), fields=self.fields.store)
         gen = torch.Generator().manual_seed(action_seed)
         state = storage = None
+        # --record-paths: the env seen through a recorder (its poses read, its episode source wrapped, nothing drawn)
+        rec = PathRecorder(env, f"{a.record_paths}/{a.worker_id}.jsonl") if a.record_paths else None
+        acting = rec or env
 
         def should_stop(t: int) -> bool:
             if a.step_delay_s:
@@ -241,14 +249,18 @@ class Worker:
             self.uses += 1
             wait_s = time.perf_counter() - t_wait  # idle: no weights the learner would train on yet
             if state is None:
-                state = ActorState.initial(self.policy, env.reset())
+                state = ActorState.initial(self.policy, acting.reset())
                 storage = RolloutStorage.like(spec.rollout_steps, state.obs, state.hidden)
             self.preempt_at = self.preempts.pop((self.version, self.uses), None)  # came before this rollout began
             self.preempts = {k: v for k, v in self.preempts.items() if k > (self.version, self.uses)}
             t0 = time.perf_counter()
-            state, bootstrap, ended, returns = collect_rollout(self.policy, env, storage, state, gen, should_stop)
+            if rec is not None:
+                rec.version = self.version
+            state, bootstrap, ended, returns = collect_rollout(self.policy, acting, storage, state, gen, should_stop)
             if self.stop:
                 raise _Stop
+            if rec is not None:
+                rec.flush()  # once per rollout: the episodes that ended in it
             collect_s = time.perf_counter() - t0
             ended = [plain_metrics(m) for m in ended]
             # sent_at: the chunk-path clock; wait_s: this worker idle before the rollout (no usable weights)

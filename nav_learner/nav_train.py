@@ -17,10 +17,10 @@ case reaps every child and grandchild (SIGTERM, grace, SIGKILL of each process g
 The run's config is resolved here once, from nav-train's flags, the benchmark's settings and the nav-learner
 flags below, and handed over as one file: <out>/run_config.json (the shape of the config.json the learner
 saves), read by every child with `--config`: nav-learner (only the resume decision travels as a flag beside it),
-nav-actor (its run id and router; beside it --workers and --connect-timeout) and nav-eval (dataset, run folder,
-run id, router, seed, W&B; beside it --split and --workers).
+nav-actor (its run id and router; beside it --workers, --connect-timeout and, with --record-paths, --record-paths
+<out>/paths) and nav-eval (dataset, run folder, run id, router, seed, W&B; beside it --split and --workers).
 The run folder (--out): run_config.json, config.json, log.jsonl (one row per update), eval.jsonl, tb/ (TensorBoard),
-checkpoints/, eval/ (nav-eval's per-episode results), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
+checkpoints/, eval/ (nav-eval's per-episode results), paths/ (with --record-paths: the training episodes' paths), learner.log, actors.log and evaluator.log (the children's output), data/ (the benchmark, unless --data).
 Flags it does not know are nav-learner flags (`--ppo.lr 5e-4`, `--env.camera.width 64 ...`), checked before
 anything starts.
 """
@@ -80,6 +80,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--learner-threads", type=int, default=1,
                    help="torch threads of the learner's update (default 1)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
+    p.add_argument("--record-paths", action="store_true",
+                   help="the actors record every ended training episode's path in <out>/paths/<worker id>.jsonl "
+                        "(nav-actor --record-paths; the study's coverage analysis reads them)")
     add_alias(p, "--envs", "--num-envs")  # the old spellings (scripts, the study's runs)
     add_alias(p, "--eval-every", "--checkpoint-every")
     add_alias(p, "--learner-eval-every", "--service.eval_every")  # its nav-train-only name before
@@ -111,8 +114,9 @@ def learner_argv(a, extra: list[str], bench, data: Path, run: str, endpoint: str
 
 def actor_argv(a, run_config: Path) -> list[str]:
     """nav-actor's command line: the run's file (its run id and router) plus what is the actors' own."""
+    rec = ["--record-paths", str((Path(a.out) / "paths").resolve())] if a.record_paths else []
     return ["-m", "nav_actors.main", "--config", str(run_config), "--workers", str(a.workers),
-            "--connect-timeout", "120"]
+            "--connect-timeout", "120", *rec]
 
 
 def eval_argv(a, run_config: Path) -> list[str]:

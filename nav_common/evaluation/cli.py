@@ -12,7 +12,9 @@ flags override it, and a camera that differs from the one the checkpoint was tra
 any --policy.* setting the checkpoint's architecture does not have. Outputs go to the run folder (or --out):
 eval/{ckpt}-{split}.json (per-episode rows + aggregate), a line per (checkpoint, split) in eval.jsonl, and
 with --viz K, eval/viz/{ckpt}/{split}-NNNN.png (map, paths, legend, scale bar); with --video K,
-eval/video/{ckpt}/{split}-NNNN.mp4 (or .gif: --video-format gif; nav_common/evaluation/video.py). Bad input: one line on stderr, exit 2.
+eval/video/{ckpt}/{split}-NNNN.mp4 (or .gif: --video-format gif; nav_common/evaluation/video.py); with --paths,
+every episode's path (x, z in cm) in eval/{ckpt}-{split}.paths.jsonl.gz (nav_common/agent/path_record.py).
+Bad input: one line on stderr, exit 2.
 
   nav-eval --config RUN/run_config.json --split unseen_pairs      (how nav-train starts it)
       The run's one config (nav-train's run_config.json, a run folder's config.json, a nav-learner --config file)
@@ -76,6 +78,8 @@ def parser() -> argparse.ArgumentParser:
                          "goal vector, action (eval/video/)")
     ap.add_argument("--video-format", default="mp4", choices=("mp4", "gif"),
                     help="mp4 (default; codec mp4v: VLC, mpv, QuickTime) or gif (plays anywhere, larger)")
+    ap.add_argument("--paths", action="store_true",
+                    help="also save every episode's path (x, z in cm) beside its result: eval/{ckpt}-{split}.paths.jsonl.gz")
     ap.add_argument("--scene-dir", help="folder that relative scene paths resolve against")
     ap.add_argument("--poll", type=float, default=2.0, help="--watch: seconds between folder scans")
     ap.add_argument("--exit-when-idle", type=float, default=None, metavar="S",
@@ -211,6 +215,7 @@ class Evaluator:
 
     def evaluate(self, path: Path | None, out_dir: Path) -> list[dict]:
         from nav_common.agent.checkpoint import load_checkpoint, policy_from_checkpoint
+        from nav_common.agent.path_record import write_eval_paths
         from nav_common.evaluation import output
         from nav_common.evaluation.runner import ActorSpec
         from nav_common.evaluation.stats import aggregate
@@ -235,6 +240,8 @@ class Evaluator:
             agg = aggregate(rows, a.seed, a.bootstrap)
             agg["wall_s"] = round(time.perf_counter() - t0, 3)
             res = output.write_result(out_dir, name, split, header, rows, agg)
+            if a.paths:
+                write_eval_paths(res, rows)
             line = output.jsonl_line(header, split, agg, res)
             if output.append_jsonl(out_dir / "eval.jsonl", line):
                 self.curves.add(out_dir, line)
@@ -242,7 +249,8 @@ class Evaluator:
                     self.wandb.log(line.get("env_steps") or line["step"],
                                    {m: line[m] for m in output.SUMMARY_METRICS}, f"eval/{split}")
             if a.viz:
-                output.draw_rows(rows, eps, SceneLibrary(a.scene_dir), out_dir / "eval" / "viz" / name, split)
+                output.draw_rows([r for r in rows if r["index"] < a.viz], eps, SceneLibrary(a.scene_dir),
+                                 out_dir / "eval" / "viz" / name, split)  # (--paths records every row's path)
             if a.video:
                 self._videos(spec, eps, env_cfg, out_dir / "eval" / "video" / name, split)
             if self.on_line is not None:
@@ -270,7 +278,7 @@ class Evaluator:
 
         a = self.a
         kw = dict(scene_dir=a.scene_dir, dataset=a.dataset, workers=a.workers, num_envs=a.num_envs, chunk=a.chunk,
-                  record=set(range(a.viz)))
+                  record=set(range(len(eps) if a.paths else a.viz)))
         if a.no_progress:
             return evaluate_episodes(spec, eps, env_cfg, **kw)
         with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

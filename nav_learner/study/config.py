@@ -74,6 +74,9 @@ class StudyConfig:
     greedy_eval: bool = True  # also evaluate the final checkpoint with argmax actions
     extra_eval_seeds: int = 2  # and with this many further action-sampling seeds
     expert_eval: bool = True  # evaluate the shortest-path expert (claim 4's margin: its own SR - SPL gap)
+    # the mechanism's coverage (nav_learner.study.coverage): the PPO arms' actors record their training paths and the
+    # final checkpoint's unseen-pair evaluation of those and the BC arms saves its paths
+    record_paths: bool = True
     # -- tuning (nav-study --tune): lr x epochs per algorithm on a dev split that no verdict reads ----------------
     tune_lr_factors: list[float] = field(default_factory=lambda: [0.33, 1.0, 3.0])  # x ppo_lr / bc_lr, each tried
     tune_ppo_epochs: list[int] = field(default_factory=lambda: [2, 4])  # PPO epochs per update, each tried

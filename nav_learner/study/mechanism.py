@@ -6,8 +6,10 @@
 - unseen-pair success by distance to the nearest training pair: d = min over the arm's training pairs in the same
   scene of |s0 - s0'| + |g - g'| (horizontal metres); SR per distance tercile. Imitation should fall off with d
   faster than stitching does.
-Not measured yet (no rollout paths are recorded): coverage of PPO's successful paths by its own training-rollout
-segments vs the expert's paths.
+- coverage (nav_learner.study.coverage): how much of each successful unseen-pair path of the final checkpoint is
+  made of fragments of the arm's own training rollouts vs of the expert's paths on its training pairs (and, for the
+  BC arms, of the expert's paths). Stitching predicts PPO's paths are covered by its own rollouts' fragments more
+  than by the expert's, in several fragments.
 """
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nav_learner.study import inference
+from nav_learner.study import coverage, inference
 from nav_learner.study.data import episodes_of
 
 PAIRS = (("ppo", "bc"), ("ppo", "bc_aug"), ("ppo_1scene", "bc_1scene"))
@@ -89,7 +91,8 @@ def by_distance(rows: dict, views: dict, arms=("ppo", "bc", "bc_aug"), bins: int
     return out
 
 
-def analyses(rows: dict, views: dict) -> dict:
+def analyses(rows: dict, views: dict, done: dict | None = None) -> dict:
+    """done: {arm: {seed: done.json record}} (the coverage analysis reads the runs' recorded paths)."""
     out = {"contingency": {}}
     for a, b in PAIRS:
         for split in ("seen_pairs", "unseen_pairs", "unseen_scenes"):
@@ -100,4 +103,8 @@ def analyses(rows: dict, views: dict) -> dict:
         out["distance"] = by_distance(rows, views)
     except (OSError, ValueError, KeyError) as e:  # a view folder gone (rows from elsewhere): say so, keep the rest
         out["distance"] = {"error": str(e)}
+    try:
+        out["coverage"] = coverage.analyse(done or {})
+    except (OSError, ValueError, KeyError) as e:  # a run or view folder gone: say so, keep the rest
+        out["coverage"] = {"error": f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"}
     return out

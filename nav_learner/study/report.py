@@ -131,6 +131,34 @@ def mechanism_lines(results: dict) -> list[str]:
             lines.append(f"- {arm}: " + ", ".join("-" if x["sr"] is None else f"{x['sr']:.3f} (n {x['n']})" for x in b))
     elif d:
         lines += ["", f"distance analysis: {d.get('error')}"]
+    return lines + coverage_lines(m.get("coverage"))
+
+
+def coverage_lines(c: dict | None) -> list[str]:
+    """The coverage table (nav_learner.study.coverage; docs/study.md says how to read it)."""
+    if not c:
+        return ["", "coverage: not measured (no arm with recorded paths: StudyConfig.record_paths)"]
+    if "arms" not in c:
+        return ["", f"coverage: {c.get('error')}"]
+    p = c["params"]
+    lines = ["", f"Coverage of the successful {p['split']} paths (final checkpoint) by fragments of one library "
+             f"trajectory each (within {p['radius_m']:g} m point for point, {p['direction']}, >= {p['min_points']} "
+             "points); means per path, n = paths (pooled seeds):", "",
+             "| arm | library | n | coverage | fragments / path | longest (points) | library (episodes / points) |",
+             "|---|---|---|---|---|---|---|"]
+    for arm, a in c["arms"].items():
+        sizes = [s["library_size"] for s in a["per_seed"].values() if "library_size" in s]
+        for lib, v in a["pooled"].items():
+            size = " + ".join(f"{s[lib]['episodes']} / {s[lib]['points']}" for s in sizes if isinstance(s.get(lib), dict))
+            if any(s.get("subsampled") for s in sizes) and lib == "own_rollouts":
+                size += " (subsampled)"
+            cells = " | ".join(f"{v[k]:.3f}" if k == "coverage" else f"{v[k]:.2f}" for k in ("coverage", "fragments",
+                                                                                             "longest")) \
+                if v["n"] else "- | - | -"
+            lines.append(f"| {arm} | {lib} | {v['n']} | {cells} | {size or '-'} |")
+        notes = [f"seed {s}: {v['note']}" for s, v in a["per_seed"].items() if "note" in v]
+        if notes:
+            lines.append(f"| {arm} | - | 0 | {'; '.join(notes)} | | | |")
     return lines
 
 

@@ -151,7 +151,7 @@ def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: di
                "settings": {k: getattr(cfg, k) for k in ("margin", "gap_scale", "gap_floor", "bootstrap", "plateau_k",
                                                           "plateau_delta", "cap_factor", "vary_data_seed")},
                "deviations": deviations(cfg), "ci_method": stats.__doc__.strip(),
-               "mechanism": mechanism.analyses(rows, views),
+               "mechanism": mechanism.analyses(rows, views, done),
                "distribution_shift": distribution_shift(cfg, views, arms)}
     results["verdicts"] = all_verdicts(results, cfg.margin, 0.05, cfg.gap_scale, cfg.gap_floor)
     results["rows"] = {arm: {str(s): r for s, r in x.items()} for arm, x in rows.items()}

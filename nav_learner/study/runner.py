@@ -14,7 +14,9 @@ when that checkpoint already spent the budget, goes straight to the plateau test
 
 The final checkpoint is evaluated by nav-eval on the three splits with the watcher's settings (same seed, actions
 sampled), so a result the watcher already wrote (eval/<ckpt>-<split>.json) is reused and a missing one is made
-by `nav-eval --checkpoint`. nav-train runs in this process's group (Ctrl-C reaches both; it stops its children);
+by `nav-eval --checkpoint`. With StudyConfig.record_paths, the coverage arms (study.coverage) train with nav-train
+--record-paths (DIR/runs/<arm>/seed<k>/paths/<worker>.jsonl) and their final unseen-pair evaluation is made with
+nav-eval --paths (a watcher result without its paths file is evaluated again: the same rows). nav-train runs in this process's group (Ctrl-C reaches both; it stops its children);
 a SIGTERM to nav-study is passed on to nav-train, which stops at once and reaps its children.
 """
 from __future__ import annotations
@@ -28,10 +30,11 @@ import time
 from pathlib import Path
 
 from nav_common.agent.checkpoint import list_checkpoints, load_checkpoint
+from nav_common.agent.path_record import paths_path
 from nav_common.errors import CheckpointError
 from nav_common.evaluation.output import result_path
 from nav_common.procs import Supervisor, checkout_env
-from nav_learner.study import convergence
+from nav_learner.study import convergence, coverage
 from nav_learner.study.arms import Arm, budget_flags, cap_budget, extension, first_budget, learner_flags
 from nav_learner.study.config import StudyConfig
 from nav_learner.study.data import EVAL_SPLITS, episodes_of
@@ -91,14 +94,15 @@ def train_argv(arm: Arm, cfg: StudyConfig, seed: int, run: Path, view: Path, res
             "--workers", str(cfg.workers), "--num-envs", str(cfg.envs), "--seed", str(seed), *sp,
             "--eval-workers", str(cfg.eval_workers), "--eval-wait", "3600", "--learner-threads",
             str(cfg.learner_threads), "--no-dashboard", *learner_flags(arm, cfg), *budget_flags(arm, cfg, budget),
+            *(["--record-paths"] if cfg.record_paths and arm.name in coverage.ROLLOUT_ARMS else []),
             *(["--service.resume"] if resume else [])]
 
 
 def eval_argv(cfg: StudyConfig, seed: int, ckpt: Path, out: Path, view: Path, split: str,
-              greedy: bool = False) -> list[str]:
+              greedy: bool = False, paths: bool = False) -> list[str]:
     return [sys.executable, "-m", "nav_common.evaluation.cli", "--dataset", str(view), "--split", split,
             "--checkpoint", str(ckpt), "--out", str(out), "--seed", str(seed), "--workers", str(cfg.eval_workers),
-            "--no-progress", *(["--greedy"] if greedy else [])]
+            "--no-progress", *(["--greedy"] if greedy else []), *(["--paths"] if paths else [])]
 
 
 def progress_of(arm: Arm, cfg: StudyConfig, run: Path, total: float | None = None) -> tuple[float, float]:
@@ -181,10 +185,12 @@ def _complete_evals(cfg: StudyConfig, seed: int, run: Path, view: Path, splits, 
 
 
 def _evaluate(cfg: StudyConfig, seed: int, final: Path, run: Path, view: Path, out: Path, split: str, tick, what: str,
-              greedy: bool = False) -> str:
+              greedy: bool = False, paths: bool = False) -> str:
+    """The result file of `final` on `split` (made unless there); with `paths`, also its paths file (a result the
+    watcher made without one is evaluated again with --paths: the same rows, as the settings are the same)."""
     res = result_path(out, final.stem, split)
-    if not res.is_file():
-        _run(eval_argv(cfg, seed, final, out, view, split, greedy), run / "nav-eval-final.log", what, tick)
+    if not res.is_file() or (paths and not paths_path(res).is_file()):
+        _run(eval_argv(cfg, seed, final, out, view, split, greedy, paths), run / "nav-eval-final.log", what, tick)
     return str(res)
 
 
@@ -213,7 +219,9 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None, splits
             budget = min(cap, budget + extension(arm, cfg))
         final = list_checkpoints(run / "checkpoints")[-1][1]
         what = f"nav-eval ({arm.name}, seed {seed})"
-        evals = {s: _evaluate(cfg, seed, final, run, view, run, s, tick, what) for s in splits}
+        paths = cfg.record_paths and arm.name in coverage.PATH_EVAL_ARMS  # the coverage analysis' query paths
+        evals = {s: _evaluate(cfg, seed, final, run, view, run, s, tick, what, paths=paths and s == coverage.SPLIT)
+                 for s in splits}
         diag = {}
         if cfg.greedy_eval:
             diag["greedy"] = {s: _evaluate(cfg, seed, final, run, view, run / "diag" / "greedy", s, tick, what, True)

@@ -240,3 +240,25 @@ def test_video_format_gif_is_an_animated_gif_of_the_evaluated_episode(dataset, t
 
     img = cv2.imread(str(png))
     assert img.shape[1] >= 260  # the legend strip is at least that wide: it names every colour
+
+
+def test_paths_saves_every_episodes_path_beside_the_same_rows(dataset, tmp_path):
+    from nav_common.agent.path_record import paths_path, read_paths
+
+    ckpt = make_checkpoint(tmp_path / "run")
+    base = ["--dataset", str(dataset), "--split", "unseen_pairs", "--checkpoint", str(ckpt), "--no-progress"]
+    assert run([*base, "--out", str(tmp_path / "plain")]) == 0
+    assert run([*base, "--out", str(tmp_path / "paths"), "--paths", "--viz", "1"]) == 0
+    res = tmp_path / "paths" / "eval" / f"{ckpt.stem}-unseen_pairs.json"
+    plain = json.loads((tmp_path / "plain" / "eval" / res.name).read_text())["episodes"]
+    rows = json.loads(res.read_text())["episodes"]
+    assert rows == plain and not any("path" in r for r in rows)  # --paths changes no row
+    lines = read_paths(paths_path(res))
+    assert paths_path(res).name == f"{ckpt.stem}-unseen_pairs.paths.jsonl.gz"
+    assert [d["index"] for d in lines] == list(range(len(rows)))
+    assert [(d["episode_id"], d["success"]) for d in lines] == [(r["episode_id"], int(r["success"] > 0)) for r in rows]
+    for d, r in zip(lines, rows):
+        step = np.hypot(*np.diff(np.asarray(d["xz_cm"], float), axis=0).T)
+        assert np.all(step > 0) and np.all(step <= 26.5)  # repeats dropped; at most one forward step apart
+        assert abs(step.sum() / 100 - r["path_length"]) <= 0.015 * len(step) + 1e-9
+    assert [p.name for p in (tmp_path / "paths" / "eval" / "viz" / ckpt.stem).iterdir()] == ["unseen_pairs-0000.png"]

@@ -13,9 +13,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nav_common.agent.checkpoint import list_checkpoints
+from nav_learner.study import coverage
 from nav_learner.study.data import EVAL_SPLITS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -79,6 +81,36 @@ def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
     assert set(res["expert_gap"]) == set(EVAL_SPLITS)  # the expert was evaluated (claim 4's margin)
     with gzip.open(out / "results.json.gz", "rt") as f:
         full = json.load(f)
+    # the mechanism's coverage: ppo's actors recorded its training paths, its final unseen-pair evaluation its paths
+    run = out / "runs" / "ppo" / "seed0"
+    assert (run / "paths" / "w0.jsonl").stat().st_size > 0
+    assert (run / "eval" / f"{Path(json.loads((run / 'done.json').read_text())['checkpoint']).stem}"
+            "-unseen_pairs.paths.jsonl.gz").is_file()
+    cov = res["mechanism"]["coverage"]
+    assert cov["params"] == {"radius_m": 0.15, "min_points": 4, "direction": "forward",
+                             "max_library_points": 2_000_000, "split": "unseen_pairs"}
+    assert set(cov["arms"]) == {"ppo"}  # bc_noisy is not a coverage arm
+    seed0 = cov["arms"]["ppo"]["per_seed"]["0"]
+    if seed0["n"] == 0:
+        assert seed0["note"] == "no successful episodes on unseen_pairs"
+    else:
+        libs = seed0["libraries"]
+        assert set(libs) == {"own_rollouts", "own_rollouts_sized", "expert"}
+        for v in libs.values():
+            assert v["n"] == seed0["n"] and 0.0 <= v["coverage"] <= 1.0 and v["fragments"] >= 0 and v["longest"] >= 0
+        size = seed0["library_size"]
+        assert size["own_rollouts"]["episodes"] > 0 and size["expert"]["episodes"] == 12 and not size["subsampled"]
+        assert size["own_rollouts_sized"]["points"] <= size["expert"]["points"]
+    assert "| ppo | expert |" in (out / "report.md").read_text() or seed0["n"] == 0
+    # the libraries from the real run (whatever the tiny policy's successes): the expert's own training paths are
+    # one fragment each of the expert library; the recorded training episodes are the run's and move in steps
+    rec = json.loads((run / "done.json").read_text())
+    expert, own = coverage.expert_library(Path(rec["view"]), run), coverage.rollout_library(run)
+    assert sum(map(len, expert.values())) == 12 and set(own) <= set(expert) and own
+    libs = {s: coverage.Library(t) for s, t in expert.items()}
+    stats = coverage.measure([(s, q) for s, t in expert.items() for q in t], libs, 0.15, 4)
+    assert all(r["coverage"] == 1.0 and r["fragments"] == 1 for r in stats if r["points"] >= 4)
+    assert all(np.all(np.hypot(*np.diff(q, axis=0).T) <= 0.265) for t in own.values() for q in t)
     rows = full["rows"]["ppo"]["0"]["unseen_pairs"]
     assert len(rows) == res["arms"]["ppo"]["pooled"]["unseen_pairs"]["success"]["n"]
     assert all("|" in k and 0.0 <= r["success"] <= 1.0 for k, r in rows.items())
