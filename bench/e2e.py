@@ -31,7 +31,6 @@ first rollouts).
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import sys
@@ -62,6 +61,8 @@ from nav_actors.main import reap, spawn_workers
 from nav_actors.worker import WorkerArgs
 from nav_common.transport.bus import free_port
 from nav_learner.learner import Learner
+from nav_common.heap import retain_freed_memory
+from bench.reference_update import ReferenceUpdate, save_case
 
 
 def make_cfg(a, num_envs: int) -> TrainConfig:
@@ -90,8 +91,9 @@ def components(a, episodes, scenes) -> dict:
     acting loop (collect_rollout, the initial policy, the run's episodes and resets) after a warm-up rollout:
     t_sim = env.step seconds per env step, t_infer = the rest of the loop (Policy.act, storage, truncation
     values) per env step, t_train = ppo_update seconds per sample of a workers x B batch, t_train_reference = the same
-    update on the same batch with every speed-up off (ppo_update(reference=True), per-parameter Adam), timed
-    interleaved with t_train; update_speedup = t_train_reference / t_train."""
+    update on the same batch with every speed-up off (ppo_update(reference=True), per-parameter Adam, glibc's heap
+    defaults: a sibling process, bench/reference_update.py), timed alternately with t_train; update_speedup =
+    t_train_reference / t_train."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
@@ -116,17 +118,16 @@ def components(a, episodes, scenes) -> dict:
     storage = RolloutStorage.like(a.T, state.obs, state.hidden)
     _, boot, _, _ = collect_rollout(policy, env, storage, state, gen)
     batch, opt = storage.to_batch(boot), make_optimizer(policy, 1e-3)
-    ref_policy = copy.deepcopy(policy)
-    ref_opt = make_optimizer(ref_policy, 1e-3, reference=True)
-    ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))  # warm-up
-    ppo_update(ref_policy, ref_opt, batch, big.ppo, torch.Generator().manual_seed(0), reference=True)
-    fast_s, ref_s = 0.0, 0.0
-    for _ in range(2):  # interleaved, so a drift in the box's load hits both alike
-        t0 = time.perf_counter()
-        ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))
-        t1 = time.perf_counter()
-        ppo_update(ref_policy, ref_opt, batch, big.ppo, torch.Generator().manual_seed(0), reference=True)
-        fast_s, ref_s = fast_s + t1 - t0, ref_s + time.perf_counter() - t1
+    retain_freed_memory()  # the learner's default (TrainConfig.retain_heap); the reference's process keeps glibc's
+    with tempfile.TemporaryDirectory() as tmp:
+        save_case(Path(tmp) / "case.pt", policy, batch, big.ppo)  # before the warm-up: the same weights
+        with ReferenceUpdate(Path(tmp) / "case.pt") as ref:
+            ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))  # warm-up
+            fast_s, ref_s = 0.0, 0.0
+            for _ in range(2):  # alternated, so a drift in the box's load hits both alike
+                t0 = time.perf_counter()
+                ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))
+                fast_s, ref_s = fast_s + time.perf_counter() - t0, ref_s + ref.seconds()
     t_train = fast_s / (2 * a.T * big.num_envs)
     t_train_reference = ref_s / (2 * a.T * big.num_envs)
     torch.set_num_threads(a.learner_threads)  # the same update with the learner's threads

@@ -93,6 +93,7 @@ class TrainConfig:
     demo_cache: str | None = None  # BC expert-trajectory cache folder; None: {dataset}/demos with dataset, else none
     rules: EpisodeRules = field(default_factory=EpisodeRules)  # habitat's sampling rules for new pairs
     torch_threads: int = 1  # intra-op threads of this process; 1 in actor workers
+    retain_heap: bool = True  # keep freed memory in the heap (glibc; nav_common/heap.py): no page faults per update
     device: str = "auto"  # auto | cpu | cuda | cuda:N: where the policy and the update live (auto: cuda if seen)
     amp: bool = False  # bfloat16 autocast of the update's forward, CUDA only (measured slower on this CPU box)
     compile: bool = False  # torch.compile the policy's visual encoder (the update's largest cost)

@@ -52,7 +52,7 @@ from nav_learner.barrier import Barrier
 from nav_learner.gather import Gather, assemble
 from nav_learner.inbox import Inbox
 from nav_learner.join import JoinDesk
-from nav_learner.policy_init import make_policy
+from nav_learner.policy_init import make_policy, process_settings
 from nav_learner.train_log import Logger, episode_stats
 from nav_learner.ppo import make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser, save_config  # noqa: F401 (re-exported)
@@ -71,7 +71,7 @@ class Learner:
         self.out = Path(svc.out)
         self.incarnation = uuid.uuid4().hex[:12]
         self.stopping = False
-        torch.set_num_threads(cfg.torch_threads)
+        process_settings(cfg)
         self.policy = make_policy(cfg, critic=cfg.algo == "ppo")
         ppo_or_bc = cfg.ppo if cfg.algo == "ppo" else cfg.bc
         self.optimizer = make_optimizer(self.policy, ppo_or_bc.lr, ppo_or_bc.adam_eps)

@@ -37,7 +37,7 @@ from nav_common.agent.evaluate import evaluate
 from nav_common.agent.rollout import ActorState, RolloutStorage, collect_rollout
 from nav_learner.train_config import TrainConfig
 from nav_learner.episodes import sample_episodes, uniform_source  # noqa: F401 (moved; importers of this module)
-from nav_learner.policy_init import make_policy
+from nav_learner.policy_init import make_policy, process_settings
 from nav_learner.train_log import Logger, episode_stats as _episode_stats  # noqa: F401
 from nav_common.data.fields import open_field_store
 
@@ -57,7 +57,7 @@ def train_ppo(cfg: TrainConfig, episodes: list[Episode], scenes: SceneLibrary,
     Returns the policy and one metrics dict per update (PPO losses, episodes ended in that rollout, SPS).
     `fields`: a dataset's goal-field store for the env (see _field_store), None: the env's own cache."""
     cfg.check()
-    torch.set_num_threads(cfg.torch_threads)
+    process_settings(cfg)
     policy = make_policy(cfg, critic=True)
     optimizer = make_optimizer(policy, cfg.ppo.lr, cfg.ppo.adam_eps)
     act_gen = torch.Generator().manual_seed(cfg.seed)
@@ -137,7 +137,7 @@ def train_bc(cfg: TrainConfig, demos: list, scenes: SceneLibrary | None = None,
     trajectories per gradient step. `demos`: collect_demos' DemoObservations, Trajectories (+ scenes), or a list
     of trajectory dicts / Demos. Returns the policy (no critic) and one metrics dict per epoch."""
     cfg.check()
-    torch.set_num_threads(cfg.torch_threads)
+    process_settings(cfg)
     trajectories = bc_data(demos, scenes, cfg.env, cfg.seed if cfg.bc.hindsight else None)
     policy = make_policy(cfg, critic=False)
     optimizer = make_optimizer(policy, cfg.bc.lr, cfg.bc.adam_eps)
