@@ -50,10 +50,13 @@ def test_nav_study_preset_paper_runs_its_network_with_tiny_counts(tmp_path):
             "--seen_pairs", "3", "--unseen_pairs", "3", "--train_aug", "4", "--unseen_scenes", "4",
             "--max_geodesic", "2.5", "--camera", "64", "--max_steps", "24", "--workers", "1", "--envs", "2",
             "--rollout_steps", "8", "--ppo_epochs", "1", "--ppo_steps", "16", "--minutes", "5",
-            "--ppo_checkpoint_every", "1", "--bootstrap", "200", "--learner_threads", "1", "--eval_workers", "1",
-            # no budget extension and no extra final evaluations (the preset's own are for a cluster)
-            "--cap_factor", "1", "--no-greedy_eval", "--extra_eval_seeds", "0"]
-    # --ppo_steps 16 = one update of 8 steps x 2 envs: one checkpoint for the study to evaluate on every split
+            "--ppo_checkpoint_every", "0", "--bootstrap", "200", "--learner_threads", "1", "--eval_workers", "1",
+            # no budget extension and no extra final evaluations (the preset's own are for a cluster); no expert
+            # evaluation and no path recording (nothing here reads them; paths: unseen_pairs evaluated again)
+            "--cap_factor", "1", "--no-greedy_eval", "--extra_eval_seeds", "0", "--no-expert_eval",
+            "--no-record_paths"]
+    # --ppo_steps 16 = one update of 8 steps x 2 envs; --ppo_checkpoint_every 0: its one checkpoint is the final
+    # one (none of the untrained start), for the study to evaluate on every split
     r = subprocess.run([sys.executable, "-m", "nav_learner.study.cli", "--preset", "paper", "--out", str(out),
                         "--no-progress", "--arms", "ppo", "--seeds", "0", *tiny],
                        capture_output=True, text=True, timeout=1200, env=ENV)

@@ -20,8 +20,10 @@ TINY = ["--train", "3", "--seen", "2", "--unseen", "2", "--aug", "2", "--max-geo
 
 
 def study(out: Path, *extra: str):
+    # no expert evaluation and no path recording: these tests read neither (tests/study/test_study_e2e.py does),
+    # and each is a nav-eval process more (paths: BC's final unseen-pair evaluation is made again with --paths)
     argv = [sys.executable, "-m", "nav_learner.study.cli", "--preset", "tiny", "--out", str(out), "--no-progress",
-            *extra]
+            "--no-expert_eval", "--no-record_paths", *extra]
     return subprocess.run(argv, env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
                           timeout=900)
 

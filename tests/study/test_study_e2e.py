@@ -154,7 +154,10 @@ def _groups_of_run(run: Path) -> set[int]:
 def test_killed_arm_resumes_from_its_last_checkpoint(tmp_path, tiny_data):
     out = tmp_path / "study"
     shutil.copytree(tiny_data, out / "data", symlinks=True)
-    args = ("--arms", "ppo", "--ppo_steps", "192", "--ppo_checkpoint_every", "2")  # 12 updates of 16 steps
+    # 12 updates of 16 steps; no expert evaluation and no path recording: this test reads neither (the first test
+    # does), and each costs a nav-eval process (paths: the final unseen-pair evaluation is made again with --paths)
+    args = ("--arms", "ppo", "--ppo_steps", "192", "--ppo_checkpoint_every", "2", "--no-expert_eval",
+            "--no-record_paths")
     run = out / "runs" / "ppo" / "seed0"
     p = study(out, *args, popen=True)
     try:
@@ -185,7 +188,8 @@ def test_killed_arm_resumes_from_its_last_checkpoint(tmp_path, tiny_data):
     assert Path(done["checkpoint"]).name == "ckpt-000012.pt"
     assert json.loads((run / "config.json").read_text())["service"]["resume"] is True
     # a larger budget later continues the finished arm from its final checkpoint (budgets are cumulative)
-    r = study(out, "--arms", "ppo", "--ppo_steps", "224", "--ppo_checkpoint_every", "2")
+    r = study(out, "--arms", "ppo", "--ppo_steps", "224", "--ppo_checkpoint_every", "2", "--no-expert_eval",
+              "--no-record_paths")
     assert r.returncode == 0, r.stderr
     updates = [json.loads(x)["update"] for x in (run / "log.jsonl").read_text().splitlines() if x.strip()]
     assert updates[-3:] == [12, 13, 14]
