@@ -166,7 +166,8 @@ def distributed(a, episodes, store: bool = True, fetch: bool = False) -> tuple[f
                                              min_workers=a.workers, policy_lag=lag), episodes)
         procs = []
         try:
-            procs = spawn_workers(a.workers, WorkerArgs(run, "", 0, endpoint, connect_timeout=120), prefix="e")
+            procs = spawn_workers(a.workers, WorkerArgs(run, "", 0, endpoint, connect_timeout=120, nice=a.actor_nice),
+                                  prefix="e")
             t = threading.Thread(target=learner.run)
             t.start()
             t.join()
@@ -197,6 +198,7 @@ def main() -> None:
     ap.add_argument("--res", type=int, default=32)
     ap.add_argument("--hidden", type=int, default=128)
     ap.add_argument("--learner-threads", type=int, default=1, help="the learner's torch threads (nav-train's 1)")
+    ap.add_argument("--actor-nice", type=int, default=5, help="the workers' niceness increment (nav-train's 5)")
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the JSON gives medians")
     ap.add_argument("--policy-lag", type=int, default=None, choices=(0, 1),
                     help="the service's --service.policy_lag (default: nav-learner's default)")

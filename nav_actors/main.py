@@ -79,6 +79,9 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--first-index", type=int, default=0, help="index of the first worker (seeds its streams)")
     ap.add_argument("--device", default="cpu", help="the workers' policy: cpu (default) | cuda | cuda:N | auto")
     ap.add_argument("--connect-timeout", type=float, default=60.0, help="seconds to wait for the learner")
+    ap.add_argument("--nice", type=int, default=0,
+                    help="0-19 added to the workers' niceness: yield the CPU to a learner on the same machine "
+                         "(nav-train gives 5; default 0)")
     ap.add_argument("--record-paths", metavar="DIR", default=None,
                     help="PPO: append every ended training episode's path (x, z in cm at every step) to "
                          "DIR/<worker id>.jsonl, once per rollout (nav_common.agent.path_record; off by default)")
@@ -112,6 +115,8 @@ def _main(argv: list[str] | None = None) -> int:
             from_config(args, typed(p, argv))
         if args.workers < 1:
             raise ValueError("--workers must be >= 1")
+        if not 0 <= args.nice <= 19:
+            raise ValueError(f"--nice must be in 0..19 (a niceness increment), got {args.nice}")
         keys.check_id(args.run, "--run")
         keys.check_id(f"{args.id_prefix}{args.first_index}", "--id-prefix")
         resolve_device(args.device)  # cuda where torch sees none is one line here, not in each worker
@@ -122,7 +127,7 @@ def _main(argv: list[str] | None = None) -> int:
     from nav_actors.worker import WorkerArgs
 
     base = WorkerArgs(args.run, "", 0, args.connect, args.zenoh_config, args.user, args.password,
-                      args.connect_timeout, device=args.device, record_paths=args.record_paths)
+                      args.connect_timeout, device=args.device, record_paths=args.record_paths, nice=args.nice)
     stop = {"flag": False}
 
     def on_signal(signum, frame):

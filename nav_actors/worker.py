@@ -24,6 +24,7 @@ undeclared) on SIGINT/SIGTERM or when the learner says stop.
 from __future__ import annotations
 
 import secrets
+import os
 import signal
 import time
 import zlib
@@ -63,6 +64,8 @@ class WorkerArgs:
     lose_chunks: tuple[int, ...] = ()  # fault injection: these rollouts (0-based) are collected but never sent
     device: str = "cpu"  # --device of the actor's policy (cuda for GPU simulator nodes)
     record_paths: str | None = None  # PPO: append every ended training episode's path to <this>/<worker id>.jsonl
+    nice: int = 0  # added to the worker's niceness at start: on a machine it shares with the learner, the update
+    #                is the critical path (nav-train gives 5: bench/e2e.py's sps_distributed +20-35 % on 2 cores)
 
 
 class _Stop(Exception):
@@ -322,6 +325,8 @@ def worker_main(args: WorkerArgs) -> None:
     """Entry point of a spawned worker process; a failure is one line on stderr and exit code 2."""
 
     torch.set_num_threads(1)
+    if args.nice:
+        os.nice(args.nice)  # lower priority only (a positive increment needs no privilege)
     try:
         bus = Bus.open(zenoh_config("client", args.endpoint, args.zenoh_config, args.user, args.password),
                        retry_s=args.connect_timeout)

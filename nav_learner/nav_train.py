@@ -80,6 +80,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--learner-threads", type=int, default=1,
                    help="torch threads of the learner's update (default 1)")
     p.add_argument("--no-dashboard", action="store_true", help="plain progress lines instead of the live table")
+    p.add_argument("--actor-nice", type=int, default=5,
+                   help="niceness increment of the actor workers (nav-actor --nice): the learner's update is the "
+                        "critical path on a shared machine (bench/e2e.py: +20-35 %% env steps/s on 2 cores); 0 = off")
     p.add_argument("--record-paths", action="store_true",
                    help="the actors record every ended training episode's path in <out>/paths/<worker id>.jsonl "
                         "(nav-actor --record-paths; the study's coverage analysis reads them)")
@@ -116,7 +119,7 @@ def actor_argv(a, run_config: Path) -> list[str]:
     """nav-actor's command line: the run's file (its run id and router) plus what is the actors' own."""
     rec = ["--record-paths", str((Path(a.out) / "paths").resolve())] if a.record_paths else []
     return ["-m", "nav_actors.main", "--config", str(run_config), "--workers", str(a.workers),
-            "--connect-timeout", "120", *rec]
+            "--connect-timeout", "120", "--nice", str(a.actor_nice), *rec]
 
 
 def eval_argv(a, run_config: Path) -> list[str]:
@@ -145,6 +148,8 @@ def final_evaluated(out: Path) -> bool:
 def _check(a) -> None:
     if a.keep_checkpoints < 0:
         raise UsageError(f"--keep-checkpoints must be >= 0, got {a.keep_checkpoints}")
+    if not 0 <= a.actor_nice <= 19:
+        raise UsageError(f"--actor-nice must be in 0..19 (a niceness increment), got {a.actor_nice}")
     for name in ("workers", "envs", "pairs", "eval_pairs", "learner_threads", "eval_workers"):
         if getattr(a, name) < 1:
             flag = {"envs": "num-envs"}.get(name, name.replace("_", "-"))

@@ -119,7 +119,8 @@ def _old_children_argv(a, data, run, endpoint, extra):
         if name in ("--wandb", "--wandb_mode") and (eq or i + 1 < len(extra)):
             wandb += [name, value if eq else extra[i + 1]]
     splits = [x for v in (a.eval_split or ["unseen_pairs"]) for x in v.split(",") if x]
-    actors = ["--workers", str(a.workers), "--run", run, "--connect", endpoint, "--connect-timeout", "120"]
+    actors = ["--workers", str(a.workers), "--run", run, "--connect", endpoint, "--connect-timeout", "120",
+              "--nice", str(a.actor_nice)]  # (added after the file: an actor's own setting, a flag either way)
     evaluator = ["--dataset", str(data), *(f for x in splits for f in ("--split", x)), "--watch", str(a.out),
                  "--connect", endpoint, "--run", run, "--workers", str(a.eval_workers), "--no-progress",
                  "--seed", str(a.seed), *wandb]
