@@ -22,6 +22,7 @@ import numpy as np
 
 from nav_common.files import atomic_write
 
+
 def to_cm(points) -> list[list[int]]:
     """[[x, z], ...] in integer cm of positions [[x, y, z], ...] or [[x, z], ...] in metres."""
     a = np.asarray(points, np.float64)

@@ -188,15 +188,21 @@ def test_check_passes_fresh_build_and_catches_tampering(built, tmp_path, lib, ca
     assert all(line.startswith("problem: ") for line in err.strip().splitlines() if "━" not in line)
 
 
+def gz(data: bytes) -> bytes:
+    """gzip with a fixed header time: parameters must be the same bytes in every pytest-xdist worker's collection
+    (gzip's default header stamps the current second, and two workers collecting a second apart disagree)."""
+    return gzip.compress(data, mtime=0)
+
+
 @pytest.mark.parametrize("content,problem", [
     (b"not gzip at all", "not a gzip file"),
-    (gzip.compress(b"{broken"), "not valid JSON"),
-    (gzip.compress(b'{"data": []}'), 'no top-level "episodes"'),
-    (gzip.compress(b'{"episodes": [{"episode_id": "0", "scene_id": "a.glb", "start_position": [0, 0, 0]}]}'),
+    (gz(b"{broken"), "not valid JSON"),
+    (gz(b'{"data": []}'), 'no top-level "episodes"'),
+    (gz(b'{"episodes": [{"episode_id": "0", "scene_id": "a.glb", "start_position": [0, 0, 0]}]}'),
      "missing keys 'start_rotation', 'goals'"),
-    (gzip.compress(b'{"episodes": [{"episode_id": "0", "scene_id": "a.glb", "start_position": [0, 0], '
-                   b'"start_rotation": [0, 0, 0, 1], "goals": [{"position": [1, 0, 1]}]}]}'), "list of 3 numbers"),
-])
+    (gz(b'{"episodes": [{"episode_id": "0", "scene_id": "a.glb", "start_position": [0, 0], '
+        b'"start_rotation": [0, 0, 0, 1], "goals": [{"position": [1, 0, 1]}]}]}'), "list of 3 numbers"),
+], ids=["not-gzip", "not-json", "no-episodes", "missing-keys", "bad-vector"])
 def test_corrupt_file_one_line_error(tmp_path, capsys, content, problem):
     p = tmp_path / "train" / "train.json.gz"
     p.parent.mkdir()
