@@ -54,7 +54,12 @@ class ReferenceUpdate:
 
     def __enter__(self) -> "ReferenceUpdate":
         self.proc.start()
-        if not self.conn.poll(600) or self.conn.recv_bytes() != b"ready":
+        try:
+            ready = self.conn.poll(600) and self.conn.recv_bytes() == b"ready"
+        except (EOFError, OSError):  # it died loading the case
+            ready = False
+        if not ready:
+            self.__exit__()  # not left behind
             raise RuntimeError("the reference-update process did not start")
         return self
 

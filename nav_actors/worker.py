@@ -23,8 +23,8 @@ undeclared) on SIGINT/SIGTERM or when the learner says stop.
 """
 from __future__ import annotations
 
-import secrets
 import os
+import secrets
 import signal
 import time
 import zlib

@@ -49,11 +49,11 @@ class PathRecorder:
         return getattr(self.env, name)
 
     def _xz(self) -> list[list[int]]:
-        return np.rint(self.env.pos[:, ::2] * 100.0).astype(np.int64).tolist()
+        return to_cm(self.env.pos)
 
     def _next_episode(self, b: int):
         if self._open[b] is not None:  # env b's episode just ended: its pose is still the final one
-            self._final[b] = np.rint(self.env.pos[b, ::2] * 100.0).astype(np.int64).tolist()
+            self._final[b] = to_cm(self.env.pos[b:b + 1])[0]
         return self._source(b)
 
     def reset(self):
