@@ -6,7 +6,10 @@ the fused nn.GRU per segment. On CPU, early in training almost every step starts
 the steps of an 8-env minibatch in the 32x32 benchmark), so it becomes T separate GRU calls, each with its own
 input projection, and autograd records ~20 small ops per step. Here the input projection is one matmul over all
 T x N steps, the loop holds only the recurrent matmul and the gates, and the backward is one loop of fused
-elementwise formulas plus three big matmuls for the weight gradients (instead of T small ones).
+elementwise formulas plus three big matmuls for the weight gradients (instead of T small ones). The loops take
+their per-step views from one `unbind` per buffer: indexing (`gi[t, :, :2]`, ~15 a step) cost as much as the
+arithmetic (64 steps x 8 envs, H 128, one thread, thread CPU: forward + backward 30 -> 16-22 ms, the no-grad
+forward 12.8 -> 8.8 ms, at load ~2.5; a one-step call, as when acting, is unchanged at 277 us).
 
 Weights are nn.GRU's own (weight_ih_l{k}, weight_hh_l{k}, bias_ih_l{k}, bias_hh_l{k}; gate order r, z, n):
     r = sigmoid(W_ir x + b_ir + W_hr h + b_hr)      z = sigmoid(W_iz x + b_iz + W_hz h + b_hz)
@@ -21,7 +24,7 @@ import torch
 
 def _forward(x, h0, masks, w_ih, w_hh, b_ih, b_hh, need_grad: bool):
     """x [T,N,D], h0 [N,H], masks [T,N] (float 0/1) -> (out [T,N,H], h_T [N,H], what backward needs or None).
-    Buffers are written in place (out=): 5 ops a step besides the recurrent matmul."""
+    Buffers are written in place (out=): 6 ops a step besides the recurrent matmul."""
     T, N, _ = x.shape
     H = h0.shape[-1]
     gi = torch.addmm(b_ih, x.reshape(T * N, -1), w_ih.t()).view(T, N, 3, H)
@@ -31,14 +34,17 @@ def _forward(x, h0, masks, w_ih, w_hh, b_ih, b_hh, need_grad: bool):
     gh = x.new_empty(T, N, 3, H)  # W_hh hp + b_hh
     rz = x.new_empty(T, N, 2, H)  # r, z after the sigmoid
     n = x.new_empty(T, N, H)
-    m = masks.unsqueeze(-1)
+    # Every per-step view made once (unbind: one call for all T) instead of ~15 indexings a step in the loop.
+    steps = zip(hp.unbind(0), gh.view(T, N, 3 * H).unbind(0), gi[:, :, :2].unbind(0), gh[:, :, :2].unbind(0),
+                rz.unbind(0), gi[:, :, 2].unbind(0), rz[:, :, 0].unbind(0), gh[:, :, 2].unbind(0), n.unbind(0),
+                rz[:, :, 1].unbind(0), out.unbind(0), masks.unsqueeze(-1).unbind(0))
     h = h0
-    for t in range(T):
-        torch.mul(h, m[t], out=hp[t])
-        torch.addmm(b_hh, hp[t], w_hh_t, out=gh[t].view(N, 3 * H))
-        torch.sigmoid(gi[t, :, :2] + gh[t, :, :2], out=rz[t])
-        torch.tanh(torch.addcmul(gi[t, :, 2], rz[t, :, 0], gh[t, :, 2]), out=n[t])
-        h = torch.lerp(n[t], hp[t], rz[t, :, 1], out=out[t])  # (1 - z) * n + z * hp
+    for hp_t, gh_t, gi_rz, gh_rz, rz_t, gi_n, r_t, gh_n, n_t, z_t, out_t, m_t in steps:
+        torch.mul(h, m_t, out=hp_t)
+        torch.addmm(b_hh, hp_t, w_hh_t, out=gh_t)
+        torch.sigmoid(gi_rz + gh_rz, out=rz_t)
+        torch.tanh(torch.addcmul(gi_n, r_t, gh_n), out=n_t)
+        h = torch.lerp(n_t, hp_t, z_t, out=out_t)  # (1 - z) * n + z * hp
     if not need_grad:
         return out, h.clone(), None
     # Local derivatives of all steps at once, so the backward loop only carries dh.
@@ -65,13 +71,14 @@ class _MaskedGRULayer(torch.autograd.Function):
         dh_all = x.new_empty(T, N, H)  # total gradient w.r.t. the output h of step t
         d_gh = x.new_empty(T, N, 3, H)
         dh = d_hT if d_hT is not None else x.new_zeros(N, H)
-        m = masks.unsqueeze(-1)
-        for t in range(T - 1, -1, -1):
-            dh = torch.add(dh, d_out[t], out=dh_all[t]) if d_out is not None else dh
-            torch.mul(dh.unsqueeze(1), k_h[t], out=d_gh[t])
-            dh = torch.addmm(dh * z[t], d_gh[t].view(N, 3 * H), w_hh).mul_(m[t])
         if d_out is None:
             raise RuntimeError("masked_gru: backward without a gradient for the outputs")
+        steps = zip(d_out.unbind(0), dh_all.unbind(0), dh_all.unsqueeze(2).unbind(0), d_gh.unbind(0),
+                    d_gh.view(T, N, 3 * H).unbind(0), k_h.unbind(0), z.unbind(0), masks.unsqueeze(-1).unbind(0))
+        for d_out_t, dh_t, dh_t3, d_gh_t, d_gh_flat, k_h_t, z_t, m_t in reversed(list(steps)):
+            dh = torch.add(dh, d_out_t, out=dh_t)
+            torch.mul(dh_t3, k_h_t, out=d_gh_t)  # dh_t3: dh_t as [N, 1, H]
+            dh = torch.addmm(dh * z_t, d_gh_flat, w_hh).mul_(m_t)
         d_gi = (dh_all.unsqueeze(2) * k_i).view(T * N, 3 * H)
         d_gh2 = d_gh.view(T * N, 3 * H)
         x2 = x.reshape(T * N, -1)
