@@ -11,7 +11,8 @@ service: the Learner (router, torch threads = --learner-threads, default 1 as na
 steps; the warm-up ones (spawn, imports, cold distance-field caches) are not timed.
 
 Runs --rounds interleaved rounds of (components, single, service) and reports medians. Last line, JSON:
-t_train, t_train_reference (the same update, same data, every speed-up off) and update_speedup (their ratio),
+t_train, t_train_reference (the same update, same data, every speed-up off) and update_speedup (their ratio;
+*_cpu: the same in thread CPU time),
 sps_single, sps_distributed, pipeline_bound_sps = cores / (t_sim + t_infer + t_train),
 ratio = sps_distributed / pipeline_bound_sps, chunk_path_share (per update: one chunk's worker-put -> learner
 receive + decode seconds, over the update's wall time; chunks of the workers travel in parallel), where
@@ -92,8 +93,9 @@ def components(a, episodes, scenes) -> dict:
     t_sim = env.step seconds per env step, t_infer = the rest of the loop (Policy.act, storage, truncation
     values) per env step, t_train = ppo_update seconds per sample of a workers x B batch, t_train_reference = the same
     update on the same batch with every speed-up off (ppo_update(reference=True), per-parameter Adam, glibc's heap
-    defaults: a sibling process, bench/reference_update.py), timed alternately with t_train; update_speedup =
-    t_train_reference / t_train."""
+    defaults: a sibling process, bench/reference_update.py), timed alternately with t_train, 3 each, medians;
+    update_speedup = t_train_reference / t_train in wall time, update_speedup_cpu the same in thread CPU time (what
+    the timed thread itself ran: a shared box's other processes can deschedule it, they cannot add to that)."""
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     torch.manual_seed(0)
@@ -123,13 +125,15 @@ def components(a, episodes, scenes) -> dict:
         save_case(Path(tmp) / "case.pt", policy, batch, big.ppo)  # before the warm-up: the same weights
         with ReferenceUpdate(Path(tmp) / "case.pt") as ref:
             ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))  # warm-up
-            fast_s, ref_s = 0.0, 0.0
-            for _ in range(2):  # alternated, so a drift in the box's load hits both alike
-                t0 = time.perf_counter()
+            fast, ref_ = [], []  # (wall, thread CPU) of each timed update
+            for _ in range(3):  # alternated, so a drift in the box's load hits both alike
+                t0, c0 = time.perf_counter(), time.thread_time()
                 ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))
-                fast_s, ref_s = fast_s + time.perf_counter() - t0, ref_s + ref.seconds()
-    t_train = fast_s / (2 * a.T * big.num_envs)
-    t_train_reference = ref_s / (2 * a.T * big.num_envs)
+                fast.append((time.perf_counter() - t0, time.thread_time() - c0))
+                ref_.append(ref.seconds())
+    per = 1.0 / (a.T * big.num_envs)
+    t_train, t_train_cpu = (float(np.median([f[i] for f in fast])) * per for i in (0, 1))
+    t_train_reference, t_train_reference_cpu = (float(np.median([r[i] for r in ref_])) * per for i in (0, 1))
     torch.set_num_threads(a.learner_threads)  # the same update with the learner's threads
     t0 = time.perf_counter()
     for _ in range(2):
@@ -137,7 +141,9 @@ def components(a, episodes, scenes) -> dict:
     t_learner = (time.perf_counter() - t0) / (2 * a.T * big.num_envs)
     torch.set_num_threads(1)
     return {"t_sim": t_sim, "t_infer": t_infer, "t_train": t_train, "t_train_reference": t_train_reference,
-            "update_speedup": t_train_reference / t_train, "t_train_learner": t_learner}
+            "update_speedup": t_train_reference / t_train, "t_train_cpu": t_train_cpu,
+            "t_train_reference_cpu": t_train_reference_cpu, "update_speedup_cpu": t_train_reference_cpu / t_train_cpu,
+            "t_train_learner": t_learner}
 
 
 def single(a, episodes, scenes) -> float:
@@ -243,7 +249,7 @@ def main() -> None:
     med = lambda k: float(np.median([r[k] for r in rounds]))  # noqa: E731
     keys_ = [k for k in rounds[0] if not k.startswith("split")]
     row = {k: med(k) for k in ("sps_single", "sps_distributed", "pipeline_bound_sps", "ratio", "chunk_path_share",
-                               "t_train", "t_train_reference", "update_speedup")}
+                               "t_train", "t_train_reference", "update_speedup", "update_speedup_cpu")}
     row.update({k: med(k) for k in keys_ if k not in row})
     row["speedup_vs_single"] = row["sps_distributed"] / row["sps_single"]
     if a.dataset:

@@ -40,13 +40,13 @@ def _serve(conn, path: str) -> None:
     ppo_update(policy, opt, batch, cfg, torch.Generator().manual_seed(0), reference=True)  # warm-up
     conn.send_bytes(b"ready")
     while conn.recv_bytes() == b"go":
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         ppo_update(policy, opt, batch, cfg, torch.Generator().manual_seed(0), reference=True)
-        conn.send_bytes(json.dumps(time.perf_counter() - t0).encode())
+        conn.send_bytes(json.dumps([time.perf_counter() - t0, time.thread_time() - c0]).encode())
 
 
 class ReferenceUpdate:
-    """with ReferenceUpdate(case_file) as ref: ref.seconds() -> wall seconds of one reference update."""
+    """with ReferenceUpdate(case_file) as ref: ref.seconds() -> (wall, thread CPU) seconds of one reference update."""
 
     def __init__(self, case: Path):
         self.conn, child = mp.get_context("spawn").Pipe()
@@ -63,9 +63,10 @@ class ReferenceUpdate:
             raise RuntimeError("the reference-update process did not start")
         return self
 
-    def seconds(self) -> float:
+    def seconds(self) -> tuple[float, float]:
         self.conn.send_bytes(b"go")
-        return float(json.loads(self.conn.recv_bytes()))
+        wall, cpu = json.loads(self.conn.recv_bytes())
+        return float(wall), float(cpu)
 
     def __exit__(self, *exc) -> None:
         try:

@@ -53,6 +53,8 @@ def test_e2e_bench_prints_json_last_line(tmp_path, shared_data):
     # The update's speed-up is the quotient of the two timings of the same update in the same run.
     assert row["t_train"] > 0 and row["t_train_reference"] > 0
     assert row["update_speedup"] == pytest.approx(row["t_train_reference"] / row["t_train"], rel=1e-3)
+    assert 0 < row["t_train_cpu"] and 0 < row["t_train_reference_cpu"]
+    assert row["update_speedup_cpu"] == pytest.approx(row["t_train_reference_cpu"] / row["t_train_cpu"], rel=1e-3)
     # Warm: every goal field came from the store; cold: the workers fast-marched them (a counter that can fail).
     assert row["train_episodes"] == 6 and row["distributed_update"]["fields_computed"] == 0
     assert row["distributed_update_cold"]["fields_computed"] > 0
