@@ -54,7 +54,7 @@ from nav_learner.inbox import Inbox
 from nav_learner.join import JoinDesk
 from nav_learner.policy_init import make_policy, process_settings
 from nav_learner.train_log import Logger, episode_stats
-from nav_learner.ppo import make_optimizer, ppo_update
+from nav_learner.ppo import load_optimizer_state, make_optimizer, ppo_update
 from nav_learner.service_config import ServiceConfig, parse_args, parser, save_config  # noqa: F401 (re-exported)
 from nav_learner.train_config import TrainConfig
 from nav_common.data.field_service import FieldServer, chunk_field_counts, dataset_of
@@ -150,7 +150,7 @@ class Learner:
             try:
                 ck = load_checkpoint(path)
                 self.policy.load_state_dict(ck.policy_state)
-                self.optimizer.load_state_dict(ck.extra["optimizer"])
+                load_optimizer_state(self.optimizer, ck.extra["optimizer"])
                 rng = ck.extra["rng"]
             except (CheckpointError, KeyError, RuntimeError, ValueError) as e:
                 print(f"nav-learner: warning: --service.resume skips {path.name}: {str(e).splitlines()[0]}", file=sys.stderr,

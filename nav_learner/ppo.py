@@ -28,9 +28,29 @@ from nav_learner.algo_config import PPOConfig  # its home before; importers stil
 
 def make_optimizer(policy: nn.Module, lr: float = 2.5e-4, eps: float = 1e-5,
                    reference: bool = False) -> torch.optim.Optimizer:
-    """Adam; the multi-tensor (foreach) kernels unless `reference` (the per-parameter loop, torch's CPU default):
-    the same update rule, one pass over all ~20 parameter tensors per op instead of ~10 ops per tensor."""
-    return torch.optim.Adam(policy.parameters(), lr=lr, eps=eps, foreach=not reference)
+    """Adam; torch's fused kernel (one pass over all ~20 parameter tensors a step; CPU and CUDA, else the
+    multi-tensor foreach kernels) unless `reference` (the per-parameter loop, torch's CPU default): the same update
+    rule. One step of the benchmark policy (533K parameters, one thread): 4.8 ms loop, 3.8 ms foreach, 0.7 ms fused."""
+    params = list(policy.parameters())
+    if reference:
+        return torch.optim.Adam(params, lr=lr, eps=eps, foreach=False)
+    if all(p.device.type in ("cpu", "cuda") for p in params):
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
+    return torch.optim.Adam(params, lr=lr, eps=eps, foreach=True)
+
+
+def load_optimizer_state(optimizer: torch.optim.Optimizer, state: dict) -> None:
+    """optimizer.load_state_dict(state), keeping this optimizer's kernel (fused / foreach are speed, not state:
+    torch would take them from the saved groups, so a checkpoint written before the kernel changed would resume
+    onto the old one). The fused kernel wants its step counters on the parameters' device, as float32."""
+    kernels = [(g.get("fused"), g.get("foreach")) for g in optimizer.param_groups]
+    optimizer.load_state_dict(state)
+    for group, (fused, foreach) in zip(optimizer.param_groups, kernels):
+        group["fused"], group["foreach"] = fused, foreach
+        for p in group["params"] if fused else ():
+            st = optimizer.state.get(p, {})
+            if torch.is_tensor(st.get("step")):
+                st["step"] = st["step"].to(device=p.device, dtype=torch.float32)
 
 
 def masked_mean(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:

@@ -1,4 +1,4 @@
-"""The optimised update path (masked GRU, channels-last encoder, padded-mask trick, foreach Adam, batched metrics)
+"""The optimised update path (masked GRU, channels-last encoder, padded-mask trick, fused Adam, batched metrics)
 computes the reference path's function: same losses, gradients and updated weights up to float32 rounding."""
 import copy
 
@@ -96,3 +96,33 @@ def test_fast_update_equals_reference_update(rnn):
     assert moved > 100 * WEIGHT_TOL  # the update did move the weights
     for a, b in zip(w_ref, w_new):
         torch.testing.assert_close(b, a, atol=WEIGHT_TOL, rtol=0)
+
+
+def test_optimizer_state_loads_onto_this_optimizers_kernel():
+    """A state saved by another kernel (the foreach one, as checkpoints before the fused kernel were) resumes onto
+    the fused one with its moments and step count, and the next steps match a foreach optimizer's to rounding."""
+    torch.manual_seed(0)
+    base = Policy(PolicyConfig(depth=HW, hidden=16))
+    old = copy.deepcopy(base)
+    old_opt = torch.optim.Adam(old.parameters(), lr=1e-3, eps=1e-5, foreach=True)
+
+    def step(policy, opt, seed):
+        g = torch.Generator().manual_seed(seed)
+        for p in policy.parameters():
+            p.grad = torch.randn(p.shape, generator=g)
+        opt.step()
+
+    for s in range(3):
+        step(old, old_opt, s)
+    new = copy.deepcopy(old)
+    new_opt = make_optimizer(new, 1e-3)
+    assert new_opt.param_groups[0]["fused"] is True
+    from nav_learner.ppo import load_optimizer_state
+    load_optimizer_state(new_opt, copy.deepcopy(old_opt.state_dict()))  # as from a file: no shared moments
+    assert new_opt.param_groups[0]["fused"] is True and not new_opt.param_groups[0]["foreach"]
+    assert float(new_opt.state[next(new.parameters())]["step"]) == 3
+    for s in range(3, 5):
+        step(old, old_opt, s)
+        step(new, new_opt, s)
+    for a, b in zip(old.parameters(), new.parameters()):
+        torch.testing.assert_close(b, a, atol=1e-6, rtol=0)
