@@ -93,7 +93,7 @@ def components(a, episodes, scenes) -> dict:
     t_sim = env.step seconds per env step, t_infer = the rest of the loop (Policy.act, storage, truncation
     values) per env step, t_train = ppo_update seconds per sample of a workers x B batch, t_train_reference = the same
     update on the same batch with every speed-up off (ppo_update(reference=True), per-parameter Adam, glibc's heap
-    defaults: a sibling process, bench/reference_update.py), timed alternately with t_train, 3 each, medians;
+    defaults: a sibling process, bench/reference_update.py), timed alternately with t_train, 5 each, medians;
     update_speedup = t_train_reference / t_train in wall time, update_speedup_cpu the same in thread CPU time (what
     the timed thread itself ran: a shared box's other processes can deschedule it, they cannot add to that)."""
     torch.set_num_threads(1)
@@ -126,7 +126,7 @@ def components(a, episodes, scenes) -> dict:
         with ReferenceUpdate(Path(tmp) / "case.pt") as ref:
             ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))  # warm-up
             fast, ref_ = [], []  # (wall, thread CPU) of each timed update
-            for _ in range(3):  # alternated, so a drift in the box's load hits both alike
+            for _ in range(5):  # alternated, so a drift in the box's load hits both alike
                 t0, c0 = time.perf_counter(), time.thread_time()
                 ppo_update(policy, opt, batch, big.ppo, torch.Generator().manual_seed(0))
                 fast.append((time.perf_counter() - t0, time.thread_time() - c0))

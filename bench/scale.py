@@ -1,9 +1,14 @@
 """Planning past this machine: predicted steps/s of the synchronous service for A actor cores, L learner ranks and
 given links, from the component costs (as bench/e2e.py measures them) and the real wire sizes.
 
-    python bench/scale.py                                   # the 256-core + 1 GPU prediction and a sweep
+    python bench/scale.py                                   # 256 actor cores, the update on ONE CPU core
     python bench/scale.py --measure                         # measure t_sim / t_infer / t_train here first
-    python bench/scale.py --actor-cores 512 --ranks 4 --gpu-speedup 30 --link-gbps 25
+    python bench/gpu.py --device cuda > gpu.json            # on the learner's card, then:
+    python bench/scale.py --gpu-json gpu.json [--policy-preset paper --res 256] --actor-cores 256 --rack-size 32
+    python bench/scale.py --actor-cores 512 --ranks 4 --gpu-speedup 30 --link-gbps 25   # an assumed factor
+
+The learner's update rate comes from a measurement: bench/gpu.py's samples/s on the card (--gpu-json, scaled to
+--epochs), or else one CPU core's t_train; --gpu-speedup G only as a stated assumption (the JSON says which).
 
 The model (one DD-PPO update; every worker = one core with B envs, torch threads 1; S = A * B * T steps):
     t_bcast  = weights_bytes * fan-out / learner-router bandwidth   (fan-out: workers, or rack routers)
@@ -44,9 +49,10 @@ class Costs:
 
 
 def wire_sizes(res: int, hidden: int, T: int, B: int, epochs: int, minibatches: int,
-               depth_dtype: str = "uint8") -> dict:
+               depth_dtype: str = "uint8", preset: str = "") -> dict:
     """Encoded sizes of one real chunk (T x B, depth res x res in `depth_dtype`, the run's --policy.depth_dtype)
-    and of the weights message."""
+    and of the weights message; `preset` "paper": PolicyConfig.preset("paper") (ResNet-50 + 2x LSTM-512; its
+    own hidden size), else SimpleCNN + GRU-`hidden`."""
     import numpy as np
     import torch
 
@@ -56,9 +62,11 @@ def wire_sizes(res: int, hidden: int, T: int, B: int, epochs: int, minibatches: 
     from nav_common.transport.wire import encode
 
     torch.manual_seed(0)
-    policy = Policy(PolicyConfig(depth=(res, res), hidden=hidden, critic=True))
+    cfg = (PolicyConfig.preset(preset, depth=(res, res), critic=True) if preset
+           else PolicyConfig(depth=(res, res), hidden=hidden, critic=True))
+    policy = Policy(cfg)
     spec = {"depth": ((res, res, 1), np.dtype(depth_dtype)), "pointgoal_with_gps_compass": ((2,), np.dtype(np.float32))}
-    st = RolloutStorage(T, B, spec, (policy.num_recurrent_layers, hidden))
+    st = RolloutStorage(T, B, spec, (policy.num_recurrent_layers, cfg.hidden))
     st.step = T
     chunk = encode("chunk", "run", "w0", 0, 0, storage_arrays(st, np.zeros(B, np.float32)), {"steps": T})
     weights = encode("weights", "run", "learner", 0, 0, weights_arrays(export_weights(policy)))
@@ -88,6 +96,18 @@ def predict(c: Costs, actor_cores: int, B: int, T: int, ranks: int = 1, gpu_spee
             "actor_bound_sps": round(actor_cores / (c.t_sim + c.t_infer), 1)}
 
 
+def gpu_update_cost(path: Path, model: str, epochs: int) -> tuple[float, str]:
+    """(seconds per sample of the update at `epochs`, where from) out of bench/gpu.py's JSON: its samples/s was
+    measured at its own --epochs, and the update's cost is linear in the epochs."""
+    try:
+        g = json.loads(path.read_text())
+        row = g["models"][model]
+        return epochs / (row["samples_per_s"] * row["epochs"]), f"bench/gpu.py on {g['device_name']} ({g['device']})"
+    except (OSError, ValueError, KeyError, TypeError, ZeroDivisionError) as e:
+        raise SystemExit(f"--gpu-json {path}: not a bench/gpu.py output with model {model!r} ({e}); make one with "
+                         f"`python bench/gpu.py --device cuda --models {model} > {path}`") from None
+
+
 def measure(res: int, hidden: int, B: int, T: int, epochs: int) -> dict:
     """bench/e2e.py's component costs on this machine (one core each)."""
     from bench.e2e import components
@@ -107,8 +127,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--actor-cores", type=int, default=256)
     ap.add_argument("--ranks", type=int, default=1, help="learner ranks (GPUs)")
-    ap.add_argument("--gpu-speedup", type=float, default=30.0,
-                    help="ppo_update speed of one learner GPU over one CPU core (assumed; see README)")
+    ap.add_argument("--gpu-json", type=Path, default=None,
+                    help="bench/gpu.py's output on the learner's card: the update's measured samples/s")
+    ap.add_argument("--gpu-speedup", type=float, default=None,
+                    help="ASSUMED speed of one learner GPU over one CPU core at the update (no measurement)")
+    ap.add_argument("--policy-preset", default="", choices=("", "paper"),
+                    help="size the wire (and read --gpu-json's row) for this policy preset; default the CNN + GRU")
     ap.add_argument("--rank-efficiency", type=float, default=0.9, help="data-parallel efficiency per rank")
     ap.add_argument("--router-gbps", type=float, default=8.0, help="one zenoh router's throughput (~1 GB/s TCP)")
     ap.add_argument("--link-gbps", type=float, default=25.0, help="the learner host's NIC")
@@ -125,22 +149,35 @@ def main() -> int:
     for f in ("t-sim", "t-infer", "t-train"):
         ap.add_argument(f"--{f}", type=float, help="seconds (overrides the default / measured value)")
     a = ap.parse_args()
-    c = Costs(**wire_sizes(a.res, a.hidden, a.T, a.envs, a.epochs, a.minibatches, a.depth_dtype))
+    if a.gpu_json and a.gpu_speedup:
+        ap.error("--gpu-json and --gpu-speedup: give one (a measured update rate, or an assumed factor)")
+    c = Costs(**wire_sizes(a.res, a.hidden, a.T, a.envs, a.epochs, a.minibatches, a.depth_dtype, a.policy_preset))
     source = "defaults (64x64, CNN + GRU-256)"
     if a.measure:
         for k, v in measure(a.res, a.hidden, a.envs, min(a.T, 64), a.epochs).items():
             setattr(c, k, v)
         source = f"measured here (load {os.getloadavg()[0]:.1f})"
-    for k in ("t_sim", "t_infer", "t_train"):
-        if getattr(a, k) is not None:
-            setattr(c, k, getattr(a, k))
+    given = [k for k in ("t_sim", "t_infer", "t_train") if getattr(a, k) is not None]
+    for k in given:
+        setattr(c, k, getattr(a, k))
+    if given:
+        source += f"; given: {', '.join(given)}"
+    learner = "one CPU core (t_train; no GPU measurement given: --gpu-json)"
+    speedup = a.gpu_speedup or 1.0
+    if a.gpu_json:
+        c.t_train, learner = gpu_update_cost(a.gpu_json, a.policy_preset or "bench", a.epochs)
+    elif a.gpu_speedup:
+        learner = f"ASSUMED {a.gpu_speedup:g}x one CPU core (--gpu-speedup; not measured)"
     kw = dict(B=a.envs, T=a.T, router_gbps=a.router_gbps, learner_link_gbps=a.link_gbps, rack_size=a.rack_size,
               rank_efficiency=a.rank_efficiency)
-    target = predict(c, a.actor_cores, ranks=a.ranks, gpu_speedup=a.gpu_speedup, **kw)
-    sweep = [predict(c, n, ranks=a.ranks, gpu_speedup=a.gpu_speedup, **kw) for n in (2, 16, 64, 256, 1024)]
+    target = predict(c, a.actor_cores, ranks=a.ranks, gpu_speedup=speedup, **kw)
+    sweep = [predict(c, n, ranks=a.ranks, gpu_speedup=speedup, **kw) for n in (2, 16, 64, 256, 1024)]
     gpus = [predict(c, a.actor_cores, ranks=a.ranks, gpu_speedup=g, **kw)["sps"] for g in (10, 30, 100)]
-    print(json.dumps({"costs": {**asdict(c), "source": source, "depth_dtype": a.depth_dtype}, "prediction": target, "sweep": sweep,
-                      "sps_at_gpu_speedup_10_30_100": gpus}))
+    print(json.dumps({"costs": {**asdict(c), "source": source, "depth_dtype": a.depth_dtype,
+                                "policy": a.policy_preset or "cnn+gru"},
+                      "learner_update": learner, "prediction": target, "sweep": sweep,
+                      # what-if only: the update at 10x / 30x / 100x one CPU core's t_train (assumed factors)
+                      "sps_if_update_10_30_100x": gpus}))
     return 0
 
 

@@ -1,7 +1,7 @@
 """Data-parallel learners: `nav-learner --ranks R` (DD-PPO's arrangement) over torch.distributed.
 
-The process group is gloo (the learner trains on CPU today); `dp_ppo_update` keeps every tensor on the
-policy's device, so a GPU learner would only change the backend to NCCL (`rank_main`).
+The process group is NCCL when the learner's device is CUDA (one GPU per rank: LOCAL_RANK under torchrun, else
+the rank) and gloo on CPU (`rank_main`); `dp_ppo_update` keeps every tensor on the policy's device.
 
 R learner processes (spawned; or one per process under torchrun: RANK / WORLD_SIZE / MASTER_ADDR / MASTER_PORT
 are honoured) hold identical weights. Rank 0 is the learner the actors know: it hosts the router (or joins

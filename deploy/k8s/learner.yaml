@@ -23,7 +23,7 @@ spec:
           volumeMounts: [{name: runs, mountPath: /runs}]
       containers:
         - name: learner
-          image: navfleet:latest        # docker build -f deploy/Dockerfile -t navfleet .
+          image: navfleet:gpu           # CUDA torch (deploy/Dockerfile, --build-arg TORCH_INDEX=...cu128): --device cuda
           # sh -c only to use the navfleet-zenoh Secret when it exists (usr/pwd + ACL, TLS optional; made by
           # python -m nav_common.transport.security make-k8s-secret; without it the router has no auth)
           command: ["sh", "-c"]

@@ -176,7 +176,10 @@ def test_k8s_resume_dataset_guard_readiness_and_secret():
     wait = pod("nav-eval")["initContainers"][0]["command"][-1]
     assert "until test -d" in wait and "$NAVFLEET_RUN" in wait  # no crash loop before the learner made it
     assert "nvidia.com/gpu" in str(learner["containers"][0]["resources"])
+    # a GPU learner needs the CUDA-torch image (the CPU one would refuse --device cuda at start); actors stay CPU
+    assert "--device cuda" in line and c["image"] == "navfleet:gpu"
     assert "gpu" not in str(pod("nav-actor")) and "--device cpu" in " ".join(pod("nav-actor")["containers"][0]["args"])
+    assert pod("nav-actor")["containers"][0]["image"] == "navfleet:latest"
 
 
 def test_slurm_scripts_run_real_commands_with_env_they_read():

@@ -22,3 +22,30 @@ def test_wire_sizes_are_the_encoded_messages():
     u8 = wire_sizes(res=16, hidden=32, T=4, B=2, epochs=2, minibatches=2)  # the default: uint8 depth
     assert s["chunk_bytes_per_step"] - u8["chunk_bytes_per_step"] == pytest.approx(16 * 16 * 3, abs=64)
     assert s["weights_bytes"] >= s["grad_bytes"] > 0 and s["grad_steps"] == 4
+
+
+def test_paper_wire_sizes_and_a_measured_update_rate(tmp_path):
+    """--policy-preset paper sizes the paper net's weights (12.45 M parameters, ~50 MB) and its 2-layer LSTM state;
+    --gpu-json turns bench/gpu.py's measured samples/s (at its epochs) into the update's seconds per sample."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from bench.scale import gpu_update_cost
+
+    p = wire_sizes(res=256, hidden=0, T=2, B=1, epochs=2, minibatches=2, preset="paper")
+    assert 49e6 < p["weights_bytes"] < 51e6 and p["grad_bytes"] == pytest.approx(4 * 12.45e6, rel=0.01)
+    g = tmp_path / "gpu.json"
+    g.write_text(json.dumps({"device": "cuda:0", "device_name": "Some Card", "models": {
+        "bench": {"samples_per_s": 20000.0, "epochs": 4}}}))
+    t, where = gpu_update_cost(g, "bench", epochs=2)
+    assert t == pytest.approx(2 / (20000.0 * 4)) and "Some Card" in where
+    root = Path(__file__).resolve().parents[2]
+    run = lambda *a: subprocess.run([sys.executable, str(root / "bench" / "scale.py"), "--res", "16",  # noqa: E731
+                                     "--hidden", "32", "--T", "4", "--envs", "2", *a], capture_output=True, text=True)
+    out = json.loads(run("--gpu-json", str(g)).stdout)
+    assert out["learner_update"].startswith("bench/gpu.py on Some Card") and out["costs"]["t_train"] == t
+    bad = run("--gpu-json", str(tmp_path / "missing.json"))
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1 and "bench/gpu.py" in bad.stderr
+    assert "ASSUMED" in json.loads(run("--gpu-speedup", "30").stdout)["learner_update"]
