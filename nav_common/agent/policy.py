@@ -25,7 +25,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from nav_common.agent import depth_codec
-from nav_common.agent.fast_conv import as_linear, covers
+from nav_common.agent.fast_conv import GEMM_MAX_BATCH, as_linear, conv_nhwc, covers, gemm_ok
 from nav_common.agent.fast_rnn import masked_gru
 # the config lives apart so --help builds without torch; imported here by everything that builds a Policy
 from nav_common.agent.policy_config import MAX_HW, MIN_HW, RESNET50_MIN_HW, PolicyConfig  # noqa: F401
@@ -67,11 +67,18 @@ class SimpleCNN(nn.Module):
             last_hw = tuple(self.convs[:4](torch.zeros(1, in_channels, *hw)).shape[2:])
         self.fc = layer_init(nn.Linear(n_flat, out_features))
         self.last_as_linear = covers(self.convs[4], last_hw)
+        self.acting_gemm = gemm_ok([self.convs[0], self.convs[2], self.convs[4]])
         self.fast = True  # Policy.set_fast(False): the reference path (bench/e2e.py's t_train_reference)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.fast:
             return F.relu(self.fc(self.convs(x)))
+        if (self.acting_gemm and not torch.is_grad_enabled() and x.device.type == "cpu"
+                and x.shape[0] <= GEMM_MAX_BATCH):  # acting: see fast_conv.py
+            h = x.permute(0, 2, 3, 1)  # the observation's own NHWC layout
+            for conv in (self.convs[0], self.convs[2], self.convs[4]):
+                h = F.relu(conv_nhwc(h, conv))
+            return F.relu(self.fc(h.permute(0, 3, 1, 2).flatten(1)))  # flattened in (C, H, W) order, as below
         h = self.convs[:4](x.contiguous(memory_format=torch.channels_last))  # see fast_conv.py: measured
         h = as_linear(h, self.convs[4]) if self.last_as_linear else self.convs[4](h)
         return F.relu(self.fc(F.relu(h).flatten(1)))

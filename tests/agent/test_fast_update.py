@@ -70,6 +70,23 @@ def test_fast_encoder_equals_reference(hw):
         torch.testing.assert_close(b, a, atol=1e-6, rtol=1e-5)
 
 
+@pytest.mark.parametrize("hw", [(32, 32), (40, 64)])
+@pytest.mark.parametrize("rgb", [False, True])
+def test_acting_encoder_gemms_equal_reference(hw, rgb):
+    """Acting (no grad, a small CPU batch) runs every conv as a patch GEMM on the NHWC observation: the same
+    features as the reference convs (and the learning path) to float32 rounding; a larger batch takes mkldnn."""
+    from nav_common.agent.fast_conv import GEMM_MAX_BATCH
+
+    torch.manual_seed(0)
+    policy = Policy(PolicyConfig(depth=hw, hidden=16, rgb=rgb))
+    assert policy.encoder.acting_gemm
+    for n in (8, GEMM_MAX_BATCH + 1):
+        x = torch.rand(n, *hw, 4 if rgb else 1).permute(0, 3, 1, 2)  # NHWC memory, as Policy.forward passes it
+        with torch.no_grad():
+            fast, ref = policy.set_fast(True).encoder(x), policy.set_fast(False).encoder(x)
+        torch.testing.assert_close(fast, ref, atol=1e-6, rtol=1e-5)
+
+
 @pytest.mark.parametrize("rnn", ["gru", "lstm"])
 def test_fast_update_equals_reference_update(rnn):
     """A full ppo_update (4 epochs x 2 minibatches, a padded column, episode resets) on fixed data: the optimised
