@@ -9,7 +9,8 @@ actor's keys (weights, control) and garbage queries on the learner's queryables 
 random bytes, truncated and bit-flipped copies of real chunks, wrong schema versions, wrong run ids, declared
 shapes far beyond the payload (and memory), NaN / inf, out-of-range actions, absurd finite floats, hostile meta
 (missing or mistyped fields), wrong kinds, a header sender that is not the key's worker, replayed real chunks,
-stale-version chunks, and one unknown sender flooding its own chunk key with well-formed current-version chunks.
+stale-version chunks, and one unknown sender flooding its own chunk key with well-formed chunks of the current
+version and its neighbours.
 
 What is not fuzzed, and why: a forged, well-formed chunk of the current version on a live worker's own key (or a
 forged liveliness token) is indistinguishable from that worker on the wire; keeping others off those keys is
@@ -234,9 +235,11 @@ def main(argv=None) -> dict:
             for name, who, payload in batch:
                 put(evil, keys.chunk(run, who), payload)
                 kinds[name] = kinds.get(name, 0) + 1
-            # the unknown sender floods its own key with well-formed chunks of the current version
-            for _ in range(4):
-                put(flood, keys.chunk(run, "flooder"), with_header(chunks[-1], sender="flooder", version=version))
+            # the unknown sender floods its own key with well-formed chunks of the current version and its
+            # neighbours: which versions the learner may use when it pops one depends on how far its queue and its
+            # updates are behind the chunk this process last saw (a fast update moved it past `version` alone)
+            for dv in (-1, 0, 0, 1):
+                put(flood, keys.chunk(run, "flooder"), with_header(chunks[-1], sender="flooder", version=version + dv))
             kinds["flood"] = kinds.get("flood", 0) + 4
             sent["learner"] = sent.get("learner", 0) + len(batch) + 4
             for payload in ckpt_variants(ckpts[int(rng.integers(len(ckpts)))], run, rng):
