@@ -20,8 +20,7 @@ import torch.nn.functional as F
 
 def covers(conv: nn.Conv2d, hw: tuple[int, int]) -> bool:
     """The conv's kernel spans its whole (unpadded) input: it is a Linear over the flattened map."""
-    return (tuple(conv.kernel_size) == tuple(hw) and not isinstance(conv.padding, str)
-            and tuple(conv.padding) == (0, 0) and conv.groups == 1)
+    return tuple(conv.kernel_size) == tuple(hw) and gemm_ok([conv])
 
 
 def as_linear(x: torch.Tensor, conv: nn.Conv2d) -> torch.Tensor:

@@ -7,7 +7,7 @@ import torch
 
 from nav_common.agent.fast_rnn import masked_gru
 from nav_common.agent.policy import Policy, PolicyConfig
-from nav_learner.ppo import PPOConfig, make_optimizer, ppo_update
+from nav_learner.ppo import PPOConfig, load_optimizer_state, make_optimizer, ppo_update
 from tests.agent.test_ppo import HW, _pad_env, collect
 
 torch.set_num_threads(1)
@@ -134,7 +134,6 @@ def test_optimizer_state_loads_onto_this_optimizers_kernel():
     new = copy.deepcopy(old)
     new_opt = make_optimizer(new, 1e-3)
     assert new_opt.param_groups[0]["fused"] is True
-    from nav_learner.ppo import load_optimizer_state
     load_optimizer_state(new_opt, copy.deepcopy(old_opt.state_dict()))  # as from a file: no shared moments
     assert new_opt.param_groups[0]["fused"] is True and not new_opt.param_groups[0]["foreach"]
     assert float(new_opt.state[next(new.parameters())]["step"]) == 3

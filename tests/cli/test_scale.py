@@ -45,7 +45,7 @@ def test_paper_wire_sizes_and_a_measured_update_rate(tmp_path):
     run = lambda *a: subprocess.run([sys.executable, str(root / "bench" / "scale.py"), "--res", "16",  # noqa: E731
                                      "--hidden", "32", "--T", "4", "--envs", "2", *a], capture_output=True, text=True)
     out = json.loads(run("--gpu-json", str(g)).stdout)
-    assert out["learner_update"].startswith("bench/gpu.py on Some Card") and out["costs"]["t_train"] == t
+    assert out["learner_update"].startswith("bench/gpu.py on Some Card") and out["costs"]["t_train"] == pytest.approx(t, rel=1e-9)
     bad = run("--gpu-json", str(tmp_path / "missing.json"))
     assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1 and "bench/gpu.py" in bad.stderr
     assert "ASSUMED" in json.loads(run("--gpu-speedup", "30").stdout)["learner_update"]
