@@ -1,6 +1,7 @@
 """The paper's five claims, each as it states it: one primary test (which may be the conjunction of a few parts: it
 holds only when every one of them holds, an intersection-union test that needs no multiplicity correction) and the
-claim's other statements as secondary parts, reported and able to break the claim (Holm-corrected).
+claim's other statements as secondary parts, reported and able to break the claim (Holm-corrected). A quantity the
+paper does not state (claim 1's SR lead) is a `reported` part: shown with its own test, never deciding the claim.
 
 Sources in the paper (Results section): (1) "BC achieves about 96 % SPL and success rate, outperforming PPO by 13 %
 in SPL" on seen pairs; (2) "PPO consistently outperforms BC in both zero-shot tasks and across two evaluation
@@ -33,6 +34,7 @@ class Part:
     cluster: bool = False  # scenes resampled (a claim about scenes, or a split of few scenes)
     threshold: float | None = None  # exceeds: the level (None: 1 - margin)
     margin_rule: str = "margin"  # margin | expert_gap (claim 4: scaled to the expert's own SR - SPL gap)
+    decides: bool = True  # False: the paper does not state it; shown, never breaks or makes the claim
 
     @property
     def key(self) -> str:
@@ -76,7 +78,7 @@ def _scenes_claim(cid: str, label: str, ppo1: str, bc1: str) -> dict:
 CLAIMS: list[dict] = [
     {"id": "1", "text": "BC beats PPO in SPL on seen pairs (the paper: by 13 points)",
      "primary": [_p("spl", "bc", "ppo", SEEN, "beats")],
-     "secondary": [_p("success", "bc", "ppo", SEEN, "beats")]},
+     "secondary": [_p("success", "bc", "ppo", SEEN, "beats", decides=False)]},  # the paper states no SR lead
     {"id": "2", "text": "PPO beats BC in SR on unseen pairs and unseen scenes, its lead larger on unseen pairs",
      "primary": [_p("success", "ppo", "bc", s, "beats") for s in ZERO_SHOT],
      "secondary": [_p("success", "ppo", "bc", PAIRS, "beats", minus_split=SCENES, cluster=True),

@@ -69,7 +69,7 @@ def verdict_lines(results: dict) -> list[str]:
             why += f"; the parts alone would say: {v['as_if']}"
         out.append(f"**({v['id']}) {v['claim']}: {v['verdict']}**{why}")
         for p in v["parts"]:
-            tag = "primary" if p["primary"] else "secondary"
+            tag = "primary" if p["primary"] else "secondary" if p.get("decides", True) else "reported only"
             if p.get("diff") is None:
                 out.append(f"  - [{tag}] {p['part']}: no data")
                 continue
@@ -181,7 +181,8 @@ def write_report(results: dict, out: Path, title: str) -> Path:
               + ". Tests (nav_learner/study/inference.py): 'A > B' holds when the CI's lower end is > 0 and the "
               "difference > m, is 'inside band' (counts as failing) when the CI lies in [-m, m], fails when the "
               "CI's upper end is < 0; '~' holds inside [-m, m] and fails outside it. The fail side is Holm-"
-              "corrected within each claim; a claim holds when its primary parts all hold and nothing fails. One "
+              "corrected within each claim; a claim holds when its primary parts all hold and nothing fails ('reported "
+              "only': a quantity the paper does not state, never deciding). One "
               "seed: 'inconclusive (one seed)'; an arm that hit its cap unconverged: 'inconclusive (not converged)'.",
               "", *verdict_lines(results)]
     lines += ["## Reported, not judged: the paper's proposals, hindsight BC and the ablations", "",

@@ -6,7 +6,8 @@ judge reads them. A claim, in this order:
     inconclusive (one seed)        fewer than 2 training seeds: seed-to-seed variation is unmeasured
     inconclusive (not converged)   an arm it needs hit its cap without passing the plateau test
     fails                          any part (primary or secondary) fails or lies inside the band, Holm-corrected
-                                   over the claim's parts at alpha = 0.05
+                                   over the claim's parts at alpha = 0.05 (a `reported` part, one the paper does
+                                   not state, is shown with its own outcome and decides nothing)
     holds                          every primary part holds (and nothing fails)
     inconclusive                   otherwise
 The parts and their numbers are always shown, whatever the verdict.
@@ -80,7 +81,8 @@ def judge(claim: dict, results: dict, margin: float = 0.05, alpha: float = infer
         d = diffs.get(p.key)
         m, why = part_margin(p, margin, results.get("expert_gap", {}), gap_scale, gap_floor)
         thr = (1.0 - margin) if p.test == "exceeds" and p.threshold is None else p.threshold
-        row = {"part": p.text(), "key": p.key, "test": p.test, "primary": p.key in primary, "margin": m,
+        row = {"part": p.text(), "key": p.key, "test": p.test, "primary": p.key in primary, "decides": p.decides,
+               "margin": m,
                "margin_why": why, "diff": None if d is None else d["mean"]}
         if thr is not None:
             row["threshold"] = thr
@@ -91,7 +93,7 @@ def judge(claim: dict, results: dict, margin: float = 0.05, alpha: float = infer
         else:
             inputs.append(None)
         parts.append(row)
-    outcomes = inference.judge_parts(inputs, alpha)
+    outcomes = _outcomes(inputs, [p.decides for p in parts_of(claim)], alpha)
     for row, inp, o in zip(parts, inputs, outcomes):
         row["result"] = o if inp is not None else "no data"
         if inp is not None:
@@ -103,7 +105,8 @@ def judge(claim: dict, results: dict, margin: float = 0.05, alpha: float = infer
         verdict = ONE_SEED
     elif unconverged:
         verdict = NOT_CONVERGED
-    elif any(o in (FAILS, INSIDE_BAND) for inp, o in zip(inputs, outcomes) if inp is not None):
+    elif any(o in (FAILS, INSIDE_BAND) for inp, o, r in zip(inputs, outcomes, parts) if inp is not None
+             and r["decides"]):
         verdict = FAILS
     elif all(r["result"] == HOLDS for r in parts if r["primary"]):
         verdict = HOLDS
@@ -114,9 +117,20 @@ def judge(claim: dict, results: dict, margin: float = 0.05, alpha: float = infer
             "as_if": _as_if(parts, outcomes, inputs) if verdict.startswith("inconclusive (") else None}
 
 
+def _outcomes(inputs: list, decides: list[bool], alpha: float) -> list[str]:
+    """Each part's outcome; Holm runs over the parts that decide the claim, the reported-only ones apart (their own
+    family), so a quantity the paper does not state neither breaks the claim nor dilutes its correction."""
+    out = [inference.INCONCLUSIVE] * len(inputs)
+    for flag in (True, False):
+        idx = [i for i, d in enumerate(decides) if d is flag]
+        for i, o in zip(idx, inference.judge_parts([inputs[i] for i in idx], alpha)):
+            out[i] = o
+    return out
+
+
 def _as_if(parts, outcomes, inputs) -> str:
     """What the parts alone would say (shown beside a gated verdict: the gate, not the numbers, decided it)."""
-    if any(o in (FAILS, INSIDE_BAND) for i, o in zip(inputs, outcomes) if i is not None):
+    if any(o in (FAILS, INSIDE_BAND) for i, o, r in zip(inputs, outcomes, parts) if i is not None and r["decides"]):
         return FAILS
     if all(r["result"] == HOLDS for r in parts if r["primary"]) and any(r["primary"] for r in parts):
         return HOLDS

@@ -104,6 +104,17 @@ def test_an_effect_inside_the_margin_band_is_never_holds():
     assert out == [INCONCLUSIVE]
 
 
+def test_a_quantity_the_paper_does_not_state_is_reported_and_decides_nothing():
+    # BC leads in SPL (the claim) while PPO leads in SR: claim 1's SR part fails, shown, and the claim still holds
+    v = claim1({"ppo": (0.95, 0.7), "bc": (0.85, 1.0)})
+    spl, sr = v["parts"]
+    assert spl["result"] == HOLDS and sr["result"] == FAILS and sr["decides"] is False and sr["ci"][1] < 0
+    assert v["verdict"] == HOLDS
+    assert sr["p_fail_holm"] == pytest.approx(sr["p_fail"])  # its own family: the claim's correction is not diluted
+    # every other part is a statement of the paper, and decides
+    assert all(p.decides for c in CLAIMS[1:] for p in parts_of(c))
+
+
 def test_too_few_episodes_is_inconclusive():
     bc, ppo = [1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 0]  # SPL 0.58 vs 0.4
     rows = {"bc": {}, "ppo": {}}
