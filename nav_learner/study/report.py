@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from nav_learner.study import inference
 from nav_learner.study.claims import REPORTED
 from nav_learner.study.data import EVAL_SPLITS
 
@@ -80,9 +81,22 @@ def verdict_lines(results: dict) -> list[str]:
     return out
 
 
+def stricter_check(c: dict) -> str:
+    """How firm a plateau is, from the curve the test saw: the same test over k + 2 evaluations, and the last-k
+    mean's gain over the k before it (a slope test over few noisy points passes slow rises; these show them)."""
+    curve, k = c.get("curve") or [], c.get("k")
+    if not k or len(curve) < k + 1:
+        return "-"
+    x, y = [p[0] for p in curve], [p[1] for p in curve]
+    wider = inference.plateau(x, y, k + 2, c.get("delta", 0.03))
+    out = f"k = {k + 2}: {'plateau' if wider['converged'] else wider['reason'].split(' (')[0]}"
+    prev = y[-2 * k:-k]
+    return out + (f"; gain on the previous {len(prev)}: {sum(y[-k:]) / k - sum(prev) / len(prev):+.3f}" if prev else "")
+
+
 def convergence_lines(results: dict) -> list[str]:
-    lines = ["| arm | seed | converged | plateau evidence (last k evals) | budget reached / cap | env steps | "
-             "gradient steps | wall (min) |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| arm | seed | converged | plateau evidence (last k evals) | stricter reading | budget reached / cap | "
+             "env steps | gradient steps | wall (min) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results["arms"].values():
         for seed, ps in r.get("per_seed", {}).items():
             c = ps.get("convergence", {})
@@ -92,6 +106,7 @@ def convergence_lines(results: dict) -> list[str]:
                        f"{c['last_k_mean']:.3f} vs best {c['best_k_mean']:.3f} (delta {c['delta']})")
             rc = ps.get("reached", {})
             lines.append(f"| {r['label']} | {seed} | {'yes' if c.get('converged') else 'NO'} | {ev} | "
+                         f"{stricter_check(c)} | "
                          f"{ps.get('budget')} / {ps.get('cap')} {ps.get('budget_unit') or ''}"
                          f"{' (wall-time cap)' if ps.get('wall_capped') else ''} | {rc.get('env_steps', '-')} | "
                          f"{rc.get('gradient_steps', '-')} | {ps.get('wall_s', 0) / 60:.1f} |")

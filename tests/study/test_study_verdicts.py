@@ -205,3 +205,20 @@ def test_plateau():
     r = inference.plateau(x, dropped, k=4, delta=0.03)
     assert not r["converged"] and "below the best" in r["reason"]
     assert not inference.plateau(x[:2], flat[:2], k=3, delta=0.03)["converged"]
+
+
+def test_the_report_reads_a_plateau_more_strictly_beside_the_test():
+    from nav_learner.study.report import stricter_check
+
+    # the small run's PPO curve (seed 0, mean SR over the splits): the k = 4 test passes a slow rise that k = 6 sees
+    x = [76_800.0 * i for i in range(11)] + [800_768.0]
+    y = [0.0, 0.321, 0.567, 0.636, 0.731, 0.782, 0.787, 0.852, 0.889, 0.873, 0.9, 0.903]
+    c = {**inference.plateau(x, y, k=4, delta=0.03), "curve": [list(p) for p in zip(x, y)]}
+    assert c["converged"]
+    line = stricter_check(c)
+    gain = sum(y[-4:]) / 4 - sum(y[-8:-4]) / 4
+    assert line == f"k = 6: still rising; gain on the previous 4: {gain:+.3f}" and gain > 0.1
+    flat = [0.5, 0.7, 0.8, 0.85, 0.84, 0.86, 0.85, 0.84, 0.86, 0.85]
+    c = {**inference.plateau(list(range(10)), flat, k=4, delta=0.03), "curve": [[i, v] for i, v in enumerate(flat)]}
+    assert stricter_check(c) == "k = 6: plateau; gain on the previous 4: +0.013"  # 0.85 - 0.8375
+    assert stricter_check({"k": 4, "curve": [[0, 0.1], [1, 0.2]]}) == "-"  # too short to say more than the test
