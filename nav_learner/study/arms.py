@@ -96,4 +96,5 @@ def budget_flags(arm: Arm, cfg: StudyConfig, budget: int) -> list[str]:
     epochs (cumulative too; after learner_flags' --bc.epochs, so it wins), under the wall-time cap."""
     steps = ["--steps", str(budget)] if arm.algo == "ppo" else ["--bc.epochs", str(budget)]
     every = cfg.ppo_checkpoint_every if arm.algo == "ppo" else cfg.bc_checkpoint_every
+    every = max(1, round(every * scale(arm, cfg)))  # as many evaluations per first budget as the full arms get
     return [*steps, "--minutes", str(cfg.minutes), "--checkpoint-every", str(every)]

@@ -70,6 +70,9 @@ class StudyConfig:
     # -- convergence: an arm trains until its mean eval SR over the splits plateaus, or up to cap_factor x budget ---
     plateau_k: int = 4  # the last k evaluations (>= 3)
     plateau_delta: float = 0.03  # the last-k mean within this of the best k-window mean
+    # the slope test over the second half of the evaluations when that is more than k (a slow rise over few noisy
+    # points passes a k-point test); off: over the last k, as before
+    plateau_half: bool = True
     cap_factor: float = 2.0  # budget cap = cap_factor x the first budget
     extend_factor: float = 0.25  # each extension adds this x the first budget
     # -- diagnostics beside the protocol's sampled numbers (final checkpoint) ---------------------------------------
@@ -143,7 +146,9 @@ StudyConfig.PRESETS = {
                  ppo_checkpoint_every=1, bc_checkpoint_every=1, bootstrap=200, seeds=[0], plateau_k=3, cap_factor=1.0,
                  greedy_eval=False, extra_eval_seeds=0, tune_lr_factors=[1.0, 3.0], tune_ppo_epochs=[1],
                  tune_bc_epochs=[2], dev_pairs=2),
-    "small": {},
+    # warren unseen scenes: the training scenes' geodesic distribution (W1 0.11 m) in a layout depth sees differently
+    # (start depth W1 0.30 m, narrower clearance); apartment ones were no harder than seen pairs (docs/study.md)
+    "small": dict(val_family="warren"),
     "paper": dict(scene_size=1.0, num_train_scenes=4, num_val_scenes=14, train=2000, seen_pairs=200,
                   unseen_pairs=200, train_aug=2000, unseen_scenes=994, max_geodesic=30.0, camera=256, hidden=512,
                   max_steps=500, workers=64, envs=4, rollout_steps=128, ppo_epochs=2, ppo_lr=2.5e-4,

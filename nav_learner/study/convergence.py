@@ -28,12 +28,13 @@ def curve(run: Path, splits) -> list[dict]:
     return [by[k] for k in sorted(by) if set(by[k]["success"]) >= set(splits)]
 
 
-def check(run: Path, splits, algo: str, k: int, delta: float) -> dict:
-    """The plateau test on the run's curve; x = env steps (PPO) or epochs (BC)."""
+def check(run: Path, splits, algo: str, k: int, delta: float, half: bool = False) -> dict:
+    """The plateau test on the run's curve; x = env steps (PPO) or epochs (BC); half: its slope over the second
+    half of the curve (inference.plateau)."""
     c = curve(run, splits)
     x = [float(p["env_steps"] if algo == "ppo" and p["env_steps"] is not None else p["step"]) for p in c]
     y = [sum(p["success"].values()) / len(splits) for p in c]
-    out = inference.plateau(x, y, k, delta)
+    out = inference.plateau(x, y, k, delta, half)
     out["last_steps"] = [p["step"] for p in c[-k:]]
     out["curve"] = [[a, round(b, 4)] for a, b in zip(x, y)]
     return out

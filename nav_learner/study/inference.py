@@ -82,30 +82,35 @@ def mcnemar(only_a: int, only_b: int) -> float:
     return float(binomtest(only_a, n, 0.5).pvalue)
 
 
-def plateau(x: list[float], y: list[float], k: int, delta: float) -> dict:
+def plateau(x: list[float], y: list[float], k: int, delta: float, half: bool = False, window: int | None = None) -> dict:
     """Has a learning curve (x: env steps or epochs, y: eval SR at each checkpoint) stopped improving?
-    Over the last k points, the least-squares slope's 95 % t-interval must contain 0 and the last-k mean be within
+    Over the last w points the least-squares slope's 95 % t-interval must contain 0, and the last-k mean be within
     delta of the best k-window mean on the curve (the best window, not the best single point: the maximum of
-    noisy evaluations is biased upward). -> {converged, reason, slope, slope_ci, last_k_mean, best_k_mean, k}."""
+    noisy evaluations is biased upward). w = k, or with `half` the second half of the curve when that is longer:
+    over only k noisy points the interval is wide enough to pass a slow rise, and on a rising curve the last window
+    is the best one, so neither part would catch it. `window` sets w outright. -> {converged, reason, slope,
+    slope_ci, last_k_mean, best_k_mean, k, window}."""
     x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
-    out = {"k": k, "points": int(x.size), "delta": delta}
-    if x.size < k or k < 3:
-        return {**out, "converged": False, "reason": f"{x.size} evaluations: the test needs the last k = {k} (>= 3)"}
-    xs, ys = x[-k:], y[-k:]
+    w = window or (max(k, (x.size + 1) // 2) if half else k)
+    out = {"k": k, "window": w, "points": int(x.size), "delta": delta}
+    if x.size < max(k, w) or min(k, w) < 3:
+        return {**out, "converged": False,
+                "reason": f"{x.size} evaluations: the test needs the last {max(k, w)} (k >= 3)"}
+    xs, ys = x[-w:], y[-w:]
     span = float(xs[-1] - xs[0]) or 1.0
     u = (xs - xs[0]) / span  # slope in SR per last-k window: comparable across arms and budgets
     a, b = np.polyfit(u, ys, 1)
     res = ys - (a * u + b)
-    se = math.sqrt(float(res @ res) / (k - 2) / float(((u - u.mean()) ** 2).sum())) if k > 2 else float("inf")
+    se = math.sqrt(float(res @ res) / (w - 2) / float(((u - u.mean()) ** 2).sum()))
     from scipy.stats import t
 
-    half = float(t.ppf(0.975, k - 2)) * se
+    ci = float(t.ppf(0.975, w - 2)) * se
     windows = np.convolve(y, np.ones(k) / k, mode="valid")
-    last, best = float(ys.mean()), float(windows.max())
-    flat, near = a - half <= 0 <= a + half, last >= best - delta
+    last, best = float(y[-k:].mean()), float(windows.max())
+    flat, near = a - ci <= 0 <= a + ci, last >= best - delta
     reason = ("plateau" if flat and near else
               f"still rising (slope {a:+.3f} per window, CI excludes 0)" if not flat and a > 0 else
               f"falling (slope {a:+.3f} per window)" if not flat else
               f"last-{k} mean {last:.3f} more than {delta} below the best window {best:.3f}")
     return {**out, "converged": bool(flat and near), "reason": reason, "slope": float(a),
-            "slope_ci": [float(a - half), float(a + half)], "last_k_mean": last, "best_k_mean": best}
+            "slope_ci": [float(a - ci), float(a + ci)], "last_k_mean": last, "best_k_mean": best}

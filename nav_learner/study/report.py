@@ -82,14 +82,15 @@ def verdict_lines(results: dict) -> list[str]:
 
 
 def stricter_check(c: dict) -> str:
-    """How firm a plateau is, from the curve the test saw: the same test over k + 2 evaluations, and the last-k
+    """How firm a plateau is, from the curve the test saw: its slope test over 2 evaluations more, and the last-k
     mean's gain over the k before it (a slope test over few noisy points passes slow rises; these show them)."""
     curve, k = c.get("curve") or [], c.get("k")
-    if not k or len(curve) < k + 1:
+    w = (c.get("window") or k or 0) + 2
+    if not k or len(curve) < w:
         return "-"
     x, y = [p[0] for p in curve], [p[1] for p in curve]
-    wider = inference.plateau(x, y, k + 2, c.get("delta", 0.03))
-    out = f"k = {k + 2}: {'plateau' if wider['converged'] else wider['reason'].split(' (')[0]}"
+    wider = inference.plateau(x, y, k, c.get("delta", 0.03), window=w)
+    out = f"last {w}: {'plateau' if wider['converged'] else wider['reason'].split(' (')[0]}"
     prev = y[-2 * k:-k]
     return out + (f"; gain on the previous {len(prev)}: {sum(y[-k:]) / k - sum(prev) / len(prev):+.3f}" if prev else "")
 
@@ -102,7 +103,8 @@ def convergence_lines(results: dict) -> list[str]:
             c = ps.get("convergence", {})
             ev = c.get("reason", "?")
             if c.get("slope_ci"):
-                ev += (f": slope {c['slope']:+.3f} {_ci(c['slope_ci'])} per window, last-{c['k']} mean "
+                ev += (f": slope {c['slope']:+.3f} {_ci(c['slope_ci'])} over the last {c.get('window', c['k'])} evals, "
+                       f"last-{c['k']} mean "
                        f"{c['last_k_mean']:.3f} vs best {c['best_k_mean']:.3f} (delta {c['delta']})")
             rc = ps.get("reached", {})
             lines.append(f"| {r['label']} | {seed} | {'yes' if c.get('converged') else 'NO'} | {ev} | "

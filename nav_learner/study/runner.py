@@ -213,7 +213,7 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None, splits
         while True:
             in_time = _train_to(arm, cfg, seed, run, view, budget, tick, splits)
             _complete_evals(cfg, seed, run, view, splits, tick, f"nav-eval ({arm.name}, seed {seed})")
-            conv = convergence.check(run, splits, arm.algo, cfg.plateau_k, cfg.plateau_delta)
+            conv = convergence.check(run, splits, arm.algo, cfg.plateau_k, cfg.plateau_delta, cfg.plateau_half)
             if conv["converged"] or budget >= cap or not in_time:
                 break
             budget = min(cap, budget + extension(arm, cfg))

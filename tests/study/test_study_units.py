@@ -64,7 +64,7 @@ def test_noisy_demos_are_seeded_and_sub_optimal():
 def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
     from nav_common.config import from_dict
     from nav_learner.learner import parse_args
-    from nav_learner.study.arms import ARMS, cap_budget, first_budget, learner_flags
+    from nav_learner.study.arms import ARMS, budget_flags, cap_budget, first_budget, learner_flags
     from nav_learner.study.config import StudyConfig
 
     cfg = from_dict(StudyConfig, {"preset": preset}).check()
@@ -85,6 +85,14 @@ def test_every_arm_of_every_preset_is_a_valid_learner_command(preset):
     assert first_budget(ARMS["bc_1scene_tot"], cfg) == n * cfg.bc_epochs == n * got["bc"].bc.epochs
     assert got["bc_1scene"].bc.epochs == cfg.bc_epochs
     assert cap_budget(ARMS["ppo"], cfg) == round(cfg.ppo_steps * cfg.cap_factor)
+
+    # every arm is evaluated as often per first budget: the 1/N and N x arms checkpoint N times more / less often
+    def evals(arm):
+        f = budget_flags(arm, cfg, first_budget(arm, cfg))
+        return first_budget(arm, cfg) / int(f[f.index("--checkpoint-every") + 1]) / (
+            cfg.envs * cfg.workers * cfg.rollout_steps if arm.algo == "ppo" else 1)
+    for a, b in (("ppo_1scene_ps", "ppo"), ("bc_1scene_tot", "bc")):  # tiny checkpoints every update: no fewer
+        assert preset == "tiny" or evals(ARMS[a]) == pytest.approx(evals(ARMS[b]), rel=0.05), (a, preset)
     assert (len(cfg.seeds) >= 3) == (preset != "tiny")  # every preset but tiny: >= 3 seeds by default
 
 

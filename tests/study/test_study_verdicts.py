@@ -207,6 +207,21 @@ def test_plateau():
     assert not inference.plateau(x[:2], flat[:2], k=3, delta=0.03)["converged"]
 
 
+def test_plateau_over_the_second_half_catches_a_slow_rise():
+    # the small run's PPO curve (seed 0, apartment unseen scenes): k = 4 alone passed it at 800K env steps
+    x = [76_800.0 * i for i in range(11)] + [800_768.0]
+    y = [0.0, 0.321, 0.567, 0.636, 0.731, 0.782, 0.787, 0.852, 0.889, 0.873, 0.9, 0.903]
+    assert inference.plateau(x, y, k=4, delta=0.03)["converged"]
+    r = inference.plateau(x, y, k=4, delta=0.03, half=True)
+    assert r["window"] == 6 and not r["converged"] and "rising" in r["reason"]
+    assert r["last_k_mean"] == pytest.approx(sum(y[-4:]) / 4)  # the final number stays the last-k mean
+    # a long flat tail passes; a short curve keeps the window at k
+    flat = [0.0, 0.4, 0.6, 0.8, 0.85, 0.86, 0.84, 0.85, 0.86, 0.85, 0.84, 0.86, 0.85, 0.86]
+    r = inference.plateau(list(range(len(flat))), flat, k=4, delta=0.03, half=True)
+    assert r["window"] == 7 and r["converged"]
+    assert inference.plateau(list(range(6)), flat[8:], k=4, delta=0.03, half=True)["window"] == 4
+
+
 def test_the_report_reads_a_plateau_more_strictly_beside_the_test():
     from nav_learner.study.report import stricter_check
 
@@ -217,8 +232,8 @@ def test_the_report_reads_a_plateau_more_strictly_beside_the_test():
     assert c["converged"]
     line = stricter_check(c)
     gain = sum(y[-4:]) / 4 - sum(y[-8:-4]) / 4
-    assert line == f"k = 6: still rising; gain on the previous 4: {gain:+.3f}" and gain > 0.1
+    assert line == f"last 6: still rising; gain on the previous 4: {gain:+.3f}" and gain > 0.1
     flat = [0.5, 0.7, 0.8, 0.85, 0.84, 0.86, 0.85, 0.84, 0.86, 0.85]
     c = {**inference.plateau(list(range(10)), flat, k=4, delta=0.03), "curve": [[i, v] for i, v in enumerate(flat)]}
-    assert stricter_check(c) == "k = 6: plateau; gain on the previous 4: +0.013"  # 0.85 - 0.8375
+    assert stricter_check(c) == "last 6: plateau; gain on the previous 4: +0.013"  # 0.85 - 0.8375
     assert stricter_check({"k": 4, "curve": [[0, 0.1], [1, 0.2]]}) == "-"  # too short to say more than the test
