@@ -34,7 +34,10 @@ def deviations(cfg: StudyConfig) -> list[str]:
     paper = {"num_train_scenes": 4, "num_val_scenes": 14, "train": 2000, "seen_pairs": 200, "unseen_pairs": 200,
              "train_aug": 2000, "unseen_scenes": 994, "max_steps": 500}
     out = [f"{k} = {getattr(cfg, k)} (the paper: {v})" for k, v in paper.items() if getattr(cfg, k) != v]
-    out += [f"procedural scenes (size {cfg.scene_size}) instead of Gibson; geodesic 1-{cfg.max_geodesic:g} m",
+    fam = (f"training scenes of the {cfg.train_family} family, unseen scenes of the {cfg.val_family} family"
+           if cfg.val_family != cfg.train_family else f"all of the {cfg.train_family} family")
+    out += [f"scenes and pairs of the dataset {cfg.dataset} instead of Gibson's" if cfg.dataset else
+            f"procedural scenes (size {cfg.scene_size}; {fam}) instead of Gibson; geodesic 1-{cfg.max_geodesic:g} m",
             f"depth {cfg.camera}x{cfg.camera}, GRU-{cfg.hidden} (the paper: DD-PPO's ResNet + LSTM, its sensors)",
             "budgets: to a plateau up to a cap (the paper: not stated) - see each arm's budget below",
             "the 1-scene arms are evaluated on their one scene's pairs (the paper does not say)",

@@ -230,3 +230,17 @@ def test_an_out_of_range_hindsight_noise_is_one_line(noise):
     with pytest.raises(ValueError) as e:
         from_dict(StudyConfig, {"preset": "tiny", "hindsight_noise": noise}).check()
     assert_one_line(e, "--hindsight_noise", "[0, 1)")
+
+
+def test_the_reports_deviations_name_the_scene_families_or_the_dataset():
+    from nav_common.config import from_dict
+    from nav_learner.study.config import StudyConfig
+    from nav_learner.study.results import deviations
+
+    small = deviations(from_dict(StudyConfig, {"preset": "small"}))
+    assert any("training scenes of the apartment family, unseen scenes of the warren family" in d for d in small)
+    tiny = deviations(from_dict(StudyConfig, {"preset": "tiny"}))
+    assert any("all of the apartment family" in d for d in tiny) and "num_val_scenes = 1 (the paper: 14)" in tiny
+    mesh = deviations(from_dict(StudyConfig, {"preset": "tiny", "dataset": "data/gibson"}))
+    assert any("the dataset data/gibson instead of Gibson's" in d for d in mesh)
+    assert not any("procedural" in d for d in mesh)
