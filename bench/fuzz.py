@@ -235,13 +235,15 @@ def main(argv=None) -> dict:
             for name, who, payload in batch:
                 put(evil, keys.chunk(run, who), payload)
                 kinds[name] = kinds.get(name, 0) + 1
-            # the unknown sender floods its own key with well-formed chunks of the current version and its
-            # neighbours: which versions the learner may use when it pops one depends on how far its queue and its
-            # updates are behind the chunk this process last saw (a fast update moved it past `version` alone)
-            for dv in (-1, 0, 0, 1):
+            # the unknown sender floods its own key with well-formed chunks of the current version and the next
+            # few: which versions the learner may use when it pops one depends on how many updates it makes while
+            # the flood waits in its queue (a fast update moved it past `version` alone; a loaded CI box, with this
+            # loop slowed by its queries, past version + 1 for every chunk of a run)
+            dvs = (-1, 0, 1, 2, 3, 4, 5)
+            for dv in dvs:
                 put(flood, keys.chunk(run, "flooder"), with_header(chunks[-1], sender="flooder", version=version + dv))
-            kinds["flood"] = kinds.get("flood", 0) + 4
-            sent["learner"] = sent.get("learner", 0) + len(batch) + 4
+            kinds["flood"] = kinds.get("flood", 0) + len(dvs)
+            sent["learner"] = sent.get("learner", 0) + len(batch) + len(dvs)
             for payload in ckpt_variants(ckpts[int(rng.integers(len(ckpts)))], run, rng):
                 put(evil, keys.checkpoint(run), payload)
                 sent["eval"] = sent.get("eval", 0) + 1
