@@ -96,7 +96,7 @@ def stricter_check(c: dict) -> str:
 
 
 def convergence_lines(results: dict) -> list[str]:
-    lines = ["| arm | seed | converged | plateau evidence (last k evals) | stricter reading | budget reached / cap | "
+    lines = ["| arm | seed | converged | plateau evidence (slope over the last w evals) | stricter reading | budget reached / cap | "
              "env steps | gradient steps | wall (min) |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results["arms"].values():
         for seed, ps in r.get("per_seed", {}).items():

@@ -105,8 +105,7 @@ def judge(claim: dict, results: dict, margin: float = 0.05, alpha: float = infer
         verdict = ONE_SEED
     elif unconverged:
         verdict = NOT_CONVERGED
-    elif any(o in (FAILS, INSIDE_BAND) for inp, o, r in zip(inputs, outcomes, parts) if inp is not None
-             and r["decides"]):
+    elif _broken(parts, outcomes, inputs):
         verdict = FAILS
     elif all(r["result"] == HOLDS for r in parts if r["primary"]):
         verdict = HOLDS
@@ -128,9 +127,14 @@ def _outcomes(inputs: list, decides: list[bool], alpha: float) -> list[str]:
     return out
 
 
+def _broken(parts, outcomes, inputs) -> bool:
+    """A part that decides the claim fails or lies inside the band (after Holm)."""
+    return any(o in (FAILS, INSIDE_BAND) for i, o, r in zip(inputs, outcomes, parts) if i is not None and r["decides"])
+
+
 def _as_if(parts, outcomes, inputs) -> str:
     """What the parts alone would say (shown beside a gated verdict: the gate, not the numbers, decided it)."""
-    if any(o in (FAILS, INSIDE_BAND) for i, o, r in zip(inputs, outcomes, parts) if i is not None and r["decides"]):
+    if _broken(parts, outcomes, inputs):
         return FAILS
     if all(r["result"] == HOLDS for r in parts if r["primary"]) and any(r["primary"] for r in parts):
         return HOLDS

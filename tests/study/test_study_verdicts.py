@@ -207,10 +207,14 @@ def test_plateau():
     assert not inference.plateau(x[:2], flat[:2], k=3, delta=0.03)["converged"]
 
 
+# the first small run's PPO curve (seed 0, apartment unseen scenes; mean SR over the splits per checkpoint): the k = 4
+# test passed it at 800K env steps
+PPO_CURVE = ([76_800.0 * i for i in range(11)] + [800_768.0],
+             [0.0, 0.321, 0.567, 0.636, 0.731, 0.782, 0.787, 0.852, 0.889, 0.873, 0.9, 0.903])
+
+
 def test_plateau_over_the_second_half_catches_a_slow_rise():
-    # the small run's PPO curve (seed 0, apartment unseen scenes): k = 4 alone passed it at 800K env steps
-    x = [76_800.0 * i for i in range(11)] + [800_768.0]
-    y = [0.0, 0.321, 0.567, 0.636, 0.731, 0.782, 0.787, 0.852, 0.889, 0.873, 0.9, 0.903]
+    x, y = PPO_CURVE
     assert inference.plateau(x, y, k=4, delta=0.03)["converged"]
     r = inference.plateau(x, y, k=4, delta=0.03, half=True)
     assert r["window"] == 6 and not r["converged"] and "rising" in r["reason"]
@@ -225,9 +229,7 @@ def test_plateau_over_the_second_half_catches_a_slow_rise():
 def test_the_report_reads_a_plateau_more_strictly_beside_the_test():
     from nav_learner.study.report import stricter_check
 
-    # the small run's PPO curve (seed 0, mean SR over the splits): the k = 4 test passes a slow rise that k = 6 sees
-    x = [76_800.0 * i for i in range(11)] + [800_768.0]
-    y = [0.0, 0.321, 0.567, 0.636, 0.731, 0.782, 0.787, 0.852, 0.889, 0.873, 0.9, 0.903]
+    x, y = PPO_CURVE  # the k = 4 test passes a slow rise that a 6-point slope sees
     c = {**inference.plateau(x, y, k=4, delta=0.03), "curve": [list(p) for p in zip(x, y)]}
     assert c["converged"]
     line = stricter_check(c)
