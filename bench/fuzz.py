@@ -66,6 +66,22 @@ def learner_cmd(endpoint: str, run: str, out: Path, *extra: str) -> list[str]:
             *extra]
 
 
+def counted(row: dict) -> int:
+    return sum(v for k, v in row.items() if k.startswith(("rejected_", "dropped_")))
+
+
+def settle(log: Path, learner, timeout_s: float = 90.0) -> None:
+    """Wait until the learner has popped everything sent: two update rows after the flood ends whose counts agree.
+    Its inbox is one FIFO, so the genuine chunks of the second update after the end queue behind every hostile
+    message sent before it (a fixed 1.5 s sleep read a loaded box's log one message early: 779 of 780)."""
+    n0, deadline = len(rows(log)), time.monotonic() + timeout_s
+    while time.monotonic() < deadline and learner.poll() is None:
+        r = rows(log)
+        if len(r) >= n0 + 2 and counted(r[-1]) == counted(r[-2]):
+            return
+        time.sleep(0.1)
+
+
 def rss_kb(pid: int) -> int:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -262,7 +278,7 @@ def main(argv=None) -> dict:
             if dead:
                 break
         fuzz_s = time.monotonic() - t0
-        time.sleep(1.5)  # let the learner drain what is queued and finish an update
+        settle(out / "log.jsonl", procs["learner"])
         rss1 = rss_kb(procs["learner"].pid) if procs["learner"].poll() is None else 0
         crashed = [n for n, p in procs.items() if p.poll() is not None]
         log = rows(out / "log.jsonl")
