@@ -5,6 +5,9 @@
     nav-study --out DIR --report-only        (rebuild results / report / figures from finished runs, with the
                                               study's saved config DIR/study.json unless --config is given)
     nav-study --out DIR --tune               (the lr x epochs sweep on the dev split -> DIR/tune.json)
+    nav-study --out DIR --pack DEST | --unpack SRC
+                                             (finished runs as packs, to go on or report on another machine:
+                                              nav_learner.study.archive)
 
 Builds each seed's dataset once (nav_learner.study.plan), then for each seed and arm trains with nav-train
 (learner + actor workers + nav-eval watching every checkpoint on the three splits) until the plateau test passes
@@ -35,6 +38,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="JSON or TOML file of StudyConfig fields (flags override it)")
     p.add_argument("--report-only", action="store_true", help="no training: report the finished runs in --out")
     p.add_argument("--tune", action="store_true", help="the lr x epochs sweep on the dev split (DIR/tune.json)")
+    p.add_argument("--pack", metavar="DEST", help="pack every finished run into DEST (nav_learner.study.archive)")
+    p.add_argument("--unpack", metavar="SRC", help="restore the packs in SRC (builds the seeds' datasets first)")
     add_dataclass_args(p, StudyConfig)
     add_alias(p, "--num-envs", "--envs")  # nav-train's, nav-eval's and the learner's name for it
     return p
@@ -87,6 +92,8 @@ def _main(argv: list[str]) -> int:
     con = _console()
     if a.tune:
         return _tune(cfg, con)
+    if a.pack or a.unpack:
+        return _archive(a, cfg, con)
     failed: list[str] = []
     if a.report_only:
         done, expert = _finished(cfg)
@@ -109,6 +116,48 @@ def _main(argv: list[str]) -> int:
     for line in failed:
         print(f"nav-study: error: {line}", file=sys.stderr)
     return 1 if failed else 0  # a failed arm: rerun to retry it (the finished ones are kept)
+
+
+def _archive(a: argparse.Namespace, cfg: StudyConfig, con) -> int:
+    """--pack DEST / --unpack SRC: the study's tune.json travels with the packs (it sets the training config)."""
+    import shutil
+
+    from nav_learner.study import archive, plan
+    from nav_learner.study.tune import TUNE_FILE
+
+    if a.pack and a.unpack:
+        raise UsageError("--pack and --unpack: give one of them")
+    src = Path(a.unpack or a.pack)
+    if a.unpack:
+        if not (src / "runs").is_dir():
+            raise UsageError(f"--unpack {src}: no runs/ folder of packs there (make them with --pack)")
+        if (src / TUNE_FILE).is_file() and not (Path(cfg.out) / TUNE_FILE).is_file():
+            shutil.copyfile(src / TUNE_FILE, Path(cfg.out) / TUNE_FILE)
+            cfg = _config(a)  # the tuned values it carries are part of the config the packs were trained with
+        try:
+            archive.check_configs(cfg, src)
+        except archive.PackError as e:
+            raise UsageError(str(e)) from None
+    views, data = {}, {}
+    for seed in cfg.seeds:
+        try:
+            views[seed] = plan.seed_views(cfg, seed, [*cfg.arms, "ppo"], log=con.print)
+            data[seed] = plan.study_dataset(plan.seed_config(cfg, seed), log=con.print)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+    try:
+        if a.unpack:
+            n = archive.unpack(cfg, src, views, data, log=con.print)
+            con.print(f"unpacked {n} runs into {Path(cfg.out) / 'runs'}")
+            return 0
+        n = archive.pack(cfg, src, views, data, log=con.print)
+    except archive.PackError as e:
+        raise UsageError(str(e)) from None
+    for name in (CONFIG_FILE, TUNE_FILE):
+        if (Path(cfg.out) / name).is_file():
+            shutil.copyfile(Path(cfg.out) / name, src / name)
+    con.print(f"packed {n} runs into {src / 'runs'}")
+    return 0
 
 
 def _finished(cfg: StudyConfig) -> tuple[dict, dict]:

@@ -7,7 +7,8 @@
 Training is in stretches: the first budget (arms.first_budget), then, while the plateau test (study.convergence)
 fails, one extension more (arms.extension) up to the cap (arms.cap_budget) or the wall-time cap. State of a run:
 `done` (done.json names a final checkpoint and eval files that exist) is skipped unless it is unconverged and the
-cap asked now is larger, or the first budget asked is larger (then it continues like `partial`); `partial`
+cap asked now is larger, or the first budget asked is larger (then it continues like `partial`; an unpacked run,
+done.json marked `packed` and no checkpoints (nav_learner.study.archive), cannot: that is an error); `partial`
 (checkpoints, no done.json: an interrupted attempt) continues with nav-train --service.resume from the newest
 intact checkpoint (the learner restores its update / env-step counters, so the budgets stay cumulative) - or,
 when that checkpoint already spent the budget, goes straight to the plateau test; `new` starts fresh.
@@ -63,7 +64,9 @@ def read_done(run: Path, splits=EVAL_SPLITS) -> dict | None:
         done = json.loads((run / DONE).read_text())
     except (OSError, ValueError):
         return None
-    ok = Path(done.get("checkpoint", "")).is_file() and all(Path(p).is_file() for p in done.get("eval", {}).values())
+    # an unpacked run (nav_learner.study.archive) is final and travels without its checkpoints
+    ok = ((done.get("packed") or Path(done.get("checkpoint", "")).is_file())
+          and all(Path(p).is_file() for p in done.get("eval", {}).values()))
     return done if ok and set(done.get("eval", {})) >= set(splits) else None
 
 
@@ -204,6 +207,10 @@ def run_arm(arm: Arm, cfg: StudyConfig, seed: int, view: Path, tick=None, splits
     if done and done.get("first_budget", 0) >= first and (done.get("converged") or was >= cap
                                                           or done.get("wall_capped")):
         return done
+    if done and done.get("packed"):
+        raise StudyError(f"{arm.name} seed {seed} was unpacked from {done['packed'].get('from')} without its "
+                         f"checkpoints, so it cannot be trained to a larger budget or cap: train it here from new "
+                         f"(move {run} away) or keep the budget it was packed with")
     budget = max(first, was) if done and not done.get("converged") else first
     if done:  # asked for more than it finished under: continue it from its final checkpoint
         (run / DONE).unlink()

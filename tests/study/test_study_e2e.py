@@ -134,6 +134,30 @@ def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
     r = study(out, "--arms", "ppo", "bc_noisy")
     assert r.returncode == 0, r.stderr
     assert logs == {a: (out / "runs" / a / "seed0" / "nav-train.log").stat().st_mtime_ns for a in logs}
+    # packs (nav_learner.study.archive): unpacked into a fresh folder, the runs report the same numbers and a rerun
+    # there trains nothing (the packs carry no checkpoints); a study with other training settings refuses them
+    packs, other = tmp_path / "packs", tmp_path / "elsewhere"
+    r = study(out, "--arms", "ppo", "bc_noisy", "--pack", str(packs))
+    assert r.returncode == 0, r.stderr
+    assert sorted(str(p.relative_to(packs)) for p in packs.rglob("*.tar.gz")) == [
+        "expert/seed0.tar.gz", "runs/bc_noisy/seed0.tar.gz", "runs/ppo/seed0.tar.gz"]
+    wrong = study(tmp_path / "wrong", "--arms", "ppo", "--ppo_lr", "0.01", "--unpack", str(packs))
+    assert wrong.returncode == 2 and "trained with ppo_lr=" in wrong.stderr and "Traceback" not in wrong.stderr
+    assert not (tmp_path / "wrong" / "runs").exists()
+    shutil.copytree(tiny_data, other / "data", symlinks=True)
+    r = study(other, "--arms", "ppo", "bc_noisy", "--unpack", str(packs))
+    assert r.returncode == 0, r.stderr
+    assert not (other / "runs" / "ppo" / "seed0" / "checkpoints").exists()
+    r = study(other, "--arms", "ppo", "bc_noisy")
+    assert r.returncode == 0, r.stderr
+    assert not (other / "runs" / "ppo" / "seed0" / "checkpoints").exists()  # skipped: nothing was trained
+    moved = json.loads((other / "results.json").read_text())
+    for arm in ("ppo", "bc_noisy"):
+        for split in EVAL_SPLITS:
+            assert moved["arms"][arm]["pooled"][split]["success"]["mean"] == again["arms"][arm]["pooled"][split][
+                "success"]["mean"]  # the same per-episode rows, read from the new folder
+    assert [v["verdict"] for v in moved["verdicts"]] == [v["verdict"] for v in again["verdicts"]]
+    assert moved["mechanism"]["coverage"]["arms"]["ppo"] == again["mechanism"]["coverage"]["arms"]["ppo"]
 
 
 def _groups_of_run(run: Path) -> set[int]:
