@@ -1,8 +1,8 @@
 """Finished (arm, seed) runs as packs: what a study made in parts on machines that do not keep their disks needs
 to go on elsewhere and to be reported there.
 
-    nav-study --out DIR --pack DEST     every finished run under DIR/runs -> DEST/runs/<arm>/seed<k>.tar.gz
-    nav-study --out DIR --unpack SRC    SRC/runs/*/seed*.tar.gz -> DIR/runs/<arm>/seed<k>/ (after building the
+    nav-study --out DIR --pack DEST     every finished run under DIR/runs -> DEST/runs/<arm>/seed<k>.tar.xz
+    nav-study --out DIR --unpack SRC    SRC/runs/*/seed*.tar.xz -> DIR/runs/<arm>/seed<k>/ (after building the
                                         seeds' datasets, which must be the ones the packs were trained on)
 
 A pack holds the run folder without its checkpoints and TensorBoard files (done.json, log.jsonl, eval.jsonl, the
@@ -11,13 +11,14 @@ the arm, the seed, the folder it came from and the fingerprint of the dataset vi
 (the episodes of every split and the dataset's build settings). Unpacking refuses a pack whose fingerprint differs
 from the view built here, and rewrites the paths done.json and eval.jsonl name to the new folder. An unpacked run
 is final: without checkpoints it cannot be trained further (nav_learner.study.runner.run_arm says so), but it is
-skipped and reported like one trained here. The seeds' expert evaluations travel in DEST/expert/seed<k>.tar.gz.
+skipped and reported like one trained here. The seeds' expert evaluations travel in DEST/expert/seed<k>.tar.xz.
 """
 from __future__ import annotations
 
 import hashlib
 import io
 import json
+import lzma
 import tarfile
 from pathlib import Path
 
@@ -90,8 +91,7 @@ def _write_tar(dest: Path, folder: Path, meta: dict | None, skip=()) -> None:
     """folder's files (sorted, mtime 0: the same run packs to the same bytes) + pack.json, atomically."""
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_suffix(".tmp")
-    with tarfile.open(tmp, "w:gz", compresslevel=9) as tar:
-        tar.mtime = 0
+    with tarfile.open(tmp, "w:xz", preset=9) as tar:
         for f in sorted(p for p in folder.rglob("*") if p.is_file()):
             rel = f.relative_to(folder)
             if rel.parts[0] not in skip:
@@ -123,7 +123,7 @@ def pack(cfg: StudyConfig, dest: Path, views: dict[int, dict[str, Path]], data: 
             done = read_done(run)
             if not done or seed not in views:
                 continue
-            target = Path(dest) / "runs" / name / f"seed{seed}.tar.gz"
+            target = Path(dest) / "runs" / name / f"seed{seed}.tar.xz"
             done_sha = hashlib.sha256((run / "done.json").read_bytes()).hexdigest()
             if target.is_file() and _meta(target).get("done_sha256") == done_sha:
                 continue
@@ -134,20 +134,20 @@ def pack(cfg: StudyConfig, dest: Path, views: dict[int, dict[str, Path]], data: 
             n += 1
         expert = Path(seed_config(cfg, seed).out) / "expert" / "eval"
         if expert.is_dir():
-            _write_tar(Path(dest) / "expert" / f"seed{seed}.tar.gz", expert, None)
+            _write_tar(Path(dest) / "expert" / f"seed{seed}.tar.xz", expert, None)
     return n
 
 
 def _meta(path: Path) -> dict:
     try:
-        with tarfile.open(path, "r:gz") as tar:
+        with tarfile.open(path, "r:xz") as tar:
             return json.loads(tar.extractfile(PACK).read())
-    except (OSError, KeyError, ValueError, tarfile.TarError, AttributeError) as e:
+    except (OSError, EOFError, KeyError, ValueError, lzma.LZMAError, tarfile.TarError, AttributeError) as e:
         raise PackError(f"{path}: not a nav-study pack ({type(e).__name__}); pack it again with --pack") from None
 
 
 def packs_in(src: Path) -> list[tuple[Path, dict]]:
-    return [(p, _meta(p)) for p in sorted((Path(src) / "runs").glob("*/seed*.tar.gz"))]
+    return [(p, _meta(p)) for p in sorted((Path(src) / "runs").glob("*/seed*.tar.xz"))]
 
 
 def check_configs(cfg: StudyConfig, src: Path) -> None:
@@ -163,14 +163,18 @@ def check_configs(cfg: StudyConfig, src: Path) -> None:
 
 def _extract(path: Path, folder: Path) -> None:
     """Regular files only, each inside `folder` (a pack is data from elsewhere: no links, no '..')."""
-    folder.mkdir(parents=True, exist_ok=True)
-    with tarfile.open(path, "r:gz") as tar:
-        for m in tar.getmembers():
-            target = (folder / m.name).resolve()
-            if not m.isfile() or not target.is_relative_to(folder.resolve()):
-                raise PackError(f"{path}: member {m.name!r} is not a plain file inside the run folder")
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_bytes(tar.extractfile(m).read())
+    try:
+        with tarfile.open(path, "r:xz") as tar:
+            members = tar.getmembers()
+            for m in members:
+                if not m.isfile() or not (folder / m.name).resolve().is_relative_to(folder.resolve()):
+                    raise PackError(f"{path}: member {m.name!r} is not a plain file inside the run folder")
+            for m in members:
+                target = folder / m.name
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(tar.extractfile(m).read())
+    except (OSError, EOFError, lzma.LZMAError, tarfile.TarError) as e:
+        raise PackError(f"{path}: unreadable pack ({type(e).__name__}: {e}); fetch or pack it again") from None
 
 
 def unpack(cfg: StudyConfig, src: Path, views: dict[int, dict[str, Path]], data: dict[int, Path],
@@ -205,7 +209,7 @@ def unpack(cfg: StudyConfig, src: Path, views: dict[int, dict[str, Path]], data:
         log(f"unpacked {name} seed {seed} <- {path}")
         n += 1
     for seed in cfg.seeds:
-        ex = Path(src) / "expert" / f"seed{seed}.tar.gz"
+        ex = Path(src) / "expert" / f"seed{seed}.tar.xz"
         target = Path(seed_config(cfg, seed).out) / "expert" / "eval"
         if ex.is_file() and not target.is_dir():
             _extract(ex, target)

@@ -19,7 +19,7 @@ from nav_common.sim.scenes import SceneLibrary
 
 
 def _tar(path, members):
-    with tarfile.open(path, "w:gz") as tar:
+    with tarfile.open(path, "w:xz") as tar:
         for info, body in members:
             tar.addfile(info, io.BytesIO(body) if body is not None else None)
 
@@ -27,18 +27,21 @@ def _tar(path, members):
 def test_extract_takes_plain_files_inside_the_run_folder_only(tmp_path):
     ok = tarfile.TarInfo("eval/a.json")
     ok.size = 2
-    _tar(tmp_path / "ok.tar.gz", [(ok, b"{}")])
-    archive._extract(tmp_path / "ok.tar.gz", tmp_path / "run")
+    _tar(tmp_path / "ok.tar.xz", [(ok, b"{}")])
+    archive._extract(tmp_path / "ok.tar.xz", tmp_path / "run")
     assert (tmp_path / "run" / "eval" / "a.json").read_text() == "{}"
     up = tarfile.TarInfo("../escaped.json")
     up.size = 2
     link = tarfile.TarInfo("link")
     link.type, link.linkname = tarfile.SYMTYPE, "/etc/passwd"
     for name, member in (("up", (up, b"{}")), ("link", (link, None))):
-        _tar(tmp_path / f"{name}.tar.gz", [member])
+        _tar(tmp_path / f"{name}.tar.xz", [member])
         with pytest.raises(archive.PackError, match="not a plain file inside the run folder"):
-            archive._extract(tmp_path / f"{name}.tar.gz", tmp_path / "run2")
-    assert not (tmp_path / "escaped.json").exists()
+            archive._extract(tmp_path / f"{name}.tar.xz", tmp_path / "run2")
+    assert not (tmp_path / "escaped.json").exists() and not (tmp_path / "run2").exists()  # nothing written
+    (tmp_path / "cut.tar.xz").write_bytes((tmp_path / "ok.tar.xz").read_bytes()[:40])
+    with pytest.raises(archive.PackError, match="unreadable pack"):
+        archive._extract(tmp_path / "cut.tar.xz", tmp_path / "run3")
 
 
 def test_rewrite_moves_paths_under_the_old_folder_and_nothing_else():

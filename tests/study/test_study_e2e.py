@@ -139,8 +139,8 @@ def test_tiny_study_end_to_end_and_rerun_skips(tmp_path, tiny_data):
     packs, other = tmp_path / "packs", tmp_path / "elsewhere"
     r = study(out, "--arms", "ppo", "bc_noisy", "--pack", str(packs))
     assert r.returncode == 0, r.stderr
-    assert sorted(str(p.relative_to(packs)) for p in packs.rglob("*.tar.gz")) == [
-        "expert/seed0.tar.gz", "runs/bc_noisy/seed0.tar.gz", "runs/ppo/seed0.tar.gz"]
+    assert sorted(str(p.relative_to(packs)) for p in packs.rglob("*.tar.xz")) == [
+        "expert/seed0.tar.xz", "runs/bc_noisy/seed0.tar.xz", "runs/ppo/seed0.tar.xz"]
     wrong = study(tmp_path / "wrong", "--arms", "ppo", "--ppo_lr", "0.01", "--unpack", str(packs))
     assert wrong.returncode == 2 and "trained with ppo_lr=" in wrong.stderr and "Traceback" not in wrong.stderr
     assert not (tmp_path / "wrong" / "runs").exists()
