@@ -91,7 +91,7 @@ def _write_tar(dest: Path, folder: Path, meta: dict | None, skip=()) -> None:
     """folder's files (sorted, mtime 0: the same run packs to the same bytes) + pack.json, atomically."""
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = dest.with_suffix(".tmp")
-    with tarfile.open(tmp, "w:xz", preset=9) as tar:
+    with tarfile.open(tmp, "w:xz", preset=6) as tar:
         for f in sorted(p for p in folder.rglob("*") if p.is_file()):
             rel = f.relative_to(folder)
             if rel.parts[0] not in skip:

@@ -140,6 +140,11 @@ def _archive(a: argparse.Namespace, cfg: StudyConfig, con) -> int:
             raise UsageError(str(e)) from None
     views, data = {}, {}
     for seed in cfg.seeds:
+        if a.pack:  # as the runs left them (a run may be reading them now)
+            got = plan.built_views(cfg, seed)
+            if got:
+                views[seed], data[seed] = got
+            continue
         try:
             views[seed] = plan.seed_views(cfg, seed, [*cfg.arms, "ppo"], log=con.print)
             data[seed] = plan.study_dataset(plan.seed_config(cfg, seed), log=con.print)

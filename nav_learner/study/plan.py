@@ -44,6 +44,17 @@ def seed_views(cfg: StudyConfig, seed: int, arms, log=print) -> dict[str, Path]:
     return {v: study_data.make_view(data, root, v, *VIEWS[v]) for v in {ARMS[a].view for a in arms}}
 
 
+def built_views(cfg: StudyConfig, seed: int) -> tuple[dict[str, Path], Path] | None:
+    """({view name: folder}, data folder) as an earlier run left them for seed `seed` (nothing is built or
+    rewritten: a run may be reading them); None when that seed has no dataset yet."""
+    sc = seed_config(cfg, seed)
+    data = Path(cfg.dataset) if cfg.dataset else Path(sc.out) / "data"
+    root = Path(sc.out) / "views"
+    if not data.is_dir() or not root.is_dir():
+        return None
+    return {v.name: v for v in root.iterdir() if v.is_dir()}, data
+
+
 def expert_eval(cfg: StudyConfig, seed: int, view: Path, log_file: Path, env) -> dict[str, str]:
     """The shortest-path expert on the `all` view's splits (claim 4's margin); {split: result file}. Run once."""
     out = Path(seed_config(cfg, seed).out) / "expert"
