@@ -99,7 +99,7 @@ def test_a_second_live_worker_with_an_id_in_use_is_refused_in_one_line(cluster_f
     c.wait(lambda: "d0" in c.learner.live.members, what="d0 live")
     twin = _nav_actor(c, "d", "--connect-timeout", "3")  # its worker is d0 too
     try:
-        assert twin.wait(60) == 2
+        assert twin.wait(240) == 2  # a hang guard: two spawned interpreters importing torch on a loaded box
     finally:
         err = _end(twin)
     mine = [x for x in err.splitlines() if x.strip()]
