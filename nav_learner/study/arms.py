@@ -21,6 +21,9 @@ class Arm:
     label: str  # the figures' legend
     what: str  # one line for the report
     budget_scale: float = 1.0  # x the algorithm's budget (and cap): the scene ablation's equal-experience arms
+    # the scene ablation's arms are read where their experience equals this arm's (x their budget factor), as
+    # reached: the plateau test extends each arm on its own, so equal first budgets alone do not keep them equal
+    matches: str = ""
 
 
 ARMS: dict[str, Arm] = {a.name: a for a in (
@@ -28,13 +31,13 @@ ARMS: dict[str, Arm] = {a.name: a for a in (
     Arm("bc", "bc", "all", "BC", "BC on the expert's shortest paths of the same train pairs"),
     Arm("bc_aug", "bc", "aug", "augmented BC", "BC on train + train_aug (as many extra pairs per scene)"),
     Arm("ppo_1scene", "ppo", "one", "PPO (1 scene)", "PPO on the first training scene only, PPO's env steps "
-        "(equal total experience)"),
+        "(equal total experience)", matches="ppo"),
     Arm("bc_1scene", "bc", "one", "BC (1 scene)", "BC on the first training scene only, BC's epochs (equal "
-        "per-scene experience)"),
+        "per-scene experience)", matches="bc"),
     Arm("ppo_1scene_ps", "ppo", "one", "PPO (1 scene, 1/N steps)", "PPO on the first training scene, 1/N of the env "
-        "steps (equal per-scene experience)", budget_scale=-1.0),
+        "steps (equal per-scene experience)", budget_scale=-1.0, matches="ppo"),
     Arm("bc_1scene_tot", "bc", "one", "BC (1 scene, N x epochs)", "BC on the first training scene, N x the epochs "
-        "(equal total gradient steps)", budget_scale=-2.0),
+        "(equal total gradient steps)", budget_scale=-2.0, matches="bc"),
     Arm("ppo_maxent", "ppo", "all", "PPO max-ent", "PPO with a stronger maximum-entropy term (the paper's proposal)"),
     Arm("bc_noisy", "bc", "all", "BC noisy demos", "BC on demos with random moves mixed in (the paper's proposal)"),
     Arm("ppo_mc", "ppo", "all", "PPO lambda 1", "PPO with GAE lambda 1 (Monte-Carlo returns, no bootstrapped TD)"),
@@ -52,6 +55,12 @@ def scale(arm: Arm, cfg: StudyConfig) -> float:
     """The arm's budget factor: N = num_train_scenes for the scene ablation's equal-experience arms."""
     return {-1.0: 1.0 / cfg.num_train_scenes, -2.0: float(cfg.num_train_scenes)}.get(arm.budget_scale,
                                                                                       arm.budget_scale)
+
+
+def matched_point(arm: Arm, cfg: StudyConfig, ref_reached: dict) -> float | None:
+    """Where (env steps for PPO, epochs for BC) the arm's experience equals what its `matches` arm reached."""
+    got = ref_reached.get("env_steps" if arm.algo == "ppo" else "epochs")
+    return None if not arm.matches or got is None else float(got) * scale(arm, cfg)
 
 
 def first_budget(arm: Arm, cfg: StudyConfig) -> int:

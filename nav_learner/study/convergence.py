@@ -32,7 +32,7 @@ def check(run: Path, splits, algo: str, k: int, delta: float, half: bool = False
     """The plateau test on the run's curve; x = env steps (PPO) or epochs (BC); half: its slope over the second
     half of the curve (inference.plateau)."""
     c = curve(run, splits)
-    x = [float(p["env_steps"] if algo == "ppo" and p["env_steps"] is not None else p["step"]) for p in c]
+    x = [x_of(p, algo) for p in c]
     y = [sum(p["success"].values()) / len(splits) for p in c]
     out = inference.plateau(x, y, k, delta, half)
     out["last_steps"] = [p["step"] for p in c[-k:]]
@@ -40,10 +40,21 @@ def check(run: Path, splits, algo: str, k: int, delta: float, half: bool = False
     return out
 
 
-def last_k_rows(run: Path, splits, k: int, keys_of) -> tuple[dict[str, dict[str, dict]], list[int]]:
+def x_of(p: dict, algo: str) -> float:
+    """A curve point's experience: env steps (PPO), the checkpoint's epoch (BC)."""
+    return float(p["env_steps"] if algo == "ppo" and p["env_steps"] is not None else p["step"])
+
+
+def last_k_rows(run: Path, splits, k: int, keys_of, upto: float | None = None,
+                algo: str = "ppo") -> tuple[dict[str, dict[str, dict]], list[int]]:
     """{split: {episode key: row}} averaged over the last k evaluated checkpoints (success and spl become
-    means; the last checkpoint's row otherwise), and the steps used. keys_of(split) -> the view's episode keys."""
-    c = curve(run, splits)[-k:]
+    means; the last checkpoint's row otherwise), and the steps used. keys_of(split) -> the view's episode keys.
+    upto: the last k ending at the checkpoint nearest that experience (x_of) instead of the curve's end."""
+    c = curve(run, splits)
+    if upto is not None and c:
+        end = min(range(len(c)), key=lambda i: (abs(x_of(c[i], algo) - upto), i))
+        c = c[:end + 1]
+    c = c[-k:]
     out: dict[str, dict[str, dict]] = {}
     for split in splits:
         keys = keys_of(split)

@@ -106,8 +106,13 @@ def convergence_lines(results: dict) -> list[str]:
                 ev += (f": slope {c['slope']:+.3f} {_ci(c['slope_ci'])} over the last {c.get('window', c['k'])} evals, "
                        f"last-{c['k']} mean "
                        f"{c['last_k_mean']:.3f} vs best {c['best_k_mean']:.3f} (delta {c['delta']})")
-            rc = ps.get("reached", {})
-            lines.append(f"| {r['label']} | {seed} | {'yes' if c.get('converged') else 'NO'} | {ev} | "
+            rc, mt = ps.get("reached", {}), ps.get("matched") or {}
+            conv = "yes" if c.get("converged") else "matched" if mt.get("within") else "NO"
+            if mt:
+                ev += (f"; read at {mt['ref']}'s reached experience x {mt['factor']:g} = {mt['point']:,.0f}"
+                       if mt["within"] else f"; its curve ends at {mt['curve_end']:,.0f}, before {mt['ref']}'s "
+                       f"reached experience x {mt['factor']:g} = {mt['point']:,.0f}: read at its end")
+            lines.append(f"| {r['label']} | {seed} | {conv} | {ev} | "
                          f"{stricter_check(c)} | "
                          f"{ps.get('budget')} / {ps.get('cap')} {ps.get('budget_unit') or ''}"
                          f"{' (wall-time cap)' if ps.get('wall_capped') else ''} | {rc.get('env_steps', '-')} | "

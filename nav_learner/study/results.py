@@ -12,7 +12,7 @@ import numpy as np
 
 from nav_common.files import read_jsonl
 from nav_learner.study import convergence, mechanism, stats
-from nav_learner.study.arms import ARMS
+from nav_learner.study.arms import ARMS, matched_point, scale
 from nav_learner.study.config import StudyConfig
 from nav_learner.study.data import EVAL_SPLITS, episode_keys
 from nav_learner.study.verdicts import all_verdicts, compute_diffs
@@ -74,9 +74,28 @@ def curves(run: Path) -> dict:
     return {"train": train, "eval": {s: [v[k] for k in sorted(v)] for s, v in ev.items()}}
 
 
-def arm_rows(cfg: StudyConfig, rec: dict) -> tuple[dict, list[int]]:
+def matched_reading(arm: str, seed: int, done: dict, cfg: StudyConfig) -> dict | None:
+    """For a scene-ablation arm (Arm.matches): where its experience equals its reference arm's as reached in the
+    same seed, and whether its curve got there (then that point's last-k mean is its number and it needs no plateau
+    of its own: it stops at a budget by design). None: not such an arm, or its reference has not run."""
+    a = ARMS[arm]
+    ref = done.get(a.matches, {}).get(seed) if a.matches else None
+    point = matched_point(a, cfg, ref.get("reached", {})) if ref else None
+    if point is None:
+        return None
+    run = Path(done[arm][seed]["checkpoint"]).parents[1]
+    c = convergence.curve(run, EVAL_SPLITS)
+    xs = [convergence.x_of(q, a.algo) for q in c] or [0.0]
+    gap = xs[-1] - xs[-2] if len(xs) > 1 else 0.0  # the curve resolves the point to one checkpoint interval
+    return {"ref": a.matches, "point": point, "factor": scale(a, cfg), "curve_end": xs[-1],
+            "within": xs[-1] >= point - gap / 2}
+
+
+def arm_rows(cfg: StudyConfig, rec: dict, matched: dict | None = None) -> tuple[dict, list[int]]:
     run, view = Path(rec["checkpoint"]).parents[1], Path(rec["view"])
-    rows, steps = convergence.last_k_rows(run, EVAL_SPLITS, cfg.plateau_k, lambda s: episode_keys(view, s))
+    upto = matched["point"] if matched and matched["within"] else None
+    rows, steps = convergence.last_k_rows(run, EVAL_SPLITS, cfg.plateau_k, lambda s: episode_keys(view, s), upto,
+                                          ARMS[rec["arm"]].algo if rec.get("arm") in ARMS else "ppo")
     if not all(rows.get(s) for s in EVAL_SPLITS):  # no curve (an old run): the final evaluation alone
         rows = {s: load_eval(rec["eval"][s], episode_keys(view, s)) for s in EVAL_SPLITS}
         steps = []
@@ -124,8 +143,11 @@ def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: di
     rows, arms = {}, {}
     for arm, seeds in done.items():
         rows[arm], used = {}, {}
+        matched = {seed: matched_reading(arm, seed, done, cfg) for seed in seeds}
         for seed, rec in seeds.items():
-            rows[arm][seed], used[seed] = arm_rows(cfg, rec)
+            rows[arm][seed], used[seed] = arm_rows(cfg, {"arm": arm, **rec}, matched[seed])
+        ok = {seed: bool(rec.get("converged", False) or (matched[seed] or {}).get("within")) for seed, rec in
+              seeds.items()}
         pooled = {s: {m: stats.pooled_summary({seed: {k: r[m] for k, r in rows[arm][seed][s].items()}
                                                for seed in seeds}, m, s == "unseen_scenes", 0, cfg.bootstrap)
                       for m in ("success", "spl")} for s in EVAL_SPLITS}
@@ -136,15 +158,16 @@ def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: di
             diag[str(seed)]["final_checkpoint"] = {s: summary(rec["eval"][s]) for s in EVAL_SPLITS}
             diag[str(seed)]["entropy"] = final_entropy(runs[seed])
         arms[arm] = {"label": ARMS[arm].label, "algo": ARMS[arm].algo, "what": ARMS[arm].what, "pooled": pooled,
-                     "converged": all(rec.get("converged", False) for rec in seeds.values()),
+                     "converged": all(ok.values()),  # (a matched arm read at its reference's point counts)
                      "convergence": {"reason": "; ".join(f"seed {s}: {rec.get('convergence', {}).get('reason', '?')}"
-                                                         for s, rec in seeds.items() if not rec.get("converged"))},
+                                                         for s, rec in seeds.items() if not ok[s])},
                      "per_seed": {str(s): {"convergence": {k: v for k, v in rec.get("convergence", {}).items()},
                                            "last_k_steps": used[s], "wall_s": rec["wall_s"],
                                            "reached": rec.get("reached", {}), "budget": rec.get("budget"),
                                            "cap": rec.get("cap"), "budget_unit": rec.get("budget_unit"),
                                            "wall_capped": rec.get("wall_capped", False),
-                                           "checkpoint": rec["checkpoint"]} for s, rec in seeds.items()},
+                                           "checkpoint": rec["checkpoint"], "matched": matched[s]}
+                                  for s, rec in seeds.items()},
                      "diagnostics": diag, "curves": {str(s): curves(r) for s, r in runs.items()},
                      "paper": PAPER.get(arm, {})}
     diffs = compute_diffs(rows, 0, cfg.bootstrap)

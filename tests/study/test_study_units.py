@@ -244,3 +244,32 @@ def test_the_reports_deviations_name_the_scene_families_or_the_dataset():
     mesh = deviations(from_dict(StudyConfig, {"preset": "tiny", "dataset": "data/gibson"}))
     assert any("the dataset data/gibson instead of Gibson's" in d for d in mesh)
     assert not any("procedural" in d for d in mesh)
+
+
+def test_scene_ablation_arms_are_read_where_their_experience_matches_the_reference(tmp_path):
+    """The plateau test extends each arm on its own, so the 1-scene arms are read where their experience equals
+    what their reference arm reached (x their budget factor), and an arm whose curve reaches that point needs no
+    plateau of its own (ppo_1scene_ps stops at 1/N of the steps by design)."""
+    from nav_learner.study import convergence
+    from nav_learner.study.config import StudyConfig
+    from nav_learner.study.results import matched_reading
+
+    splits = ("seen_pairs", "unseen_pairs", "unseen_scenes")
+    run = _mk(tmp_path / "ps", [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7])  # env steps 100 .. 700
+    keys = lambda s: ["a|0", "a|1"]  # noqa: E731
+    assert convergence.last_k_rows(run, splits, 4, keys, upto=440)[1] == [1, 2, 3, 4]  # the nearest checkpoint
+    assert convergence.last_k_rows(run, splits, 4, keys, upto=460)[1] == [2, 3, 4, 5]
+    assert convergence.last_k_rows(run, splits, 4, keys, upto=3, algo="bc")[1] == [1, 2, 3]  # BC: epochs
+    assert convergence.last_k_rows(run, splits, 4, keys, upto=10 ** 9)[1] == [4, 5, 6, 7]
+    cfg = StudyConfig(num_train_scenes=4)
+    ps = {0: {"checkpoint": str(run / "checkpoints" / "ckpt-000007.pt")}}
+    m = matched_reading("ppo_1scene_ps", 0, {"ppo": {0: {"reached": {"env_steps": 2400}}}, "ppo_1scene_ps": ps}, cfg)
+    assert m == {"ref": "ppo", "point": 600.0, "factor": 0.25, "curve_end": 700.0, "within": True}
+    # the reference went 4x further: its per-scene experience (1,000) is past this curve's end
+    far = matched_reading("ppo_1scene_ps", 0, {"ppo": {0: {"reached": {"env_steps": 4000}}}, "ppo_1scene_ps": ps}, cfg)
+    assert far["point"] == 1000.0 and not far["within"]
+    near = matched_reading("ppo_1scene_ps", 0, {"ppo": {0: {"reached": {"env_steps": 2990}}}, "ppo_1scene_ps": ps},
+                           cfg)
+    assert near["within"]  # 747.5: within half a checkpoint interval of the end (700)
+    assert matched_reading("ppo_1scene_ps", 0, {"ppo_1scene_ps": ps}, cfg) is None  # its reference has not run
+    assert matched_reading("bc_aug", 0, {"bc": {0: {"reached": {"epochs": 30}}}, "bc_aug": ps}, cfg) is None
