@@ -19,6 +19,7 @@ import hashlib
 import io
 import json
 import lzma
+import shutil
 import tarfile
 from pathlib import Path
 
@@ -197,15 +198,21 @@ def unpack(cfg: StudyConfig, src: Path, views: dict[int, dict[str, Path]], data:
             raise PackError(f"{path}: trained on another dataset than the one built here for seed {seed} "
                             f"(fingerprint {str(meta.get('fingerprint'))[:12]} vs {here[:12]}): unpack it into a "
                             "study with the same preset, data settings and seed")
-        _extract(path, run)
+        if run.exists():  # an unfinished run trained here: never overwritten
+            raise PackError(f"{run} holds an unfinished run: move it away to unpack {path} there")
+        # into a sibling folder first, renamed into place when whole: an interrupted unpack leaves no half run
+        tmp = run.with_name(run.name + ".unpacking")
+        shutil.rmtree(tmp, ignore_errors=True)
+        _extract(path, tmp)
         new = str(Path(cfg.out).resolve())
         old = [str(o).rstrip("/") for o in meta.get("from_out", [])]
-        done = _rewrite(json.loads((run / DONE).read_text()), old, new)
+        rows = [json.loads(x) for x in (tmp / "eval.jsonl").read_text().splitlines() if x.strip()]
+        (tmp / "eval.jsonl").write_text("".join(json.dumps(_rewrite(r, old, new)) + "\n" for r in rows))
+        done = _rewrite(json.loads((tmp / DONE).read_text()), old, new)
         done["packed"] = {"from": str(path), "fingerprint": here}
-        (run / DONE).write_text(json.dumps(done, indent=2) + "\n")
-        rows = [json.loads(x) for x in (run / "eval.jsonl").read_text().splitlines() if x.strip()]
-        (run / "eval.jsonl").write_text("".join(json.dumps(_rewrite(r, old, new)) + "\n" for r in rows))
-        (run / PACK).unlink()
+        (tmp / DONE).write_text(json.dumps(done, indent=2) + "\n")
+        (tmp / PACK).unlink()
+        tmp.rename(run)
         log(f"unpacked {name} seed {seed} <- {path}")
         n += 1
     for seed in cfg.seeds:

@@ -91,11 +91,11 @@ def matched_reading(arm: str, seed: int, done: dict, cfg: StudyConfig) -> dict |
             "within": xs[-1] >= point - gap / 2}
 
 
-def arm_rows(cfg: StudyConfig, rec: dict, matched: dict | None = None) -> tuple[dict, list[int]]:
+def arm_rows(cfg: StudyConfig, arm: str, rec: dict, matched: dict | None = None) -> tuple[dict, list[int]]:
     run, view = Path(rec["checkpoint"]).parents[1], Path(rec["view"])
     upto = matched["point"] if matched and matched["within"] else None
     rows, steps = convergence.last_k_rows(run, EVAL_SPLITS, cfg.plateau_k, lambda s: episode_keys(view, s), upto,
-                                          ARMS[rec["arm"]].algo if rec.get("arm") in ARMS else "ppo")
+                                          ARMS[arm].algo)
     if not all(rows.get(s) for s in EVAL_SPLITS):  # no curve (an old run): the final evaluation alone
         rows = {s: load_eval(rec["eval"][s], episode_keys(view, s)) for s in EVAL_SPLITS}
         steps = []
@@ -145,7 +145,7 @@ def build_results(cfg: StudyConfig, done: dict[str, dict[int, dict]], expert: di
         rows[arm], used = {}, {}
         matched = {seed: matched_reading(arm, seed, done, cfg) for seed in seeds}
         for seed, rec in seeds.items():
-            rows[arm][seed], used[seed] = arm_rows(cfg, {"arm": arm, **rec}, matched[seed])
+            rows[arm][seed], used[seed] = arm_rows(cfg, arm, rec, matched[seed])
         ok = {seed: bool(rec.get("converged", False) or (matched[seed] or {}).get("within")) for seed, rec in
               seeds.items()}
         pooled = {s: {m: stats.pooled_summary({seed: {k: r[m] for k, r in rows[arm][seed][s].items()}
